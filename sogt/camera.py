@@ -1,0 +1,55 @@
+"""Pinhole camera maths in BOP/OpenCV conventions (x right, y down, z forward; mm, pixels).
+
+The centre of pixel (u, v) lies at integer coordinates (u, v), so its ray is K⁻¹ [u, v, 1]ᵀ.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import SogtError
+
+
+def check_intrinsics(K) -> np.ndarray:
+    """Return K as a (3, 3) float64 array, or raise SogtError if it is not a usable camera."""
+    K = np.asarray(K, dtype=np.float64)
+    if K.size == 9:
+        K = K.reshape(3, 3)
+    if K.shape != (3, 3) or not np.isfinite(K).all():
+        raise SogtError(f"camera K must be 3x3 and finite, got {np.asarray(K).tolist()}")
+    if abs(np.linalg.det(K)) < 1e-9 or K[0, 0] <= 0 or K[1, 1] <= 0 or not np.allclose(K[2], [0, 0, 1]):
+        raise SogtError(f"camera K is singular or not a pinhole matrix: {K.tolist()}")
+    return K
+
+
+def check_pose(R, t) -> tuple[np.ndarray, np.ndarray]:
+    """Return (R (3, 3), t (3,)) float64, or raise SogtError if R is not a rotation."""
+    R = np.asarray(R, dtype=np.float64).reshape(3, 3)
+    t = np.asarray(t, dtype=np.float64).reshape(3)
+    if not (np.isfinite(R).all() and np.isfinite(t).all()):
+        raise SogtError("pose has NaN or infinite entries")
+    if not np.allclose(R @ R.T, np.eye(3), atol=1e-4) or np.linalg.det(R) < 0:
+        raise SogtError(f"cam_R_m2c is not a rotation matrix: {R.round(6).tolist()}")
+    return R, t
+
+
+def pixel_rays(K: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """(N, 3) camera-frame ray directions K⁻¹ [u, v, 1]ᵀ (z = 1) for pixel centres (N,), (N,)."""
+    uv1 = np.stack([np.asarray(u, np.float64), np.asarray(v, np.float64), np.ones(np.shape(u))], axis=-1)
+    return uv1 @ np.linalg.inv(K).T
+
+
+def camera_center_in_model(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """(3,) camera centre o0 = -Rᵀ t in the model frame (mm), for a model-to-camera pose."""
+    return -np.asarray(R).T @ np.asarray(t)
+
+
+def transform(R: np.ndarray, t: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(N, 3) points R p + t, for (N, 3) points."""
+    return np.asarray(points) @ np.asarray(R).T + np.asarray(t)
+
+
+def project(K: np.ndarray, points_cam: np.ndarray) -> np.ndarray:
+    """(N, 2) pixel coordinates of (N, 3) camera-frame points (z > 0)."""
+    p = np.asarray(points_cam) @ np.asarray(K).T
+    return p[:, :2] / p[:, 2:3]

@@ -1,0 +1,189 @@
+"""Object sets: a BOP models/ folder, a preset (lm, lmo, ycbv) or the embedded demo set."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import SogtError
+from ..fileio import read_json
+from .mesh import ObjectModel, load_mesh, object_from_mesh
+from .models_info import INFO_KEYS
+from .presets import PRESETS
+
+MESH_SUFFIXES = (".ply", ".obj")
+
+
+@dataclass
+class ObjectSet:
+    """Objects keyed by obj_id, with the default camera of the set.
+
+    K: (3, 3) float64 pixels, or None; width/height in pixels.
+    """
+
+    name: str
+    objects: dict[int, ObjectModel]
+    K: np.ndarray | None = None
+    width: int = 640
+    height: int = 480
+    symmetric_ids: tuple = ()
+    models_dir: Path | None = None
+    info_computed: bool = False
+    extras: dict = field(default_factory=dict)
+
+    @property
+    def obj_ids(self) -> list[int]:
+        return sorted(self.objects)
+
+    def __getitem__(self, obj_id: int) -> ObjectModel:
+        try:
+            return self.objects[int(obj_id)]
+        except KeyError:
+            raise SogtError(
+                f"unknown obj_id {obj_id} in object set '{self.name}' (known: {_id_list(self.obj_ids)})"
+            ) from None
+
+    def models_info(self) -> dict:
+        """The set's models_info.json content, keyed by str(obj_id)."""
+        return {str(i): self.objects[i].info for i in self.obj_ids}
+
+
+def _id_list(ids) -> str:
+    return ", ".join(str(i) for i in ids) or "none"
+
+
+def _find_mesh(models_dir: Path, obj_id: int) -> Path | None:
+    for suffix in MESH_SUFFIXES:
+        path = models_dir / f"obj_{obj_id:06d}{suffix}"
+        if path.is_file():
+            return path
+    return None
+
+
+def _ids_in_dir(models_dir: Path) -> list[int]:
+    ids = []
+    for path in models_dir.glob("obj_*"):
+        if path.suffix.lower() in MESH_SUFFIXES and path.stem[4:].isdigit():
+            ids.append(int(path.stem[4:]))
+    return sorted(set(ids))
+
+
+def available_obj_ids(models_dir: str | Path) -> list[int]:
+    """obj_ids of a models folder: models_info.json's keys, else the obj_XXXXXX mesh files."""
+    models_dir = Path(models_dir)
+    if not models_dir.is_dir():
+        raise SogtError(f"models folder not found: {models_dir}")
+    info_path = models_dir / "models_info.json"
+    if info_path.exists():
+        return sorted(int(k) for k in read_json(info_path))
+    return _ids_in_dir(models_dir)
+
+
+def _check_info(obj_id: int, info: dict, path: Path) -> dict:
+    missing = [k for k in INFO_KEYS if k not in info]
+    if missing:
+        raise SogtError(f"models_info.json entry for obj_id {obj_id} lacks {', '.join(missing)} ({path})")
+    return info
+
+
+def load_models_dir(
+    models_dir: str | Path,
+    obj_ids: list[int] | None = None,
+    scale: float = 1.0,
+    name: str | None = None,
+) -> ObjectSet:
+    """Load `obj_XXXXXX.ply|obj` meshes (mm) and models_info.json from a BOP models folder.
+
+    obj_ids selects objects (default: all); `scale` multiplies mesh positions (1000 for metres).
+    models_info.json is read when present and computed exactly otherwise.
+    """
+    models_dir = Path(models_dir)
+    if not models_dir.is_dir():
+        raise SogtError(f"models folder not found: {models_dir}")
+    info_path = models_dir / "models_info.json"
+    infos = None
+    if info_path.exists():
+        infos = {int(k): v for k, v in read_json(info_path).items()}
+    available = available_obj_ids(models_dir)
+    wanted = available if obj_ids is None else [int(i) for i in obj_ids]
+    unknown = [i for i in wanted if i not in available]
+    if unknown:
+        raise SogtError(
+            f"unknown obj_id {_id_list(unknown)} in {models_dir} (available: {_id_list(available)})"
+        )
+    objects = {}
+    for obj_id in wanted:
+        path = _find_mesh(models_dir, obj_id)
+        if path is None:
+            raise SogtError(f"no mesh obj_{obj_id:06d}.ply or .obj in {models_dir}")
+        mesh = load_mesh(path, scale=scale)
+        info = None if infos is None else _check_info(obj_id, infos[obj_id], info_path)
+        if info is not None:
+            _check_units_against_info(mesh.vertices, info, path)
+        objects[obj_id] = object_from_mesh(mesh, obj_id, info=info, source=str(path))
+    return ObjectSet(
+        name=name or models_dir.name, objects=objects, models_dir=models_dir,
+        info_computed=infos is None,
+    )
+
+
+def _check_units_against_info(vertices: np.ndarray, info: dict, path: Path) -> None:
+    """A mesh whose extent disagrees with models_info by 10x or more is in the wrong units."""
+    size = np.ptp(np.asarray(vertices), axis=0).max()
+    expected = max(info["size_x"], info["size_y"], info["size_z"])
+    if expected > 0 and not (0.5 < size / expected < 2.0):
+        ratio = expected / size if size > 0 else float("inf")
+        raise SogtError(
+            f"mesh {path} is {size:.4g} across but models_info says {expected:.4g} mm; "
+            f"wrong units? pass --scale {ratio:.4g}"
+        )
+
+
+def bop_root_from(bop_root: str | os.PathLike | None) -> str | None:
+    return str(bop_root) if bop_root else os.environ.get("SOGT_BOP_ROOT") or None
+
+
+def load_object_set(
+    spec: str,
+    bop_root: str | os.PathLike | None = None,
+    obj_ids: list[int] | None = None,
+    scale: float = 1.0,
+) -> ObjectSet:
+    """Resolve `spec`: 'demo', a preset name (lm, lmo, ycbv) or a path to a models folder.
+
+    Presets look for BOP_ROOT/<dataset>/models, with BOP_ROOT from `bop_root` or the
+    SOGT_BOP_ROOT environment variable; when absent the error says what to download.
+    """
+    if spec == "demo":
+        from .demo import demo_object_set
+
+        objset = demo_object_set()
+        if obj_ids is not None:
+            objset.objects = {i: objset[i] for i in obj_ids}
+        return objset
+    preset = PRESETS.get(spec)
+    if preset is None:
+        if Path(spec).is_dir():
+            return load_models_dir(spec, obj_ids, scale)
+        raise SogtError(
+            f"unknown object set '{spec}': use demo, {', '.join(PRESETS)} or a models folder"
+        )
+    root = bop_root_from(bop_root)
+    models_dir = Path(root, preset.dataset, "models") if root else None
+    if models_dir is None or not models_dir.is_dir():
+        found = f"no {models_dir}" if models_dir else "no BOP root given"
+        raise SogtError(f"{preset.name} models not found ({found}): {preset.download_hint(root)}")
+    ids = preset.obj_ids if obj_ids is None else list(obj_ids)
+    outside = [i for i in ids if i not in preset.names]
+    if outside:
+        raise SogtError(f"unknown obj_id {_id_list(outside)} for preset {preset.name} (known: {_id_list(preset.obj_ids)})")
+    objset = load_models_dir(models_dir, ids, scale, name=preset.name)
+    for obj_id, obj in objset.objects.items():
+        obj.name = preset.names[obj_id]
+    objset.K = preset.K_array
+    objset.width, objset.height = preset.width, preset.height
+    objset.symmetric_ids = preset.symmetric_ids
+    return objset

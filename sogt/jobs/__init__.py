@@ -1,0 +1,1 @@
+"""Jobs behind the CLI commands: plain functions that tests call directly."""

@@ -1,0 +1,306 @@
+"""`sogt targets`: exact P0/Q0 targets for any BOP scene-wise dataset with GT poses.
+
+P0 comes from casting each object alone (GDR-Net's xyz_crop convention). The visible pixels
+come from the dataset's own mask_visib files, since BOP's PBR scenes hold distractors that
+have no GT; without masks, the first hit among the GT instances is used instead.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..bop.scenewise import SceneReader, image_size, list_scene_dirs, split_dir
+from ..bop.sopose import q0_pkl_path, write_sopose_pickles, xyz_pkl_path
+from ..bop.targets_exr import target_exr_path, write_target_exr
+from ..catalog.objectset import available_obj_ids, load_models_dir
+from ..camera import camera_center_in_model
+from ..errors import SogtError
+from ..fileio import ensure_writable_dir, write_json
+from ..gt import crop_xyxy, first_hit, q0_channels, q0_from_p0
+from ..progress import progress
+
+LAYOUTS = ("sogt", "sopose", "both")
+# Below this IoU between the cast silhouette and the dataset's mask, poses, models or units
+# are suspect (edge pixels alone cost a few percent on small objects).
+SILHOUETTE_IOU_MIN = 0.9
+
+
+@dataclass
+class InstanceTargets:
+    """Targets of one instance over its crop (inclusive xyxy, image pixels).
+
+    p0 (h, w, 3) mm over the full mask; q6 (h, w, 6) mm and valid (h, w, 3) over the full
+    mask; mask_full, mask_visib (h, w) bool; iou: cast silhouette vs the dataset's mask.
+    """
+
+    gt_id: int
+    obj_id: int
+    xyxy: list[int]
+    p0: np.ndarray
+    q6: np.ndarray
+    valid: np.ndarray
+    mask_full: np.ndarray
+    mask_visib: np.ndarray
+    iou: float | None = None
+
+
+def frame_targets(caster, frame, obj_ids, width, height, visib_masks=None, full_masks=None):
+    """Targets of every selected instance of one frame.
+
+    caster: a RayCaster over the objects; frame: a bop.scenewise.Frame; obj_ids: the objects
+    to produce targets for (None: all). visib_masks / full_masks: gt_id -> (H, W) bool from the
+    dataset, or None (then visibility is the first hit among the GT instances).
+    Returns a list of InstanceTargets (instances with no visible pixel are skipped).
+    """
+    known = set(caster.obj_ids)
+    wanted = [k for k, ins in enumerate(frame.instances)
+              if ins.obj_id in known and (obj_ids is None or ins.obj_id in obj_ids)]
+    # Without masks every GT instance can occlude, so all of them are cast.
+    cast = wanted if visib_masks is not None else [k for k, ins in enumerate(frame.instances) if ins.obj_id in known]
+    if not wanted:
+        return []
+    instances = [frame.instances[k] for k in cast]
+    hits = caster.cast_frame(frame.K, [(i.R, i.t) for i in instances], [i.obj_id for i in instances], width, height)
+    ids = None
+    if visib_masks is None:
+        ids, _ = first_hit(hits.inst, hits.u, hits.v, hits.z, width, height)
+    out = []
+    for slot, k in enumerate(cast):
+        if k not in wanted:
+            continue
+        ins = frame.instances[k]
+        sl = hits.of(slot)
+        u, v, p0 = hits.u[sl], hits.v[sl], hits.p0[sl]
+        xyxy = crop_xyxy(u, v)
+        if xyxy is None:
+            continue
+        x1, y1, x2, y2 = xyxy
+        h, w = y2 - y1 + 1, x2 - x1 + 1
+        full = np.zeros((h, w), bool)
+        full[v - y1, u - x1] = True
+        if visib_masks is not None:
+            visib = visib_masks[ins.gt_id][y1:y2 + 1, x1:x2 + 1] & full
+        else:
+            visib = (ids[y1:y2 + 1, x1:x2 + 1] == slot) & full
+        iou = None
+        if full_masks is not None and ins.gt_id in full_masks:
+            given = full_masks[ins.gt_id]
+            inter = np.count_nonzero(given[y1:y2 + 1, x1:x2 + 1] & full)
+            union = np.count_nonzero(given) + np.count_nonzero(full) - inter
+            iou = inter / union if union else 1.0
+        q0, valid = q0_from_p0(p0, camera_center_in_model(ins.R, ins.t), *caster.box(ins.obj_id))
+        p0_img = np.zeros((h, w, 3))
+        q6_img = np.zeros((h, w, 6))
+        valid_img = np.zeros((h, w, 3), bool)
+        p0_img[v - y1, u - x1] = p0
+        q6_img[v - y1, u - x1] = q0_channels(q0)
+        valid_img[v - y1, u - x1] = valid
+        out.append(InstanceTargets(ins.gt_id, ins.obj_id, xyxy, p0_img, q6_img, valid_img, full, visib, iou))
+    return out
+
+
+def write_instance_targets(split_path, scene_dir, frame, targets, layout, image_wh, dtype):
+    """Write one frame's targets in the chosen layout(s), each file atomically."""
+    for tg in targets:
+        if layout in ("sogt", "both"):
+            write_target_exr(
+                target_exr_path(scene_dir, frame.im_id, tg.gt_id), tg.xyxy, image_wh, tg.p0, tg.q6,
+                tg.valid, tg.mask_full, tg.mask_visib,
+                {"obj_id": tg.obj_id, "scene_id": frame.scene_id, "im_id": frame.im_id, "gt_id": tg.gt_id},
+                dtype=dtype,
+            )
+        if layout in ("sopose", "both"):
+            # SO-Pose keeps Q0 only where the pixel is visible and the plane valid.
+            keep = np.repeat(tg.valid & tg.mask_visib[..., None], 2, axis=-1)
+            write_sopose_pickles(
+                xyz_pkl_path(split_path, frame.scene_id, frame.im_id, tg.gt_id),
+                q0_pkl_path(split_path, frame.scene_id, frame.im_id, tg.gt_id),
+                tg.xyxy, tg.p0, np.where(keep, tg.q6, 0.0),
+            )
+
+
+def expected_outputs(split_path, scene_dir, frame, layout, obj_ids):
+    paths = []
+    for ins in frame.instances:
+        if obj_ids is not None and ins.obj_id not in obj_ids:
+            continue
+        if layout in ("sogt", "both"):
+            paths.append(target_exr_path(scene_dir, frame.im_id, ins.gt_id))
+        if layout in ("sopose", "both"):
+            paths.append(xyz_pkl_path(split_path, frame.scene_id, frame.im_id, ins.gt_id))
+            paths.append(q0_pkl_path(split_path, frame.scene_id, frame.im_id, ins.gt_id))
+    return paths
+
+
+@dataclass
+class TargetsReport:
+    images: int = 0
+    skipped: int = 0
+    instances: int = 0
+    seconds: float = 0.0
+    visibility: str = ""
+    low_iou: list = field(default_factory=list)
+
+    @property
+    def images_per_s(self) -> float:
+        return self.images / self.seconds if self.seconds > 0 else 0.0
+
+    def as_dict(self) -> dict:
+        return {
+            "images": self.images, "skipped_done": self.skipped, "instances": self.instances,
+            "seconds": round(self.seconds, 3), "images_per_s": round(self.images_per_s, 3),
+            "visibility": self.visibility, "silhouette_iou_min": SILHOUETTE_IOU_MIN,
+            "low_iou": self.low_iou,
+        }
+
+
+# Worker state: one caster per process, built once.
+_worker: dict = {}
+
+
+def _init_worker(models_dir, model_ids, scale, variant):
+    from ..render.raycast import RayCaster
+
+    objset = load_models_dir(models_dir, model_ids, scale)
+    _worker["caster"] = RayCaster(objset.objects, variant)
+
+
+def _process(task):
+    split_path, scene_dir, im_id, obj_ids, layout, image_wh, dtype, use_masks = task
+    scene = _scene(scene_dir)
+    frame = scene.frame(im_id)
+    width, height = image_wh
+    visib = full = None
+    known = set(_worker["caster"].obj_ids)
+    sel = [i for i in frame.instances if i.obj_id in known and (obj_ids is None or i.obj_id in obj_ids)]
+    if use_masks:
+        visib = {i.gt_id: scene.mask(im_id, i.gt_id, "mask_visib") for i in sel}
+        if scene.has_masks("mask"):
+            full = {i.gt_id: scene.mask(im_id, i.gt_id, "mask") for i in sel}
+    targets = frame_targets(_worker["caster"], frame, obj_ids, width, height, visib, full)
+    write_instance_targets(Path(split_path), Path(scene_dir), frame, targets, layout, image_wh, dtype)
+    return (
+        frame.scene_id, im_id, len(targets),
+        [(t.gt_id, t.obj_id, t.iou) for t in targets if t.iou is not None and t.iou < SILHOUETTE_IOU_MIN],
+    )
+
+
+def _scene(scene_dir) -> SceneReader:
+    cache = _worker.setdefault("scenes", {})
+    if scene_dir not in cache:
+        cache.clear()
+        cache[scene_dir] = SceneReader(scene_dir)
+    return cache[scene_dir]
+
+
+def run_targets(
+    dataset_dir: str | Path,
+    split: str = "train_pbr",
+    obj_ids: list[int] | None = None,
+    layout: str = "sogt",
+    workers: int = 1,
+    resume: bool = False,
+    models_dir: str | Path | None = None,
+    scale: float = 1.0,
+    variant: str | None = None,
+    dtype: str = "float32",
+    show_progress: bool = True,
+    max_images: int | None = None,
+) -> TargetsReport:
+    """Compute and write P0/Q0 targets for a split; returns a TargetsReport.
+
+    layout: 'sogt' (EXR per instance in SCENE/targets/), 'sopose' (xyz_crop/ and Q0/
+    pickles) or 'both'. resume: skip images whose outputs all exist.
+    """
+    if layout not in LAYOUTS:
+        raise SogtError(f"unknown layout '{layout}' (choose from {', '.join(LAYOUTS)})")
+    dataset_dir = Path(dataset_dir)
+    split_path = split_dir(dataset_dir, split)
+    scene_dirs = list_scene_dirs(split_path)
+    if not scene_dirs:
+        raise SogtError(f"split {split_path} holds no scene folders with scene_gt.json")
+    models_dir = Path(models_dir) if models_dir else dataset_dir / "models"
+    wanted = None if obj_ids is None else {int(i) for i in obj_ids}
+
+    # Read and check every scene's JSON up front: bad input fails before anything is written.
+    scenes = [SceneReader(p) for p in scene_dirs]
+    used = set()
+    for scene in scenes:
+        for im_id in scene.im_ids:
+            frame = scene.frame(im_id)
+            used.update(i.obj_id for i in frame.instances)
+    available = set(available_obj_ids(models_dir))
+    if wanted is not None:
+        unknown = sorted(wanted - available)
+        if unknown:
+            raise SogtError(f"unknown obj_id {', '.join(map(str, unknown))} (models in {models_dir}: "
+                            f"{', '.join(map(str, sorted(available)))})")
+    missing = sorted((used if wanted is None else used & wanted) - available)
+    if missing:
+        raise SogtError(f"scene_gt references obj_id {', '.join(map(str, missing))} with no model in {models_dir}")
+    use_masks = all(s.has_masks("mask_visib") for s in scenes)
+    # Without masks all GT objects occlude, so all their models are needed.
+    model_ids = sorted(used & available) if not use_masks or wanted is None else sorted(used & wanted)
+    if not model_ids:
+        raise SogtError("no instance of the selected objects in this split")
+    # Checking the models here (units, corrupt files) keeps errors out of the workers.
+    load_models_dir(models_dir, model_ids, scale)
+    image_wh = image_size(dataset_dir, scenes[0])
+
+    for scene in scenes:
+        if layout in ("sogt", "both"):
+            ensure_writable_dir(scene.path / "targets")
+        if layout in ("sopose", "both"):
+            ensure_writable_dir(split_path / "xyz_crop" / f"{scene.scene_id:06d}")
+            ensure_writable_dir(split_path / "Q0" / f"{scene.scene_id:06d}")
+
+    report = TargetsReport(visibility="mask_visib files" if use_masks else
+                           "first hit among the GT instances (the split has no mask_visib)")
+    tasks = []
+    for scene in scenes:
+        for im_id in scene.im_ids:
+            if max_images is not None and len(tasks) + report.skipped >= max_images:
+                break
+            if resume:
+                frame = scene.frame(im_id)
+                outs = expected_outputs(split_path, scene.path, frame, layout, wanted)
+                if outs and all(p.exists() for p in outs):
+                    report.skipped += 1
+                    continue
+            tasks.append((str(split_path), str(scene.path), im_id, wanted, layout, image_wh, dtype, use_masks))
+
+    start = time.perf_counter()
+    bar = progress(len(tasks), f"targets {split}", show_progress)
+    args = (str(models_dir), model_ids, scale, variant)
+    try:
+        if workers <= 1:
+            _init_worker(*args)
+            results = map(_process, tasks)
+            for res in results:
+                _collect(report, res)
+                bar.update(1)
+        else:
+            ctx = mp.get_context("spawn")
+            with ctx.Pool(workers, initializer=_init_worker, initargs=args) as pool:
+                for res in pool.imap(_process, tasks, chunksize=4):
+                    _collect(report, res)
+                    bar.update(1)
+    finally:
+        bar.close()
+    report.seconds = time.perf_counter() - start
+    write_json(split_path / "targets_report.json", report.as_dict())
+    return report
+
+
+def _collect(report: TargetsReport, res) -> None:
+    scene_id, im_id, n, low = res
+    report.images += 1
+    report.instances += n
+    for gt_id, obj_id, iou in low:
+        report.low_iou.append({"scene_id": scene_id, "im_id": im_id, "gt_id": gt_id, "obj_id": obj_id,
+                               "iou": round(float(iou), 4)})

@@ -1,0 +1,1 @@
+"""Mitsuba: variant selection and the exact ground-truth ray-cast pass."""

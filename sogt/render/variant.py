@@ -1,0 +1,114 @@
+"""Choosing the Mitsuba variant: cuda on a GPU, llvm with libLLVM >= 16, scalar otherwise.
+
+drjit reads DRJIT_LIBLLVM_PATH when its LLVM backend starts, so this module finds a usable
+libLLVM before mitsuba is first imported.
+"""
+
+from __future__ import annotations
+
+import glob
+import os
+import re
+import shutil
+import subprocess
+import warnings
+from pathlib import Path
+
+MIN_LLVM = 16
+VARIANTS = ("cuda_ad_rgb", "llvm_ad_rgb", "scalar_rgb")
+_LLVM_GLOBS = (
+    "/usr/lib/x86_64-linux-gnu/libLLVM*.so*",
+    "/usr/lib/aarch64-linux-gnu/libLLVM*.so*",
+    "/usr/lib/llvm-*/lib/libLLVM*.so*",
+    "/usr/lib64/libLLVM*.so*",
+    "/usr/local/lib/libLLVM*.so*",
+    "/opt/homebrew/opt/llvm/lib/libLLVM*.dylib",
+)
+
+
+def _llvm_major(path: str) -> int:
+    found = re.findall(r"LLVM[-.]?(\d+)", Path(path).name) or re.findall(r"llvm-(\d+)", path)
+    return int(found[0]) if found else 0
+
+
+def find_libllvm() -> str | None:
+    """Path of the newest libLLVM >= 16 (DRJIT_LIBLLVM_PATH first), or None."""
+    given = os.environ.get("DRJIT_LIBLLVM_PATH")
+    if given and Path(given).is_file():
+        return given
+    candidates = [p for pattern in _LLVM_GLOBS for p in glob.glob(pattern)]
+    usable = sorted((p for p in candidates if _llvm_major(p) >= MIN_LLVM), key=_llvm_major)
+    return usable[-1] if usable else None
+
+
+def gpu_present() -> bool:
+    """Whether an NVIDIA GPU is visible (device nodes or nvidia-smi)."""
+    if os.environ.get("CUDA_VISIBLE_DEVICES", None) in ("", "-1"):
+        return False
+    if glob.glob("/dev/nvidia[0-9]*"):
+        return True
+    smi = shutil.which("nvidia-smi")
+    if smi is None:
+        return False
+    try:
+        return subprocess.run([smi, "-L"], capture_output=True, timeout=10).returncode == 0
+    except (OSError, subprocess.TimeoutExpired):
+        return False
+
+
+def choose_variant(prefer: str | None = None) -> str:
+    """The variant to use: `prefer` if given, else cuda, llvm, scalar in that order."""
+    if prefer:
+        if prefer not in VARIANTS:
+            from ..errors import SogtError
+
+            raise SogtError(f"unknown variant '{prefer}' (choose from {', '.join(VARIANTS)})")
+        return prefer
+    if gpu_present():
+        return "cuda_ad_rgb"
+    if find_libllvm():
+        return "llvm_ad_rgb"
+    return "scalar_rgb"
+
+
+_active: str | None = None
+
+
+def set_variant(prefer: str | None = None) -> str:
+    """Select and activate a Mitsuba variant once per process; returns its name."""
+    global _active
+    explicit = prefer or os.environ.get("SOGT_VARIANT") or None
+    wanted = choose_variant(explicit)
+    if _active == wanted:
+        return _active
+    libllvm = find_libllvm()
+    if libllvm:
+        os.environ.setdefault("DRJIT_LIBLLVM_PATH", libllvm)
+    import mitsuba as mi
+
+    tried = [wanted] + [v for v in VARIANTS[VARIANTS.index(wanted) + 1:]]
+    for variant in tried:
+        if variant == "llvm_ad_rgb" and not libllvm:
+            continue
+        try:
+            mi.set_variant(variant)
+            if variant != "scalar_rgb":
+                import drjit as dr
+
+                dr.eval(mi.Float(1.0) + 1.0)  # fails here if the backend cannot start
+        except Exception:
+            continue
+        if variant != wanted or (variant == "scalar_rgb" and not explicit):
+            warnings.warn(
+                f"Mitsuba runs the slow '{variant}' variant; install libLLVM >= {MIN_LLVM} "
+                "(apt-get install libllvm19) for the fast CPU backend", RuntimeWarning, stacklevel=2,
+            )
+        _active = variant
+        return variant
+    from ..errors import SogtError
+
+    raise SogtError("no Mitsuba variant could be started")
+
+
+def active_variant() -> str | None:
+    return _active

@@ -1,0 +1,107 @@
+"""Small BOP datasets built on the fly, for tests and benchmarks (like numpy.testing)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import imageio.v3 as iio
+import numpy as np
+import trimesh
+from scipy.spatial.transform import Rotation
+
+from .catalog.mesh import ObjectModel
+from .catalog.objectset import ObjectSet
+from .fileio import write_json
+from .gt import first_hit, gt_info
+
+
+def write_models(models_dir: Path, objects: dict[int, ObjectModel], with_info: bool = True) -> None:
+    """Write objects as BOP obj_XXXXXX.ply meshes (mm) plus models_info.json."""
+    models_dir = Path(models_dir)
+    models_dir.mkdir(parents=True, exist_ok=True)
+    for obj_id, obj in objects.items():
+        mesh = trimesh.Trimesh(obj.vertices, obj.faces, process=False)
+        if obj.vertex_colors is not None:
+            mesh.visual = trimesh.visual.ColorVisuals(mesh, vertex_colors=(obj.vertex_colors * 255).astype(np.uint8))
+        mesh.export(models_dir / f"obj_{obj_id:06d}.ply", encoding="ascii")
+    if with_info:
+        write_json(models_dir / "models_info.json", {str(i): o.info for i, o in objects.items()})
+
+
+def random_poses(rng, n: int, K: np.ndarray, width: int, height: int, z_range=(500.0, 1000.0)):
+    """n (R, t) poses whose origins project inside the image, at depths z_range (mm)."""
+    poses = []
+    Kinv = np.linalg.inv(K)
+    for _ in range(n):
+        R = Rotation.random(random_state=rng.integers(2**31)).as_matrix()
+        z = rng.uniform(*z_range)
+        u, v = rng.uniform(0.15 * width, 0.85 * width), rng.uniform(0.15 * height, 0.85 * height)
+        poses.append((R, Kinv @ np.array([u, v, 1.0]) * z))
+    return poses
+
+
+def make_bop_dataset(
+    root: str | Path,
+    objset: ObjectSet,
+    split: str = "train_pbr",
+    n_scenes: int = 1,
+    n_images: int = 3,
+    per_image: int = 4,
+    seed: int = 0,
+    with_masks: bool = True,
+    depth_scale: float = 0.1,
+    z_range=(500.0, 1000.0),
+) -> Path:
+    """Write a BOP scene-wise dataset of random poses of `objset`'s objects, with exact
+    masks, depth and gt_info from sogt's own ray caster. Returns the dataset folder."""
+    from .render.raycast import RayCaster
+
+    root = Path(root)
+    write_models(root / "models", objset.objects)
+    K = objset.K
+    W, H = objset.width, objset.height
+    write_json(root / "camera.json", {"cx": K[0, 2], "cy": K[1, 2], "fx": K[0, 0], "fy": K[1, 1],
+                                      "width": W, "height": H, "depth_scale": depth_scale})
+    caster = RayCaster(objset.objects)
+    rng = np.random.default_rng(seed)
+    ids = objset.obj_ids
+    for scene_id in range(n_scenes):
+        sdir = root / split / f"{scene_id:06d}"
+        scene_gt, scene_cam, scene_info = {}, {}, {}
+        for im_id in range(n_images):
+            obj_ids = [int(rng.choice(ids)) for _ in range(per_image)]
+            poses = random_poses(rng, per_image, K, W, H, z_range)
+            hits = caster.cast_frame(K, poses, obj_ids, W, H, margin=1)
+            inst_ids, zmap = first_hit(hits.inst, hits.u, hits.v, hits.z, W, H)
+            depth = np.round(zmap / depth_scale).astype(np.uint16)
+            iio.imwrite(_mk(sdir / "depth" / f"{im_id:06d}.png"), depth)
+            gray = (40 + 30 * (inst_ids + 1) % 200).astype(np.uint8)
+            iio.imwrite(_mk(sdir / "rgb" / f"{im_id:06d}.png"), np.repeat(gray[..., None], 3, axis=2))
+            scene_gt[str(im_id)] = [
+                {"cam_R_m2c": R.ravel().tolist(), "cam_t_m2c": t.tolist(), "obj_id": o}
+                for (R, t), o in zip(poses, obj_ids)
+            ]
+            scene_cam[str(im_id)] = {"cam_K": K.ravel().tolist(), "depth_scale": depth_scale}
+            infos = []
+            for k in range(per_image):
+                sl = hits.of(k)
+                u, v = hits.u[sl], hits.v[sl]
+                inside = (u >= 0) & (u < W) & (v >= 0) & (v < H)
+                full = np.zeros((H, W), bool)
+                full[v[inside], u[inside]] = True
+                visib = inst_ids == k
+                if with_masks:
+                    iio.imwrite(_mk(sdir / "mask" / f"{im_id:06d}_{k:06d}.png"), full.astype(np.uint8) * 255)
+                    iio.imwrite(_mk(sdir / "mask_visib" / f"{im_id:06d}_{k:06d}.png"), visib.astype(np.uint8) * 255)
+                vv, uu = np.nonzero(visib)
+                infos.append(gt_info(u, v, uu, vv, W, H, depth > 0))
+            scene_info[str(im_id)] = infos
+        write_json(sdir / "scene_gt.json", scene_gt)
+        write_json(sdir / "scene_camera.json", scene_cam)
+        write_json(sdir / "scene_gt_info.json", scene_info)
+    return root
+
+
+def _mk(path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return path
