@@ -68,8 +68,11 @@ def write_target_exr(
     for key in ("obj_id", "scene_id", "im_id", "gt_id"):
         header[f"sogt_{key}"] = int(ids[key])
     with atomic_path(path) as tmp:
-        with OpenEXR.File(header, channels) as exr:
-            exr.write(str(tmp))
+        try:
+            with OpenEXR.File(header, channels) as exr:
+                exr.write(str(tmp))
+        except Exception as exc:
+            raise SogtError(f"cannot write {path}: {str(exc).splitlines()[0] if str(exc) else exc!r}") from None
 
 
 def read_target_exr(path: str | Path) -> dict:
@@ -78,8 +81,9 @@ def read_target_exr(path: str | Path) -> dict:
     path = Path(path)
     try:
         with OpenEXR.File(str(path), separate_channels=True) as exr:
-            header = exr.header()
-            ch = {k: v.pixels for k, v in exr.channels().items()}
+            # Copies: the File's header and pixels die with the context.
+            header = dict(exr.header())
+            ch = {k: np.array(v.pixels) for k, v in exr.channels().items()}
     except Exception:
         raise SogtError(f"cannot read target EXR {path}") from None
     (x1, y1), (x2, y2) = header["dataWindow"]

@@ -142,10 +142,15 @@ class RayCaster:
         import drjit as dr
 
         dr.eval(valid, pi.t, pi.prim_index, pi.prim_uv)
-        return (
-            np.asarray(valid.numpy(), bool), np.asarray(pi.t.numpy(), np.float64),
-            np.asarray(pi.prim_index.numpy(), np.int64), np.asarray(pi.prim_uv.numpy(), np.float64).T,
-        )
+        ok = np.asarray(valid.numpy(), bool)
+        # Fields of missed rays hold garbage (inf, NaN, UINT_MAX): read only the hits.
+        t = np.zeros(len(ok))
+        prim = np.zeros(len(ok), np.int64)
+        bary = np.zeros((len(ok), 2))
+        t[ok] = pi.t.numpy()[ok]
+        prim[ok] = pi.prim_index.numpy()[ok]
+        bary[ok] = pi.prim_uv.numpy().T[ok]
+        return ok, t, prim, bary
 
     def _intersect_scalar(self, origins, directions, maxt):
         mi = self._mi

@@ -1,0 +1,14 @@
+#!/usr/bin/env bash
+# Installs everything sogt needs on a fresh Debian/Ubuntu machine: the system libLLVM that
+# drjit's CPU backend loads (>= 16), then sogt itself with its test dependencies.
+set -euo pipefail
+cd "$(dirname "$0")"
+SUDO=""
+[ "$(id -u)" -ne 0 ] && SUDO="sudo"
+if command -v apt-get >/dev/null 2>&1; then
+  $SUDO apt-get update -qq
+  $SUDO apt-get install -y -qq libllvm19 >/dev/null
+else
+  echo "install.sh: no apt-get; install libLLVM >= 16 yourself and set DRJIT_LIBLLVM_PATH" >&2
+fi
+python3 -m pip install -q -e ".[test]"

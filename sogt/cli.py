@@ -1,0 +1,106 @@
+"""The `sogt` command line: a thin shell over sogt's library functions."""
+
+from __future__ import annotations
+
+import sys
+
+import click
+
+from . import __version__
+from .errors import SogtError
+
+
+def _ids(text: str | None) -> list[int] | None:
+    if not text:
+        return None
+    try:
+        return [int(x) for x in text.replace(" ", "").split(",") if x]
+    except ValueError:
+        raise SogtError(f"--objects takes comma-separated integer ids, got '{text}'") from None
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="sogt")
+def cli():
+    """sogt: exact SO-Pose ground truth (P, Q, masks, depth) for BOP datasets."""
+
+
+@cli.command()
+@click.option("--bop-root", type=click.Path(file_okay=False), default=None,
+              help="Folder holding BOP datasets (default: $SOGT_BOP_ROOT).")
+def info(bop_root):
+    """Print the Mitsuba variant, versions and the object sets found."""
+    from .jobs.info import info_lines
+
+    for line in info_lines(bop_root):
+        click.echo(line)
+
+
+@cli.command()
+@click.argument("dataset_dir", type=click.Path())
+@click.option("--split", default="train_pbr", show_default=True, help="train, train_pbr, val or test.")
+@click.option("--objects", default=None, help="Comma-separated obj_ids (default: all).")
+@click.option("--layout", type=click.Choice(["sogt", "sopose", "both"]), default="sogt", show_default=True,
+              help="sogt: one EXR per instance; sopose: SO-Pose/GDR-Net pickles; both.")
+@click.option("--workers", type=int, default=1, show_default=True, help="Local worker processes.")
+@click.option("--resume", is_flag=True, help="Skip images whose targets all exist.")
+@click.option("--models", "models_dir", type=click.Path(), default=None,
+              help="BOP models folder (default: DATASET_DIR/models).")
+@click.option("--scale", type=float, default=1.0, show_default=True,
+              help="Multiply mesh positions by this (1000 for meshes in metres).")
+@click.option("--dtype", type=click.Choice(["float32", "float16"]), default="float32", show_default=True,
+              help="Float type of P/Q in the sogt EXRs.")
+@click.option("--variant", default=None, help="Force a Mitsuba variant (llvm_ad_rgb, cuda_ad_rgb, scalar_rgb).")
+@click.option("--max-images", type=int, default=None, help="Stop after this many images.")
+def targets(dataset_dir, split, objects, layout, workers, resume, models_dir, scale, dtype, variant, max_images):
+    """Write exact P0 and SO-Pose Q0 targets for a BOP scene-wise dataset."""
+    from .jobs.targets import run_targets
+
+    report = run_targets(dataset_dir, split, _ids(objects), layout, workers, resume, models_dir, scale,
+                         variant, dtype, max_images=max_images)
+    click.echo(f"{report.images} images ({report.skipped} already done), {report.instances} instances, "
+               f"{report.images_per_s:.1f} images/s; visibility from {report.visibility}")
+    if report.low_iou:
+        click.echo(f"warning: {len(report.low_iou)} instances whose cast silhouette disagrees with the "
+                   f"dataset's mask (IoU < 0.9): wrong poses, models or units? See targets_report.json", err=True)
+
+
+@cli.command()
+@click.argument("dataset_dir", type=click.Path())
+@click.option("--split", default="train_pbr", show_default=True)
+@click.option("--models", "models_dir", type=click.Path(), default=None)
+@click.option("--scale", type=float, default=1.0, show_default=True)
+@click.option("--max-images", type=int, default=None, help="Check only the first N images.")
+@click.option("--iou-min", type=float, default=0.9, show_default=True,
+              help="Least IoU between a mask and the silhouette cast from its pose.")
+@click.option("--variant", default=None)
+def check(dataset_dir, split, models_dir, scale, max_images, iou_min, variant):
+    """Validate a BOP split: fields, masks against poses, gt_info and targets. Exits 1 on failure."""
+    from .jobs.check import run_check
+
+    report = run_check(dataset_dir, split, models_dir, scale, max_images, iou_min, variant=variant)
+    click.echo(report.summary())
+    if not report.ok:
+        sys.exit(1)
+
+
+def main(argv=None):
+    """Entry point: user errors print one line and exit 2."""
+    try:
+        cli.main(args=argv, prog_name="sogt", standalone_mode=False)
+    except SogtError as exc:
+        click.echo(f"error: {exc}", err=True)
+        sys.exit(2)
+    except click.exceptions.Exit as exc:
+        sys.exit(exc.exit_code)
+    except click.ClickException as exc:
+        exc.show()
+        sys.exit(2)
+    except click.exceptions.Abort:
+        click.echo("aborted", err=True)
+        sys.exit(130)
+    sys.exit(0)
+
+
+if __name__ == "__main__":
+    main()

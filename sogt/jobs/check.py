@@ -1,0 +1,182 @@
+"""`sogt check`: validate a BOP scene-wise split against its own poses and models."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..bop.scenewise import SceneReader, image_size, list_scene_dirs, split_dir
+from ..bop.targets_exr import read_target_exr, target_exr_path
+from ..camera import camera_center_in_model
+from ..catalog.objectset import available_obj_ids, load_models_dir
+from ..errors import SogtError
+from ..progress import progress
+
+GT_INFO_KEYS = ("bbox_obj", "bbox_visib", "px_count_all", "px_count_valid", "px_count_visib", "visib_fract")
+
+
+@dataclass
+class CheckReport:
+    images: int = 0
+    instances: int = 0
+    targets: int = 0
+    errors: list = field(default_factory=list)
+    warnings: list = field(default_factory=list)
+    iou: list = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return not self.errors
+
+    def summary(self) -> str:
+        lines = [f"checked {self.images} images, {self.instances} instances, {self.targets} target files"]
+        if self.iou:
+            iou = np.array(self.iou)
+            lines.append(f"silhouette IoU (cast vs mask): min {iou.min():.4f}, median {np.median(iou):.4f}")
+        lines += [f"error: {e}" for e in self.errors[:20]]
+        if len(self.errors) > 20:
+            lines.append(f"... and {len(self.errors) - 20} more errors")
+        lines += [f"warning: {w}" for w in self.warnings[:10]]
+        if len(self.warnings) > 10:
+            lines.append(f"... and {len(self.warnings) - 10} more warnings")
+        lines.append("OK" if self.ok else f"FAILED: {len(self.errors)} errors")
+        return "\n".join(lines)
+
+
+def check_target(target: dict, R: np.ndarray, t: np.ndarray, box_min, box_max, diameter: float) -> list[str]:
+    """Problems with one target (empty when sound): finite values, P0 in Ω, Q0 in Ω and on the
+    camera ray through P0."""
+    problems = []
+    p0, q6, valid, full = target["p0"].astype(np.float64), target["q6"].astype(np.float64), target["valid"], target["mask_full"]
+    if not (np.isfinite(p0).all() and np.isfinite(q6).all()):
+        return ["NaN or inf in P0/Q0"]
+    tol = 1e-3 * diameter
+    pts = p0[full]
+    if len(pts) and ((pts < box_min - tol) | (pts > box_max + tol)).any():
+        problems.append("P0 outside the model's cuboid")
+    o0 = camera_center_in_model(R, t)
+    free = ((1, 2), (0, 2), (0, 1))
+    for a in range(3):
+        sel = valid[..., a] & full
+        if not sel.any():
+            continue
+        q = np.zeros((int(sel.sum()), 3))
+        q[:, free[a][0]] = q6[..., 2 * a][sel]
+        q[:, free[a][1]] = q6[..., 2 * a + 1][sel]
+        if ((q < box_min - tol) | (q > box_max + tol)).any():
+            problems.append(f"Q0 on plane {'xyz'[a]} outside the cuboid")
+        d_p, d_q = p0[sel] - o0, q - o0
+        sin = np.linalg.norm(np.cross(d_p, d_q), axis=1) / (np.linalg.norm(d_p, axis=1) * np.linalg.norm(d_q, axis=1))
+        if (sin * np.linalg.norm(d_q, axis=1) > tol).any():
+            problems.append(f"Q0 on plane {'xyz'[a]} is off the camera ray through P0")
+    return problems
+
+
+def run_check(
+    dataset_dir: str | Path,
+    split: str,
+    models_dir: str | Path | None = None,
+    scale: float = 1.0,
+    max_images: int | None = None,
+    iou_min: float = 0.9,
+    show_progress: bool = True,
+    variant: str | None = None,
+) -> CheckReport:
+    """Check fields, files, masks against poses, gt_info and any sogt targets of a split."""
+    from ..render.raycast import RayCaster
+
+    dataset_dir = Path(dataset_dir)
+    split_path = split_dir(dataset_dir, split)
+    models_dir = Path(models_dir) if models_dir else dataset_dir / "models"
+    report = CheckReport()
+    scenes = [SceneReader(p) for p in list_scene_dirs(split_path)]
+    if not scenes:
+        raise SogtError(f"split {split_path} holds no scene folders with scene_gt.json")
+    available = set(available_obj_ids(models_dir))
+    used = {ins.obj_id for s in scenes for i in s.im_ids for ins in s.frame(i).instances}
+    if used - available:
+        report.errors.append(f"scene_gt uses obj_id {sorted(used - available)} with no model")
+    objset = load_models_dir(models_dir, sorted(used & available), scale)
+    caster = RayCaster(objset.objects, variant)
+    W, H = image_size(dataset_dir, scenes[0])
+    total = sum(len(s.im_ids) for s in scenes)
+    if max_images is not None:
+        total = min(total, max_images)
+    bar = progress(total, f"check {split}", show_progress)
+    try:
+        for scene in scenes:
+            for im_id in scene.im_ids:
+                if report.images >= total:
+                    break
+                _check_image(report, scene, im_id, caster, objset, W, H, iou_min)
+                report.images += 1
+                bar.update(1)
+    finally:
+        bar.close()
+    return report
+
+
+def _check_image(report, scene, im_id, caster, objset, W, H, iou_min):
+    where = f"scene {scene.scene_id} image {im_id}"
+    frame = scene.frame(im_id)
+    if not any((scene.path / d).glob(f"{im_id:06d}.*") for d in ("rgb", "gray") if (scene.path / d).is_dir()):
+        report.errors.append(f"{where}: no rgb/gray image")
+    info = None
+    if scene.scene_gt_info is not None:
+        info = scene.scene_gt_info.get(str(im_id))
+        if info is None or len(info) != len(frame.instances):
+            report.errors.append(f"{where}: scene_gt_info does not list one entry per GT instance")
+            info = None
+    known = [k for k, ins in enumerate(frame.instances) if ins.obj_id in caster.obj_ids]
+    inst = [frame.instances[k] for k in known]
+    hits = caster.cast_frame(frame.K, [(i.R, i.t) for i in inst], [i.obj_id for i in inst], W, H, margin=1)
+    for slot, ins in enumerate(inst):
+        report.instances += 1
+        here = f"{where} gt {ins.gt_id} (obj {ins.obj_id})"
+        sl = hits.of(slot)
+        u, v = hits.u[sl], hits.v[sl]
+        inside = (u >= 0) & (u < W) & (v >= 0) & (v < H)
+        cast = np.zeros((H, W), bool)
+        cast[v[inside], u[inside]] = True
+        visib = None
+        if scene.has_masks("mask"):
+            mask = scene.mask(im_id, ins.gt_id, "mask")
+            if mask.shape != (H, W):
+                report.errors.append(f"{here}: mask is {mask.shape[::-1]}, image is {(W, H)}")
+                continue
+            union = np.count_nonzero(mask | cast)
+            iou = np.count_nonzero(mask & cast) / union if union else 1.0
+            report.iou.append(iou)
+            if iou < iou_min:
+                report.errors.append(f"{here}: mask disagrees with the pose (IoU {iou:.3f}); wrong pose, model or units?")
+            if scene.has_masks("mask_visib"):
+                visib = scene.mask(im_id, ins.gt_id, "mask_visib")
+                outside = np.count_nonzero(visib & ~mask)
+                if outside:
+                    report.errors.append(f"{here}: mask_visib has {outside} pixels outside mask")
+        if info is not None:
+            entry = info[ins.gt_id]
+            missing = [k for k in GT_INFO_KEYS if k not in entry]
+            if missing:
+                report.errors.append(f"{here}: scene_gt_info lacks {', '.join(missing)}")
+            else:
+                all_, vis = entry["px_count_all"], entry["px_count_visib"]
+                fract = vis / all_ if all_ > 0 else 0.0
+                if abs(entry["visib_fract"] - fract) > 1e-6:
+                    report.errors.append(f"{here}: visib_fract {entry['visib_fract']} != px_count_visib/px_count_all {fract:.6f}")
+                if visib is not None and abs(np.count_nonzero(visib) - vis) > max(2, 0.01 * vis):
+                    report.errors.append(f"{here}: px_count_visib {vis} but mask_visib has {np.count_nonzero(visib)} pixels")
+                if all_ > 0 and abs(len(u) - all_) > max(10, 0.05 * all_):
+                    report.warnings.append(f"{here}: px_count_all {all_} but the cast silhouette has {len(u)} pixels")
+        path = target_exr_path(scene.path, im_id, ins.gt_id)
+        if path.exists():
+            report.targets += 1
+            target = read_target_exr(path)
+            obj = objset[ins.obj_id]
+            if target["obj_id"] != ins.obj_id:
+                report.errors.append(f"{here}: target EXR is for obj {target['obj_id']}")
+                continue
+            for problem in check_target(target, ins.R, ins.t, obj.box_min, obj.box_max, obj.diameter):
+                report.errors.append(f"{here}: target {path.name}: {problem}")

@@ -1,0 +1,35 @@
+"""`sogt info`: the Mitsuba variant, versions and the object sets this machine can see."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+def info_lines(bop_root: str | None = None) -> list[str]:
+    import drjit
+    import mitsuba
+    import numpy
+    import trimesh
+
+    from .. import __version__
+    from ..catalog.demo import DEMO_OBJECTS
+    from ..catalog.objectset import bop_root_from
+    from ..catalog.presets import PRESETS
+    from ..render.variant import find_libllvm, gpu_present, set_variant
+
+    variant = set_variant()
+    root = bop_root_from(bop_root)
+    lines = [
+        f"sogt {__version__}",
+        f"mitsuba {mitsuba.__version__}, drjit {drjit.__version__}, numpy {numpy.__version__}, trimesh {trimesh.__version__}",
+        f"variant: {variant}",
+        f"libLLVM: {find_libllvm() or 'not found (apt-get install libllvm19)'}",
+        f"GPU: {'yes' if gpu_present() else 'no'}",
+        f"object sets:",
+        f"  demo: {len(DEMO_OBJECTS)} objects (embedded, from pybullet_data)",
+    ]
+    for name, preset in PRESETS.items():
+        models = Path(root, preset.dataset, "models") if root else None
+        where = f"found at {models}" if models and models.is_dir() else "models not found (--bop-root or SOGT_BOP_ROOT)"
+        lines.append(f"  {name}: {len(preset.obj_ids)} objects, {where}")
+    return lines

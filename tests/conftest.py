@@ -1,0 +1,67 @@
+"""Shared fixtures: analytic meshes, the shared real meshes, small BOP datasets."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from sogt.catalog.mesh import object_from_mesh
+from sogt.catalog.objectset import ObjectSet
+from sogt.catalog.presets import PRESETS
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED_MESHES = ROOT.parent / "shared" / "meshes"
+LM_K = PRESETS["lm"].K_array
+
+
+def cube_object(obj_id=1, side=100.0):
+    return object_from_mesh(trimesh.creation.box((side, side, side)), obj_id, name="cube")
+
+
+def box_object(obj_id, extents):
+    return object_from_mesh(trimesh.creation.box(extents), obj_id, name="box")
+
+
+def sphere_object(obj_id=2, radius=50.0, subdivisions=4):
+    return object_from_mesh(trimesh.creation.icosphere(subdivisions=subdivisions, radius=radius), obj_id, name="sphere")
+
+
+def analytic_set() -> ObjectSet:
+    objects = {1: cube_object(1), 2: sphere_object(2), 3: box_object(3, (60.0, 120.0, 40.0))}
+    return ObjectSet("analytic", objects, K=LM_K.copy(), width=640, height=480)
+
+
+@pytest.fixture(scope="session")
+def analytic_objects() -> ObjectSet:
+    return analytic_set()
+
+
+def shared_or_skip(rel: str) -> Path:
+    path = SHARED_MESHES / rel
+    if not path.exists():
+        pytest.skip(f"shared test meshes absent ({path})")
+    return path
+
+
+def ape_object(obj_id=1):
+    """LINEMOD ape recentred on its bbox centre (the BOP frame)."""
+    from sogt.catalog.mesh import load_mesh
+
+    mesh = load_mesh(shared_or_skip("linemod_ape/ape.ply"))
+    v = np.asarray(mesh.vertices)
+    mesh.vertices = v - (v.min(axis=0) + v.max(axis=0)) / 2
+    return object_from_mesh(mesh, obj_id, name="ape")
+
+
+@pytest.fixture(scope="session")
+def real_objects() -> ObjectSet:
+    """LMO-style set from the shared meshes: ape as obj 1, YCB-V can and box as obj 5 and 6."""
+    from sogt.catalog.mesh import load_mesh
+
+    objects = {1: ape_object(1)}
+    for obj_id, rel in ((5, "ycbv_bop/obj_000001.ply"), (6, "ycbv_bop/obj_000002.ply")):
+        objects[obj_id] = object_from_mesh(load_mesh(shared_or_skip(rel)), obj_id)
+    return ObjectSet("real", objects, K=LM_K.copy(), width=640, height=480)
