@@ -77,3 +77,13 @@ def ensure_writable_dir(path: str | os.PathLike) -> Path:
     with contextlib.suppress(OSError):
         (path / ".sogt-write-probe").unlink()
     return path
+
+
+def remove_stale_temporaries(folder: str | os.PathLike) -> int:
+    """Delete the `.name.*.tmp` files a killed run left in `folder`; returns how many."""
+    removed = 0
+    for tmp in Path(folder).glob(".*.tmp"):
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+            removed += 1
+    return removed

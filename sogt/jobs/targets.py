@@ -20,7 +20,7 @@ from ..bop.targets_exr import target_exr_path, write_target_exr
 from ..catalog.objectset import available_obj_ids, load_models_dir
 from ..camera import camera_center_in_model
 from ..errors import SogtError
-from ..fileio import ensure_writable_dir, write_json
+from ..fileio import ensure_writable_dir, remove_stale_temporaries, write_json
 from ..gt import crop_xyxy, first_hit, q0_channels, q0_from_p0
 from ..progress import progress
 
@@ -135,6 +135,15 @@ def expected_outputs(split_path, scene_dir, frame, layout, obj_ids):
             paths.append(xyz_pkl_path(split_path, frame.scene_id, frame.im_id, ins.gt_id))
             paths.append(q0_pkl_path(split_path, frame.scene_id, frame.im_id, ins.gt_id))
     return paths
+
+
+def output_dirs(split_path: Path, scene: SceneReader, layout: str) -> list[Path]:
+    dirs = []
+    if layout in ("sogt", "both"):
+        dirs.append(scene.path / "targets")
+    if layout in ("sopose", "both"):
+        dirs += [split_path / "xyz_crop" / f"{scene.scene_id:06d}", split_path / "Q0" / f"{scene.scene_id:06d}"]
+    return dirs
 
 
 @dataclass
@@ -253,11 +262,9 @@ def run_targets(
     image_wh = image_size(dataset_dir, scenes[0])
 
     for scene in scenes:
-        if layout in ("sogt", "both"):
-            ensure_writable_dir(scene.path / "targets")
-        if layout in ("sopose", "both"):
-            ensure_writable_dir(split_path / "xyz_crop" / f"{scene.scene_id:06d}")
-            ensure_writable_dir(split_path / "Q0" / f"{scene.scene_id:06d}")
+        for out_dir in output_dirs(split_path, scene, layout):
+            ensure_writable_dir(out_dir)
+            remove_stale_temporaries(out_dir)
 
     report = TargetsReport(visibility="mask_visib files" if use_masks else
                            "first hit among the GT instances (the split has no mask_visib)")

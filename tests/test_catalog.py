@@ -1,0 +1,121 @@
+"""Catalog: exact diameters, models_info, units, presets, the demo set."""
+
+import json
+
+import numpy as np
+import pytest
+import trimesh
+from scipy.spatial.distance import pdist
+
+from conftest import ape_object, shared_or_skip
+from sogt.catalog import PRESETS, compute_models_info, load_models_dir, load_object_set
+from sogt.catalog.mesh import load_mesh
+from sogt.errors import SogtError
+from sogt.testing import write_models
+
+
+def test_box_diameter_is_the_space_diagonal():
+    info = compute_models_info(trimesh.creation.box((10.0, 20.0, 30.0)).vertices)
+    assert info["diameter"] == pytest.approx(np.sqrt(10**2 + 20**2 + 30**2), rel=1e-12)
+    assert (info["min_x"], info["size_y"]) == (-5.0, 20.0)
+
+
+def test_diameter_equals_brute_force_over_all_vertices():
+    ape = ape_object()
+    assert ape.diameter == pytest.approx(pdist(ape.vertices).max(), rel=1e-12)
+    # The shared README's figure, which matches BOP's 102.09865663.
+    assert ape.diameter == pytest.approx(102.099, abs=1e-3)
+
+
+def test_diameter_is_not_a_bbox_estimate():
+    sphere = trimesh.creation.icosphere(subdivisions=3, radius=50.0)
+    info = compute_models_info(sphere.vertices)
+    bbox_diag = np.linalg.norm(np.ptp(sphere.vertices, axis=0))
+    assert info["diameter"] == pytest.approx(pdist(sphere.vertices).max(), rel=1e-12)
+    assert info["diameter"] < 0.9 * bbox_diag
+
+
+def test_ycbv_models_info_diameter():
+    mesh = load_mesh(shared_or_skip("ycbv_bop/obj_000001.ply"))
+    assert compute_models_info(mesh.vertices)["diameter"] == pytest.approx(172.063, abs=2e-3)
+
+
+def test_metres_mesh_is_refused_with_scale_hint(tmp_path):
+    obj = shared_or_skip("ycb_textured/002_master_chef_can.obj")
+    models = tmp_path / "models"
+    models.mkdir()
+    (models / "obj_000001.obj").write_bytes(obj.read_bytes())
+    with pytest.raises(SogtError, match=r"metres.*--scale 1000"):
+        load_models_dir(models)
+    objset = load_models_dir(models, scale=1000.0)
+    assert 100 < objset[1].diameter < 300
+
+
+def test_models_info_is_read_when_present(tmp_path, analytic_objects):
+    write_models(tmp_path, analytic_objects.objects)
+    given = load_models_dir(tmp_path)
+    assert not given.info_computed
+    (tmp_path / "models_info.json").unlink()
+    computed = load_models_dir(tmp_path)
+    assert computed.info_computed
+    for i in given.obj_ids:
+        assert computed[i].diameter == pytest.approx(given[i].diameter, rel=1e-6)
+
+
+def test_unknown_obj_id(tmp_path, analytic_objects):
+    write_models(tmp_path, analytic_objects.objects)
+    with pytest.raises(SogtError, match="unknown obj_id 9"):
+        load_models_dir(tmp_path, [1, 9])
+    with pytest.raises(SogtError, match="unknown obj_id 9"):
+        load_models_dir(tmp_path)[9]
+
+
+def test_preset_without_models_says_what_to_download(monkeypatch, tmp_path):
+    monkeypatch.delenv("SOGT_BOP_ROOT", raising=False)
+    with pytest.raises(SogtError, match=r"lmo_models.zip.*bop.felk.cvut.cz"):
+        load_object_set("lmo")
+    with pytest.raises(SogtError, match="lmo_models.zip"):
+        load_object_set("lmo", bop_root=tmp_path)
+
+
+def test_lmo_preset_on_a_bop_models_folder(monkeypatch, tmp_path, real_objects):
+    write_models(tmp_path / "lmo" / "models", real_objects.objects)
+    monkeypatch.setenv("SOGT_BOP_ROOT", str(tmp_path))
+    objset = load_object_set("lmo", obj_ids=[1, 5])
+    assert objset.obj_ids == [1, 5]
+    assert objset[1].name == "ape" and objset[5].name == "can"
+    assert objset.K[0, 0] == PRESETS["lmo"].K[0][0] and (objset.width, objset.height) == (640, 480)
+    assert objset.symmetric_ids == (10, 11)
+    with pytest.raises(SogtError, match="unknown obj_id 2 for preset lmo"):
+        load_object_set("lmo", obj_ids=[2])
+
+
+def test_demo_set_needs_no_download():
+    objset = load_object_set("demo")
+    assert len(objset.obj_ids) == 6
+    for obj in objset.objects.values():
+        assert 60.0 <= obj.diameter <= 200.0
+        # BOP frame: the bbox is centred on the origin.
+        assert np.allclose(obj.box_min + obj.box_max, 0, atol=1e-6)
+        assert obj.vertex_colors is not None or obj.texture is not None
+
+
+def test_uchar_vertex_colours_become_floats():
+    ape = ape_object()
+    assert ape.vertex_colors.dtype == np.float32
+    assert 0.0 <= ape.vertex_colors.min() and ape.vertex_colors.max() <= 1.0
+    assert ape.vertex_colors.max() > 0.2
+
+
+@pytest.mark.parametrize("content, message", [
+    (b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\n", "cannot read mesh|no triangles"),
+    (b"ply\nformat ascii 1.0\nelement vertex 0\nproperty float x\nproperty float y\nproperty float z\n"
+     b"element face 0\nproperty list uchar int vertex_indices\nend_header\n", "no triangles"),
+    (b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n"
+     b"element face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\nnan 1 0\n0 1 1\n3 0 1 2\n", "NaN"),
+])
+def test_bad_meshes(tmp_path, content, message):
+    path = tmp_path / "obj_000001.ply"
+    path.write_bytes(content)
+    with pytest.raises(SogtError, match=message):
+        load_models_dir(tmp_path)

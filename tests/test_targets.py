@@ -1,0 +1,189 @@
+"""`sogt targets` end to end on small BOP datasets, in both layouts."""
+
+import hashlib
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import ROOT
+from sogt.bop.scenewise import SceneReader
+from sogt.bop.sopose import q0_pkl_path, read_pickle, xyz_pkl_path
+from sogt.bop.targets_exr import read_target_exr, target_exr_path
+from sogt.catalog import load_object_set
+from sogt.jobs.check import run_check
+from sogt.jobs.targets import run_targets
+from sogt.testing import make_bop_dataset
+
+
+def tree_digest(root: Path, parts=("targets", "xyz_crop", "Q0")) -> dict:
+    out = {}
+    for path in sorted(root.rglob("*")):
+        if path.is_file() and any(p in path.parts for p in parts):
+            out[str(path.relative_to(root))] = hashlib.sha256(path.read_bytes()).hexdigest()
+    return out
+
+
+@pytest.fixture(scope="module")
+def demo_dataset(tmp_path_factory):
+    root = tmp_path_factory.mktemp("demo_ds")
+    return make_bop_dataset(root, load_object_set("demo"), n_scenes=2, n_images=3, per_image=6, seed=7)
+
+
+@pytest.fixture(scope="module")
+def both_run(demo_dataset, tmp_path_factory):
+    root = tmp_path_factory.mktemp("both") / "ds"
+    shutil.copytree(demo_dataset, root)
+    report = run_targets(root, "train_pbr", layout="both", show_progress=False)
+    return root, report
+
+
+def test_both_layouts_agree_and_follow_sopose_conventions(both_run):
+    root, report = both_run
+    assert report.images == 6 and report.instances > 20
+    assert report.visibility == "mask_visib files" and not report.low_iou
+    split = root / "train_pbr"
+    for scene_dir in sorted(p for p in split.iterdir() if p.name.isdigit()):
+        scene = SceneReader(scene_dir)
+        for im_id in scene.im_ids:
+            for ins in scene.frame(im_id).instances:
+                exr_path = target_exr_path(scene_dir, im_id, ins.gt_id)
+                if not exr_path.exists():
+                    assert not scene.mask(im_id, ins.gt_id, "mask").any()
+                    continue
+                tg = read_target_exr(exr_path)
+                xyz = read_pickle(xyz_pkl_path(split, scene.scene_id, im_id, ins.gt_id))
+                q0 = read_pickle(q0_pkl_path(split, scene.scene_id, im_id, ins.gt_id))
+                x1, y1, x2, y2 = tg["xyxy"]
+                assert xyz["xyxy"] == q0["xyxy"] == tg["xyxy"]
+                # Inclusive window, as the loaders paste crop into full[y1:y2+1, x1:x2+1].
+                assert xyz["xyz_crop"].shape == (y2 - y1 + 1, x2 - x1 + 1, 3)
+                assert xyz["xyz_crop"].dtype == np.float16 and q0["occ_crop"].shape[-1] == 6
+                full = scene.mask(im_id, ins.gt_id, "mask")
+                visib = scene.mask(im_id, ins.gt_id, "mask_visib")
+                # The crop is the full mask's box and both masks match the dataset's.
+                ys, xs = np.nonzero(full)
+                assert [xs.min(), ys.min(), xs.max(), ys.max()] == tg["xyxy"]
+                assert np.array_equal(tg["mask_full"], full[y1:y2 + 1, x1:x2 + 1])
+                assert np.array_equal(tg["mask_visib"], visib[y1:y2 + 1, x1:x2 + 1])
+                # Pickles are in metres.
+                p_m = xyz["xyz_crop"].astype(np.float64)
+                assert np.abs(p_m * 1000 - tg["p0"])[tg["mask_full"]].max() < 0.1
+                # Q0 only at visible pixels and valid planes, zero elsewhere.
+                keep = np.repeat(tg["valid"] & tg["mask_visib"][..., None], 2, axis=-1)
+                occ = q0["occ_crop"]
+                assert np.all(occ[~keep] == 0)
+                assert np.allclose(occ[keep] * 1000, tg["q6"][keep], atol=1e-3)
+                assert keep.any() or not tg["mask_visib"].any()
+
+
+def test_check_accepts_the_targets(both_run):
+    root, _ = both_run
+    report = run_check(root, "train_pbr", show_progress=False)
+    assert report.ok, report.summary()
+    assert report.targets > 20 and min(report.iou) == 1.0
+
+
+def test_check_catches_a_corrupted_target(both_run, tmp_path):
+    import OpenEXR
+
+    root = tmp_path / "ds"
+    shutil.copytree(both_run[0], root)
+    path = next((root / "train_pbr" / "000000" / "targets").glob("*.exr"))
+    with OpenEXR.File(str(path), separate_channels=True) as exr:
+        header = dict(exr.header())
+        ch = {k: np.array(v.pixels) for k, v in exr.channels().items()}
+    ch["Qx.y"] = ch["Qx.y"] + np.float32(7.0) * (ch["valid.x"] > 0)
+    with OpenEXR.File(header, ch) as exr:
+        exr.write(str(path))
+    report = run_check(root, "train_pbr", show_progress=False)
+    assert not report.ok
+    assert any("off the camera ray" in e for e in report.errors)
+
+
+def test_workers_do_not_change_the_bytes(demo_dataset, both_run, tmp_path):
+    root = tmp_path / "ds"
+    shutil.copytree(demo_dataset, root)
+    run_targets(root, "train_pbr", layout="both", workers=2, show_progress=False)
+    assert tree_digest(root) == tree_digest(both_run[0])
+
+
+def test_without_masks_visibility_is_the_first_hit(demo_dataset, both_run, tmp_path):
+    root = tmp_path / "ds"
+    shutil.copytree(demo_dataset, root)
+    for d in root.glob("train_pbr/*/mask*"):
+        shutil.rmtree(d)
+    report = run_targets(root, "train_pbr", layout="sogt", show_progress=False)
+    assert report.visibility.startswith("first hit")
+    # The fixture's masks are exact first hits, so the targets are the same.
+    for path in sorted(root.glob("train_pbr/*/targets/*.exr")):
+        a = read_target_exr(path)
+        b = read_target_exr(both_run[0] / path.relative_to(root))
+        assert np.array_equal(a["mask_visib"], b["mask_visib"]) and np.array_equal(a["p0"], b["p0"])
+
+
+def test_wrong_pose_is_reported_as_silhouette_disagreement(demo_dataset, tmp_path):
+    import json
+
+    root = tmp_path / "ds"
+    shutil.copytree(demo_dataset, root)
+    gt_path = root / "train_pbr" / "000000" / "scene_gt.json"
+    gt = json.loads(gt_path.read_text())
+    gt["0"][0]["cam_t_m2c"][0] += 40.0
+    gt_path.write_text(json.dumps(gt))
+    report = run_targets(root, "train_pbr", layout="sogt", show_progress=False)
+    assert any(e["im_id"] == 0 and e["gt_id"] == 0 for e in report.low_iou)
+    assert not run_check(root, "train_pbr", show_progress=False).ok
+
+
+def test_objects_filter(demo_dataset, tmp_path):
+    root = tmp_path / "ds"
+    shutil.copytree(demo_dataset, root)
+    run_targets(root, "train_pbr", obj_ids=[1, 2], layout="sogt", show_progress=False)
+    ids = {read_target_exr(p)["obj_id"] for p in root.glob("train_pbr/*/targets/*.exr")}
+    assert ids and ids <= {1, 2}
+
+
+@pytest.mark.slow
+def test_kill_and_resume_gives_identical_files(tmp_path):
+    objset = load_object_set("demo")
+    src = make_bop_dataset(tmp_path / "src", objset, n_images=40, per_image=8, seed=11)
+    killed, clean = tmp_path / "killed", tmp_path / "clean"
+    shutil.copytree(src, killed)
+    shutil.copytree(src, clean)
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    cmd = [sys.executable, str(ROOT / "cli.py"), "targets", "--layout", "both", "--split", "train_pbr"]
+    proc = subprocess.Popen(cmd + [str(killed)], env=env, stderr=subprocess.DEVNULL, stdout=subprocess.DEVNULL)
+    targets = killed / "train_pbr" / "000000" / "targets"
+    deadline = time.time() + 120
+    while time.time() < deadline and len(list(targets.glob("*.exr"))) < 40:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    partial = len(list(targets.glob("*.exr")))
+    assert 0 < partial < 320, "the kill must land mid-run"
+    # Every file under a final name is complete.
+    for path in targets.glob("*.exr"):
+        read_target_exr(path)
+    subprocess.run(cmd + ["--resume", str(killed)], env=env, check=True, capture_output=True)
+    subprocess.run(cmd + [str(clean)], env=env, check=True, capture_output=True)
+    assert tree_digest(killed) == tree_digest(clean)
+    assert not list(killed.rglob(".*.tmp"))
+    import json
+
+    report = json.loads((killed / "train_pbr" / "targets_report.json").read_text())
+    assert report["skipped_done"] > 0
+
+
+def test_real_meshes_end_to_end(real_objects, tmp_path):
+    root = make_bop_dataset(tmp_path / "lmo", real_objects, n_images=2, per_image=5, seed=2)
+    report = run_targets(root, "train_pbr", layout="both", show_progress=False)
+    assert report.instances > 5
+    check = run_check(root, "train_pbr", show_progress=False)
+    assert check.ok, check.summary()
