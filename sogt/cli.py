@@ -59,7 +59,8 @@ def targets(dataset_dir, split, objects, layout, workers, resume, models_dir, sc
     report = run_targets(dataset_dir, split, _ids(objects), layout, workers, resume, models_dir, scale,
                          variant, dtype, max_images=max_images)
     click.echo(f"{report.images} images ({report.skipped} already done), {report.instances} instances, "
-               f"{report.images_per_s:.1f} images/s; visibility from {report.visibility}")
+               f"{report.steady_images_per_s:.1f} images/s ({report.seconds:.1f} s in all); "
+               f"visibility from {report.visibility}")
     if report.low_iou:
         click.echo(f"warning: {len(report.low_iou)} instances whose cast silhouette disagrees with the "
                    f"dataset's mask (IoU < 0.9): wrong poses, models or units? See targets_report.json", err=True)

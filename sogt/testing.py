@@ -46,14 +46,15 @@ def make_bop_dataset(
     split: str = "train_pbr",
     n_scenes: int = 1,
     n_images: int = 3,
-    per_image: int = 4,
+    per_image: int | tuple[int, int] = 4,
     seed: int = 0,
     with_masks: bool = True,
     depth_scale: float = 0.1,
     z_range=(500.0, 1000.0),
 ) -> Path:
     """Write a BOP scene-wise dataset of random poses of `objset`'s objects, with exact
-    masks, depth and gt_info from sogt's own ray caster. Returns the dataset folder."""
+    masks, depth and gt_info from sogt's own ray caster. per_image: instances per image, or
+    an inclusive (low, high) range. Returns the dataset folder."""
     from .render.raycast import RayCaster
 
     root = Path(root)
@@ -69,8 +70,9 @@ def make_bop_dataset(
         sdir = root / split / f"{scene_id:06d}"
         scene_gt, scene_cam, scene_info = {}, {}, {}
         for im_id in range(n_images):
-            obj_ids = [int(rng.choice(ids)) for _ in range(per_image)]
-            poses = random_poses(rng, per_image, K, W, H, z_range)
+            n = per_image if isinstance(per_image, int) else int(rng.integers(per_image[0], per_image[1] + 1))
+            obj_ids = [int(rng.choice(ids)) for _ in range(n)]
+            poses = random_poses(rng, n, K, W, H, z_range)
             hits = caster.cast_frame(K, poses, obj_ids, W, H, margin=1)
             inst_ids, zmap = first_hit(hits.inst, hits.u, hits.v, hits.z, W, H)
             depth = np.round(zmap / depth_scale).astype(np.uint16)
@@ -83,7 +85,7 @@ def make_bop_dataset(
             ]
             scene_cam[str(im_id)] = {"cam_K": K.ravel().tolist(), "depth_scale": depth_scale}
             infos = []
-            for k in range(per_image):
+            for k in range(n):
                 sl = hits.of(k)
                 u, v = hits.u[sl], hits.v[sl]
                 inside = (u >= 0) & (u < W) & (v >= 0) & (v < H)

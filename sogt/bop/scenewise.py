@@ -11,6 +11,7 @@ from pathlib import Path
 
 import imageio.v3 as iio
 import numpy as np
+from PIL import Image
 
 from ..camera import check_intrinsics, check_pose
 from ..errors import SogtError
@@ -142,8 +143,11 @@ class SceneReader:
 
 
 def read_mask(path: Path) -> np.ndarray:
+    """(H, W) bool mask from a BOP mask PNG (any non-zero value is inside)."""
     try:
-        image = iio.imread(path)
+        # Pillow directly: imageio's plugin layer costs more than the decode of a mask.
+        with Image.open(path) as im:
+            image = np.asarray(im)
     except FileNotFoundError:
         raise SogtError(f"missing mask {path}") from None
     except Exception:

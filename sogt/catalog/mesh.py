@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -69,6 +70,8 @@ def load_mesh(path: str | Path, scale: float = 1.0) -> trimesh.Trimesh:
     if not path.is_file():
         raise SogtError(f"mesh file not found: {path}")
     try:
+        # trimesh logs a traceback for each texture a PLY names but does not ship.
+        logging.getLogger("trimesh").setLevel(logging.CRITICAL)
         mesh = trimesh.load(path, force="mesh", process=False, maintain_order=True)
     except Exception as exc:
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__

@@ -35,24 +35,28 @@ def q0_from_p0(
     (s > 0) and q0[:, a] lies strictly inside Ω. Invalid entries are 0, never NaN or inf.
     """
     p0 = np.asarray(p0, dtype=np.float64).reshape(-1, 3)
-    o0 = np.broadcast_to(np.asarray(o0, dtype=np.float64), p0.shape)
+    o0 = np.asarray(o0, dtype=np.float64)
     lo = np.asarray(box_min, dtype=np.float64)
     hi = np.asarray(box_max, dtype=np.float64)
-    d0 = p0 - o0
-    norm = np.linalg.norm(d0, axis=1, keepdims=True)
+    o = [o0[..., c] for c in range(3)]
+    d = [p0[:, c] - o[c] for c in range(3)]
+    too_flat = (eps * eps) * (d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
     q0 = np.zeros((len(p0), 3, 3))
-    valid = np.zeros((len(p0), 3), dtype=bool)
-    for a in range(3):
-        da = d0[:, a]
-        ok = np.abs(da) > eps * norm[:, 0]
-        s = np.divide(-o0[:, a], da, out=np.zeros(len(p0)), where=ok)
-        ok &= s > 0
-        q = o0 + s[:, None] * d0
-        q[:, a] = 0.0
-        inside = np.all((q > lo) & (q < hi), axis=1)
-        ok &= inside
-        q0[:, a] = np.where(ok[:, None], q, 0.0)
-        valid[:, a] = ok
+    valid = np.empty((len(p0), 3), dtype=bool)
+    # Column by column: numpy is much faster on contiguous 1D arrays than on (N, 3) rows.
+    # Parallel rays give s = ±inf or NaN; the validity mask then zeroes them.
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for a, free in enumerate(_FREE):
+            s = -o[a] / d[a]
+            ok = (d[a] * d[a] > too_flat) & (s > 0) & bool(lo[a] < 0.0 < hi[a])
+            coords = []
+            for b in free:
+                qb = o[b] + s * d[b]
+                ok &= (qb > lo[b]) & (qb < hi[b])
+                coords.append(qb)
+            for b, qb in zip(free, coords):
+                q0[:, a, b] = np.where(ok, qb, 0.0)
+            valid[:, a] = ok
     return q0, valid
 
 

@@ -8,6 +8,7 @@ have no GT; without masks, the first hit among the GT instances is used instead.
 from __future__ import annotations
 
 import multiprocessing as mp
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -152,6 +153,7 @@ class TargetsReport:
     skipped: int = 0
     instances: int = 0
     seconds: float = 0.0
+    first_image_s: float = 0.0  # start-up: processes, Mitsuba, models, the first frame
     visibility: str = ""
     low_iou: list = field(default_factory=list)
 
@@ -159,10 +161,18 @@ class TargetsReport:
     def images_per_s(self) -> float:
         return self.images / self.seconds if self.seconds > 0 else 0.0
 
+    @property
+    def steady_images_per_s(self) -> float:
+        """Rate after the first image, i.e. without the start-up."""
+        rest = self.seconds - self.first_image_s
+        return (self.images - 1) / rest if self.images > 1 and rest > 0 else self.images_per_s
+
     def as_dict(self) -> dict:
         return {
             "images": self.images, "skipped_done": self.skipped, "instances": self.instances,
             "seconds": round(self.seconds, 3), "images_per_s": round(self.images_per_s, 3),
+            "first_image_s": round(self.first_image_s, 3),
+            "steady_images_per_s": round(self.steady_images_per_s, 3),
             "visibility": self.visibility, "silhouette_iou_min": SILHOUETTE_IOU_MIN,
             "low_iou": self.low_iou,
         }
@@ -172,11 +182,17 @@ class TargetsReport:
 _worker: dict = {}
 
 
-def _init_worker(models_dir, model_ids, scale, variant):
+def _init_worker(models_dir, model_ids, scale, variant, objects=None, threads=None):
     from ..render.raycast import RayCaster
 
-    objset = load_models_dir(models_dir, model_ids, scale)
-    _worker["caster"] = RayCaster(objset.objects, variant)
+    if objects is None:
+        objects = load_models_dir(models_dir, model_ids, scale).objects
+    _worker["caster"] = RayCaster(objects, variant)
+    if threads is not None and not _worker["caster"].variant.startswith("scalar"):
+        import drjit as dr
+
+        # One process per core: drjit's own pool would only oversubscribe.
+        dr.set_thread_count(threads)
 
 
 def _process(task):
@@ -258,7 +274,7 @@ def run_targets(
     if not model_ids:
         raise SogtError("no instance of the selected objects in this split")
     # Checking the models here (units, corrupt files) keeps errors out of the workers.
-    load_models_dir(models_dir, model_ids, scale)
+    objects = load_models_dir(models_dir, model_ids, scale).objects
     image_wh = image_size(dataset_dir, scenes[0])
 
     for scene in scenes:
@@ -286,16 +302,19 @@ def run_targets(
     args = (str(models_dir), model_ids, scale, variant)
     try:
         if workers <= 1:
-            _init_worker(*args)
-            results = map(_process, tasks)
-            for res in results:
-                _collect(report, res)
+            _init_worker(*args, objects=objects)
+            for res in map(_process, tasks):
+                _collect(report, res, start)
                 bar.update(1)
         else:
-            ctx = mp.get_context("spawn")
-            with ctx.Pool(workers, initializer=_init_worker, initargs=args) as pool:
+            # Forking shares the loaded models for free, but is only safe before drjit has
+            # started its threads in this process; otherwise start fresh interpreters.
+            forkable = "drjit" not in sys.modules and "fork" in mp.get_all_start_methods()
+            ctx = mp.get_context("fork" if forkable else "spawn")
+            shared = objects if forkable else None
+            with ctx.Pool(workers, initializer=_init_worker, initargs=(*args, shared, 1)) as pool:
                 for res in pool.imap(_process, tasks, chunksize=4):
-                    _collect(report, res)
+                    _collect(report, res, start)
                     bar.update(1)
     finally:
         bar.close()
@@ -304,8 +323,10 @@ def run_targets(
     return report
 
 
-def _collect(report: TargetsReport, res) -> None:
+def _collect(report: TargetsReport, res, start: float) -> None:
     scene_id, im_id, n, low = res
+    if report.images == 0:
+        report.first_image_s = time.perf_counter() - start
     report.images += 1
     report.instances += n
     for gt_id, obj_id, iou in low:
