@@ -187,3 +187,35 @@ def test_real_meshes_end_to_end(real_objects, tmp_path):
     assert report.instances > 5
     check = run_check(root, "train_pbr", show_progress=False)
     assert check.ok, check.summary()
+
+
+def test_written_q0_matches_sopose_per_pixel_formula(both_run):
+    """SO-Pose's Eq. 5 per pixel (with the object's own box) against the written EXRs."""
+    from reference import sopose_q0_per_pixel
+    from sogt.catalog.objectset import load_models_dir
+    from sogt.gt import q0_channels
+
+    root, _ = both_run
+    objset = load_models_dir(root / "models")
+    scene = SceneReader(root / "train_pbr" / "000000")
+    checked = 0
+    for im_id in scene.im_ids[:2]:
+        for ins in scene.frame(im_id).instances[:3]:
+            path = target_exr_path(scene.path, im_id, ins.gt_id)
+            if not path.exists():
+                continue
+            tg = read_target_exr(path)
+            obj = objset[ins.obj_id]
+            x1, y1 = tg["xyxy"][:2]
+            vv, uu = np.nonzero(tg["mask_visib"])
+            pick = np.random.default_rng(0).choice(len(uu), min(400, len(uu)), replace=False)
+            pixels = np.c_[uu[pick] + x1, vv[pick] + y1].astype(float)
+            ref, ref_ok = sopose_q0_per_pixel(scene.frame(im_id).K, ins.R, ins.t, pixels, obj.box_min, obj.box_max)
+            ok = tg["valid"][vv[pick], uu[pick]]
+            assert (ok != ref_ok).sum() <= 2  # only points on Ω's walls may flip
+            both = np.repeat(ok & ref_ok, 2, axis=1)
+            got = tg["q6"][vv[pick], uu[pick]].astype(np.float64)
+            err = np.abs(got - q0_channels(ref))[both]
+            assert err.max() <= 1e-6 * obj.diameter
+            checked += both.sum()
+    assert checked > 500
