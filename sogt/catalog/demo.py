@@ -24,7 +24,7 @@ DEMO_OBJECTS = (
 )
 
 
-def _data_path() -> Path:
+def pybullet_data_path() -> Path:
     import pybullet_data
 
     return Path(pybullet_data.getDataPath())
@@ -32,7 +32,7 @@ def _data_path() -> Path:
 
 @functools.lru_cache(maxsize=1)
 def _demo_meshes() -> tuple:
-    root = _data_path()
+    root = pybullet_data_path()
     out = []
     for obj_id, name, rel, diameter, colour in DEMO_OBJECTS:
         mesh = load_mesh(root / rel)

@@ -22,7 +22,8 @@ from ..catalog.objectset import available_obj_ids, load_models_dir
 from ..camera import camera_center_in_model
 from ..errors import SogtError
 from ..fileio import ensure_writable_dir, remove_stale_temporaries, write_json
-from ..gt import crop_xyxy, first_hit, q0_channels, q0_from_p0
+from ..gt import first_hit
+from ..gt.targets import instance_targets, mask_iou
 from ..progress import progress
 
 LAYOUTS = ("sogt", "sopose", "both")
@@ -31,32 +32,13 @@ LAYOUTS = ("sogt", "sopose", "both")
 SILHOUETTE_IOU_MIN = 0.9
 
 
-@dataclass
-class InstanceTargets:
-    """Targets of one instance over its crop (inclusive xyxy, image pixels).
-
-    p0 (h, w, 3) mm over the full mask; q6 (h, w, 6) mm and valid (h, w, 3) over the full
-    mask; mask_full, mask_visib (h, w) bool; iou: cast silhouette vs the dataset's mask.
-    """
-
-    gt_id: int
-    obj_id: int
-    xyxy: list[int]
-    p0: np.ndarray
-    q6: np.ndarray
-    valid: np.ndarray
-    mask_full: np.ndarray
-    mask_visib: np.ndarray
-    iou: float | None = None
-
-
 def frame_targets(caster, frame, obj_ids, width, height, visib_masks=None, full_masks=None):
     """Targets of every selected instance of one frame.
 
     caster: a RayCaster over the objects; frame: a bop.scenewise.Frame; obj_ids: the objects
     to produce targets for (None: all). visib_masks / full_masks: gt_id -> (H, W) bool from the
     dataset, or None (then visibility is the first hit among the GT instances).
-    Returns a list of InstanceTargets (instances with no visible pixel are skipped).
+    Returns a list of InstanceTargets (instances with no pixel in the image are skipped).
     """
     known = set(caster.obj_ids)
     wanted = [k for k, ins in enumerate(frame.instances)
@@ -76,32 +58,15 @@ def frame_targets(caster, frame, obj_ids, width, height, visib_masks=None, full_
             continue
         ins = frame.instances[k]
         sl = hits.of(slot)
-        u, v, p0 = hits.u[sl], hits.v[sl], hits.p0[sl]
-        xyxy = crop_xyxy(u, v)
-        if xyxy is None:
+        visible = visib_masks[ins.gt_id] if visib_masks is not None else ids == slot
+        tg = instance_targets(ins.gt_id, ins.obj_id, hits.u[sl], hits.v[sl], hits.p0[sl],
+                              camera_center_in_model(ins.R, ins.t), *caster.box(ins.obj_id),
+                              visible, width, height)
+        if tg is None:
             continue
-        x1, y1, x2, y2 = xyxy
-        h, w = y2 - y1 + 1, x2 - x1 + 1
-        full = np.zeros((h, w), bool)
-        full[v - y1, u - x1] = True
-        if visib_masks is not None:
-            visib = visib_masks[ins.gt_id][y1:y2 + 1, x1:x2 + 1] & full
-        else:
-            visib = (ids[y1:y2 + 1, x1:x2 + 1] == slot) & full
-        iou = None
         if full_masks is not None and ins.gt_id in full_masks:
-            given = full_masks[ins.gt_id]
-            inter = np.count_nonzero(given[y1:y2 + 1, x1:x2 + 1] & full)
-            union = np.count_nonzero(given) + np.count_nonzero(full) - inter
-            iou = inter / union if union else 1.0
-        q0, valid = q0_from_p0(p0, camera_center_in_model(ins.R, ins.t), *caster.box(ins.obj_id))
-        p0_img = np.zeros((h, w, 3))
-        q6_img = np.zeros((h, w, 6))
-        valid_img = np.zeros((h, w, 3), bool)
-        p0_img[v - y1, u - x1] = p0
-        q6_img[v - y1, u - x1] = q0_channels(q0)
-        valid_img[v - y1, u - x1] = valid
-        out.append(InstanceTargets(ins.gt_id, ins.obj_id, xyxy, p0_img, q6_img, valid_img, full, visib, iou))
+            tg.iou = mask_iou(full_masks[ins.gt_id], tg)
+        out.append(tg)
     return out
 
 

@@ -1,0 +1,76 @@
+"""Per-instance training targets over a crop: P0, Q0, validity and both masks."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .info import crop_xyxy, in_image
+from .selfocc import q0_channels, q0_from_p0
+
+
+@dataclass
+class InstanceTargets:
+    """Targets of one instance over its crop (inclusive xyxy, image pixels).
+
+    p0 (h, w, 3) mm and q6 (h, w, 6) mm and valid (h, w, 3) over the full mask; mask_full,
+    mask_visib (h, w) bool; iou: cast silhouette against a given mask, when one was given.
+    """
+
+    gt_id: int
+    obj_id: int
+    xyxy: list[int]
+    p0: np.ndarray
+    q6: np.ndarray
+    valid: np.ndarray
+    mask_full: np.ndarray
+    mask_visib: np.ndarray
+    iou: float | None = None
+
+
+def instance_targets(
+    gt_id: int,
+    obj_id: int,
+    u: np.ndarray,
+    v: np.ndarray,
+    p0: np.ndarray,
+    o0: np.ndarray,
+    box_min: np.ndarray,
+    box_max: np.ndarray,
+    visible: np.ndarray,
+    width: int,
+    height: int,
+) -> InstanceTargets | None:
+    """Targets from an instance's amodal hits.
+
+    u, v (N,) pixels and p0 (N, 3) mm of the object cast alone (pixels outside the image are
+    dropped); o0 (3,) camera centre in the model frame; visible (H, W) bool, the pixels where
+    this instance is the first hit. The crop is the full mask's box; None if it is empty.
+    """
+    keep = in_image(u, v, width, height)
+    u, v, p0 = u[keep], v[keep], p0[keep]
+    xyxy = crop_xyxy(u, v)
+    if xyxy is None:
+        return None
+    x1, y1, x2, y2 = xyxy
+    h, w = y2 - y1 + 1, x2 - x1 + 1
+    full = np.zeros((h, w), bool)
+    full[v - y1, u - x1] = True
+    visib = visible[y1:y2 + 1, x1:x2 + 1] & full
+    q0, valid = q0_from_p0(p0, o0, box_min, box_max)
+    p0_img = np.zeros((h, w, 3))
+    q6_img = np.zeros((h, w, 6))
+    valid_img = np.zeros((h, w, 3), bool)
+    p0_img[v - y1, u - x1] = p0
+    q6_img[v - y1, u - x1] = q0_channels(q0)
+    valid_img[v - y1, u - x1] = valid
+    return InstanceTargets(gt_id, obj_id, xyxy, p0_img, q6_img, valid_img, full, visib)
+
+
+def mask_iou(given: np.ndarray, target: InstanceTargets) -> float:
+    """IoU of a whole-image mask (H, W) with the instance's cast silhouette."""
+    x1, y1, x2, y2 = target.xyxy
+    inter = np.count_nonzero(given[y1:y2 + 1, x1:x2 + 1] & target.mask_full)
+    union = np.count_nonzero(given) + np.count_nonzero(target.mask_full) - inter
+    return inter / union if union else 1.0
