@@ -43,7 +43,7 @@ def _demo_meshes() -> tuple:
         mesh.vertices = v * (diameter / current)
         textured = getattr(getattr(mesh.visual, "material", None), "image", None) is not None
         if colour is not None and not textured:
-            rgba = np.array([*colour, 1.0]) * 255
+            rgba = np.round(np.array([*colour, 1.0]) * 255).astype(np.uint8)
             mesh.visual = trimesh.visual.ColorVisuals(mesh, vertex_colors=np.tile(rgba, (len(mesh.vertices), 1)))
         out.append((obj_id, name, rel, mesh))
     return tuple(out)

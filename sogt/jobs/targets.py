@@ -16,8 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from ..bop.scenewise import SceneReader, image_size, list_scene_dirs, split_dir
-from ..bop.sopose import q0_pkl_path, write_sopose_pickles, xyz_pkl_path
-from ..bop.targets_exr import target_exr_path, write_target_exr
+from ..bop.targets_out import LAYOUTS, target_paths, write_targets
 from ..catalog.objectset import available_obj_ids, load_models_dir
 from ..camera import camera_center_in_model
 from ..errors import SogtError
@@ -26,7 +25,6 @@ from ..gt import first_hit
 from ..gt.targets import instance_targets, mask_iou
 from ..progress import progress
 
-LAYOUTS = ("sogt", "sopose", "both")
 # Below this IoU between the cast silhouette and the dataset's mask, poses, models or units
 # are suspect (edge pixels alone cost a few percent on small objects).
 SILHOUETTE_IOU_MIN = 0.9
@@ -70,36 +68,11 @@ def frame_targets(caster, frame, obj_ids, width, height, visib_masks=None, full_
     return out
 
 
-def write_instance_targets(split_path, scene_dir, frame, targets, layout, image_wh, dtype):
-    """Write one frame's targets in the chosen layout(s), each file atomically."""
-    for tg in targets:
-        if layout in ("sogt", "both"):
-            write_target_exr(
-                target_exr_path(scene_dir, frame.im_id, tg.gt_id), tg.xyxy, image_wh, tg.p0, tg.q6,
-                tg.valid, tg.mask_full, tg.mask_visib,
-                {"obj_id": tg.obj_id, "scene_id": frame.scene_id, "im_id": frame.im_id, "gt_id": tg.gt_id},
-                dtype=dtype,
-            )
-        if layout in ("sopose", "both"):
-            # SO-Pose keeps Q0 only where the pixel is visible and the plane valid.
-            keep = np.repeat(tg.valid & tg.mask_visib[..., None], 2, axis=-1)
-            write_sopose_pickles(
-                xyz_pkl_path(split_path, frame.scene_id, frame.im_id, tg.gt_id),
-                q0_pkl_path(split_path, frame.scene_id, frame.im_id, tg.gt_id),
-                tg.xyxy, tg.p0, np.where(keep, tg.q6, 0.0),
-            )
-
-
 def expected_outputs(split_path, scene_dir, frame, layout, obj_ids):
     paths = []
     for ins in frame.instances:
-        if obj_ids is not None and ins.obj_id not in obj_ids:
-            continue
-        if layout in ("sogt", "both"):
-            paths.append(target_exr_path(scene_dir, frame.im_id, ins.gt_id))
-        if layout in ("sopose", "both"):
-            paths.append(xyz_pkl_path(split_path, frame.scene_id, frame.im_id, ins.gt_id))
-            paths.append(q0_pkl_path(split_path, frame.scene_id, frame.im_id, ins.gt_id))
+        if obj_ids is None or ins.obj_id in obj_ids:
+            paths += target_paths(split_path, scene_dir, frame.scene_id, frame.im_id, ins.gt_id, layout)
     return paths
 
 
@@ -173,7 +146,7 @@ def _process(task):
         if scene.has_masks("mask"):
             full = {i.gt_id: scene.mask(im_id, i.gt_id, "mask") for i in sel}
     targets = frame_targets(_worker["caster"], frame, obj_ids, width, height, visib, full)
-    write_instance_targets(Path(split_path), Path(scene_dir), frame, targets, layout, image_wh, dtype)
+    write_targets(Path(split_path), Path(scene_dir), frame.scene_id, im_id, targets, layout, image_wh, dtype)
     return (
         frame.scene_id, im_id, len(targets),
         [(t.gt_id, t.obj_id, t.iou) for t in targets if t.iou is not None and t.iou < SILHOUETTE_IOU_MIN],

@@ -24,7 +24,8 @@ def load_distractor(index: int, diameter: float, color: np.ndarray) -> ObjectMod
     v = v - (v.min(axis=0) + v.max(axis=0)) / 2
     extent = np.linalg.norm(np.ptp(v, axis=0))
     mesh = trimesh.Trimesh(v * (diameter / extent), np.asarray(mesh.faces), process=False)
-    rgba = np.append(np.asarray(color) * 255, 255)
+    # uint8: trimesh reads float colours as 0-1 and would saturate these.
+    rgba = np.round(np.append(np.asarray(color) * 255, 255)).astype(np.uint8)
     mesh.visual = trimesh.visual.ColorVisuals(mesh, vertex_colors=np.tile(rgba, (len(mesh.vertices), 1)))
     return object_from_mesh(mesh, DISTRACTOR_ID_BASE + index, name=f"random_urdf_{index:03d}",
                             source=f"pybullet_data/random_urdfs/{index:03d}")

@@ -1,0 +1,76 @@
+"""The exact GT of a rendered frame: first-hit ids, depth, masks, gt_info and P/Q targets."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..camera import camera_center_in_model, pixel_rays
+from ..gt import first_hit, gt_info
+from ..gt.targets import InstanceTargets, instance_targets
+
+
+@dataclass
+class FrameGT:
+    """GT of one view. ids (H, W) int32: the placement hit first (-1: the room); depth (H, W)
+    float64 mm of the nearest surface, room included; per target (in placement order):
+    obj_ids, poses (R_m2c, t_m2c mm), masks_full / masks_visib (H, W) bool, infos, targets."""
+
+    ids: np.ndarray
+    depth: np.ndarray
+    obj_ids: list
+    poses: list
+    masks_full: list
+    masks_visib: list
+    infos: list
+    targets: list
+
+
+def room_depth(K, R_w2c, t_w2c, half: float, height: float, width: int, rows: int) -> np.ndarray:
+    """(rows, width) camera-frame depth (mm) where each pixel ray leaves the room box
+    [-half, half]² × [0, height] (the camera is inside it): exact, no ray casting needed."""
+    vv, uu = np.mgrid[0:rows, 0:width]
+    d_cam = pixel_rays(K, uu.ravel(), vv.ravel())
+    d_world = d_cam @ R_w2c  # Rᵀ d
+    origin = -R_w2c.T @ t_w2c
+    lo, hi = np.array([-half, -half, 0.0]), np.array([half, half, height])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_hi = (hi - origin) / d_world
+        t_lo = (lo - origin) / d_world
+    exit_t = np.nanmin(np.where(d_world > 0, t_hi, np.where(d_world < 0, t_lo, np.inf)), axis=1)
+    # d_cam has z = 1, so the ray parameter is the camera-frame depth.
+    return exit_t.reshape(rows, width)
+
+
+def frame_gt(caster, layout, objset, R_w2c, t_w2c, K, width, height) -> FrameGT:
+    """Cast every placement alone (one call), resolve first hits, and derive the target GT."""
+    poses = [(R_w2c @ p.R, R_w2c @ p.t + t_w2c) for p in layout.placements]
+    keys = [p.key for p in layout.placements]
+    hits = caster.cast_frame(K, poses, keys, width, height, margin=1)
+    ids, zmap = first_hit(hits.inst, hits.u, hits.v, hits.z, width, height)
+    depth = np.where(ids >= 0, zmap, room_depth(K, R_w2c, t_w2c, layout.room_half, layout.room_height, width, height))
+    out = FrameGT(ids, depth, [], [], [], [], [], [])
+    for slot, p in enumerate(layout.placements):
+        if not p.is_target:
+            continue
+        sl = hits.of(slot)
+        u, v = hits.u[sl], hits.v[sl]
+        inside = (u >= 0) & (u < width) & (v >= 0) & (v < height)
+        full = np.zeros((height, width), bool)
+        full[v[inside], u[inside]] = True
+        visib = ids == slot
+        vy, vx = np.nonzero(visib)
+        R, t = poses[slot]
+        gt_id = len(out.obj_ids)
+        out.obj_ids.append(p.key)
+        out.poses.append((R, t))
+        out.masks_full.append(full)
+        out.masks_visib.append(visib)
+        out.infos.append(gt_info(u, v, vx, vy, width, height))
+        obj = objset[p.key]
+        tg: InstanceTargets | None = instance_targets(
+            gt_id, p.key, u, v, hits.p0[sl], camera_center_in_model(R, t), obj.box_min, obj.box_max,
+            visib, width, height)
+        out.targets.append(tg)
+    return out

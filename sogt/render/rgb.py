@@ -1,0 +1,149 @@
+"""The RGB pass: a Mitsuba path-traced image per camera, with BOP's pixel-centre convention.
+
+The Mitsuba scene is built in metres. Its cameras reproduce K: the focal length sets the
+field of view and the principal point is shifted by half a pixel, because Mitsuba puts pixel
+centres at +0.5 where BOP puts them at integers. Mitsuba's pinhole has square pixels and
+refuses scaled camera frames, so fx != fy is rendered with f = sqrt(fx fy): the image is off by
+at most |fx - fy| / (2 f) x half the image size (0.24 px for LM's K, 0.08 px for YCB-V's).
+The GT pass uses K exactly.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..catalog.mesh import ObjectModel
+from .variant import set_variant
+
+M = 1e-3  # mm -> m
+
+
+def camera_to_world_mitsuba(R_w2c: np.ndarray, t_w2c: np.ndarray) -> np.ndarray:
+    """(4, 4) Mitsuba to_world (metres) of an OpenCV camera.
+
+    Mitsuba's camera looks along +z with x left and y up; OpenCV's has x right and y down.
+    """
+    R_c2w = R_w2c.T
+    position = -R_c2w @ t_w2c * M
+    T = np.eye(4)
+    T[:3, 0] = -R_c2w[:, 0]
+    T[:3, 1] = -R_c2w[:, 1]
+    T[:3, 2] = R_c2w[:, 2]
+    T[:3, 3] = position
+    return T
+
+
+def sensor_dict(R_w2c, t_w2c, K, width, height, spp):
+    import mitsuba as mi
+
+    focal = np.sqrt(K[0, 0] * K[1, 1])
+    fov = np.degrees(2 * np.arctan(width / (2 * focal)))
+    return {
+        "type": "perspective",
+        "fov": float(fov),
+        "fov_axis": "x",
+        # BOP's pixel (u, v) is centred at integer coordinates, Mitsuba's at +0.5.
+        "principal_point_offset_x": float((K[0, 2] + 0.5 - width / 2) / width),
+        "principal_point_offset_y": float((K[1, 2] + 0.5 - height / 2) / height),
+        "near_clip": 0.01,
+        "far_clip": 100.0,
+        "to_world": mi.ScalarTransform4f(camera_to_world_mitsuba(R_w2c, t_w2c).tolist()),
+        "film": {"type": "hdrfilm", "width": int(width), "height": int(height),
+                 "rfilter": {"type": "box"}, "pixel_format": "rgb"},
+        "sampler": {"type": "independent", "sample_count": int(spp)},
+    }
+
+
+def object_mesh(name: str, obj: ObjectModel, R: np.ndarray, t: np.ndarray, roughness: float, specular: float):
+    """A Mitsuba mesh of `obj` posed in the world (R, t mm), with its colours or texture."""
+    import mitsuba as mi
+    import trimesh
+
+    vertices = (obj.vertices @ R.T + t) * M
+    tm = trimesh.Trimesh(vertices, obj.faces, process=False)
+    # Recomputed normals: stored ones can point inwards (the LINEMOD ape's do).
+    normals = np.asarray(tm.vertex_normals, dtype=np.float32)
+    textured = obj.texture is not None and obj.uv is not None
+    mesh = mi.Mesh(name, vertex_count=len(vertices), face_count=len(obj.faces),
+                   has_vertex_normals=True, has_vertex_texcoords=textured)
+    params = mi.traverse(mesh)
+    params["vertex_positions"] = mi.Float(vertices.astype(np.float32).ravel())
+    params["vertex_normals"] = mi.Float(normals.ravel())
+    params["faces"] = mi.UInt(obj.faces.astype(np.uint32).ravel())
+    if textured:
+        uv = obj.uv.astype(np.float32).copy()
+        uv[:, 1] = 1.0 - uv[:, 1]  # image rows run down, OBJ's v runs up
+        params["vertex_texcoords"] = mi.Float(uv.ravel())
+        base = {"type": "bitmap", "bitmap": mi.Bitmap(obj.texture.astype(np.float32) / 255.0), "raw": False}
+    elif obj.vertex_colors is not None:
+        mesh.add_attribute("vertex_color", 3, mi.Float(obj.vertex_colors.astype(np.float32).ravel()))
+        base = {"type": "mesh_attribute", "name": "vertex_color"}
+    else:
+        base = {"type": "rgb", "value": [0.6, 0.6, 0.6]}
+    params.update()
+    bsdf = {"type": "twosided", "material": {
+        "type": "principled", "base_color": base, "roughness": float(roughness), "specular": float(specular)}}
+    mesh.set_bsdf(mi.load_dict(bsdf))
+    return mesh
+
+
+def _rectangle(to_world: np.ndarray, texture: np.ndarray | None = None, radiance=None) -> dict:
+    import mitsuba as mi
+
+    shape = {"type": "rectangle", "to_world": mi.ScalarTransform4f(to_world.tolist())}
+    if radiance is not None:
+        shape["emitter"] = {"type": "area", "radiance": {"type": "rgb", "value": [float(x) for x in radiance]}}
+    else:
+        shape["bsdf"] = {"type": "principled", "roughness": 0.8, "specular": 0.3,
+                         "base_color": {"type": "bitmap", "bitmap": mi.Bitmap(texture), "raw": False,
+                                        "to_uv": mi.ScalarTransform4f().scale([4.0, 4.0, 1.0])}}
+    return shape
+
+
+def room_shapes(half: float, height: float, textures: list[np.ndarray], ceiling_radiance) -> dict:
+    """Floor and four walls (textured) and the emissive ceiling, in metres."""
+    h, z = half * M, height * M
+    shapes = {}
+    floor = np.diag([h, h, 1.0, 1.0])
+    shapes["room_floor"] = _rectangle(floor, textures[0])
+    # Walls face the room's centre: a rectangle's normal is its local +z.
+    for k, (axis, sign) in enumerate(((0, 1), (0, -1), (1, 1), (1, -1))):
+        T = np.eye(4)
+        normal = np.zeros(3)
+        normal[axis] = -sign
+        up = np.array([0.0, 0.0, 1.0])
+        side = np.cross(up, normal)
+        T[:3, 0], T[:3, 1], T[:3, 2] = side * h, up * z / 2, normal
+        T[:3, 3] = -normal * h + up * z / 2
+        shapes[f"room_wall{k}"] = _rectangle(T, textures[1 + k])
+    ceiling = np.diag([h, -h, -1.0, 1.0])
+    ceiling[2, 3] = z
+    shapes["room_ceiling"] = _rectangle(ceiling, radiance=ceiling_radiance)
+    return shapes
+
+
+def build_scene(layout, objset, cameras, K, width, height, recipe: dict, variant: str | None = None):
+    """The Mitsuba scene of a composed layout, with one sensor per camera (R_w2c, t_w2c)."""
+    set_variant(variant)
+    import mitsuba as mi
+
+    spp = int(recipe["render"]["spp"])
+    scene = {"type": "scene", "integrator": {"type": "path", "max_depth": int(recipe["render"]["max_depth"])}}
+    for i, (R_w2c, t_w2c) in enumerate(cameras):
+        scene[f"sensor_{i:03d}"] = sensor_dict(R_w2c, t_w2c, K, width, height, spp)
+    scene.update(room_shapes(layout.room_half, layout.room_height, layout.textures, layout.ceiling_radiance))
+    scene["point_light"] = {"type": "point", "position": [float(x) for x in layout.light_position * M],
+                            "intensity": {"type": "rgb", "value": [float(x) for x in layout.light_intensity]}}
+    for n, p in enumerate(layout.placements):
+        scene[f"object_{n:03d}"] = object_mesh(f"object_{n:03d}", layout.model(objset, p.key), p.R, p.t,
+                                               p.roughness, p.specular)
+    return mi.load_dict(scene)
+
+
+def render_view(scene, index: int, spp: int, seed: int) -> np.ndarray:
+    """(H, W, 3) uint8 sRGB image of sensor `index` (the scene's sensors sorted by name)."""
+    import mitsuba as mi
+
+    image = mi.render(scene, sensor=index, spp=int(spp), seed=int(seed))
+    bitmap = mi.Bitmap(image).convert(mi.Bitmap.PixelFormat.RGB, mi.Struct.Type.UInt8, srgb_gamma=True)
+    return np.array(bitmap, copy=True)

@@ -1,0 +1,98 @@
+"""Scene composition: which objects, where they rest, their materials, the room and lights.
+
+Everything is drawn from one numpy Generator seeded by (seed, drop index), so a drop's layout
+never depends on which worker or machine renders it. World frame: z up, floor at z = 0, mm.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..catalog.mesh import ObjectModel
+from ..catalog.objectset import ObjectSet
+from .distractors import distractor_count, load_distractor
+from .physics import drop, upright
+from .textures import folder_textures, pick_texture
+
+
+@dataclass
+class Placement:
+    """One object in the scene: key (obj_id, or a distractor id), model-to-world R (3, 3),
+    t (3,) mm, and its material variation."""
+
+    key: int
+    R: np.ndarray
+    t: np.ndarray
+    roughness: float
+    specular: float
+    is_target: bool
+
+
+@dataclass
+class SceneLayout:
+    """A composed scene: placements, the extra meshes they use (distractors), the room's
+    textures (floor, then the four walls), the ceiling's radiance and the point light."""
+
+    placements: list[Placement]
+    distractors: dict[int, ObjectModel]
+    room_half: float
+    room_height: float
+    textures: list[np.ndarray]
+    ceiling_radiance: np.ndarray
+    light_position: np.ndarray
+    light_intensity: np.ndarray
+    physics_seconds: float = 0.0
+    extras: dict = field(default_factory=dict)
+
+    def model(self, objset: ObjectSet, key: int) -> ObjectModel:
+        return self.distractors[key] if key in self.distractors else objset[key]
+
+    @property
+    def targets(self) -> list[Placement]:
+        return [p for p in self.placements if p.is_target]
+
+
+def _range(rng, pair) -> float:
+    return float(rng.uniform(float(pair[0]), float(pair[1])))
+
+
+def compose_scene(recipe: dict, objset: ObjectSet, rng: np.random.Generator) -> SceneLayout:
+    """Draw a scene from the recipe: targets, distractors, resting poses, room and lights."""
+    obj_cfg, phys, room, lights = recipe["objects"], recipe["physics"], recipe["room"], recipe["lights"]
+    n_targets = int(rng.integers(int(obj_cfg["targets"][0]), int(obj_cfg["targets"][1]) + 1))
+    keys = [int(k) for k in rng.choice(objset.obj_ids, size=n_targets, replace=True)]
+    n_distractors = int(rng.integers(int(obj_cfg["distractors"][0]), int(obj_cfg["distractors"][1]) + 1))
+    distractors = {}
+    total = distractor_count() if n_distractors else 0
+    for _ in range(n_distractors):
+        model = load_distractor(int(rng.integers(total)), _range(rng, obj_cfg.get("distractor_diameter", (60, 200))),
+                                rng.uniform(0.1, 0.9, 3))
+        distractors[model.obj_id] = model
+        keys.append(model.obj_id)
+    models = [distractors[k] if k in distractors else objset[k] for k in keys]
+    area = tuple(phys.get("drop_area", (-200.0, 200.0)))
+    seconds = 0.0
+    if phys["mode"] == "drop":
+        poses, seconds = drop(models, rng, area, tuple(phys.get("drop_height", (50.0, 600.0))),
+                              float(room["half_size"]), float(phys.get("max_seconds", 4.0)),
+                              float(phys.get("settle_speed", 0.005)))
+    else:
+        poses = upright(models, rng, area)
+    placements = [
+        Placement(k, R, t, _range(rng, obj_cfg["roughness"]), _range(rng, obj_cfg["specular"]), k not in distractors)
+        for k, (R, t) in zip(keys, poses)
+    ]
+    source = str(room["textures"])
+    files = None if source == "procedural" else folder_textures(source)
+    textures = [pick_texture(rng, source, files) for _ in range(5)]
+    strength = _range(rng, lights["ceiling_strength"])
+    colour = rng.uniform(float(lights["ceiling_color"][0]), float(lights["ceiling_color"][1]), 3)
+    radius = _range(rng, lights["point_shell"])
+    elev, azim = np.radians(_range(rng, lights["point_elevation"])), rng.uniform(0, 2 * np.pi)
+    light = radius * np.array([np.cos(elev) * np.cos(azim), np.cos(elev) * np.sin(azim), np.sin(elev)])
+    light[2] = min(light[2], float(room["height"]) - 100.0)
+    intensity = np.full(3, _range(rng, lights["point_strength"])) * rng.uniform(0.7, 1.0, 3)
+    return SceneLayout(placements, distractors, float(room["half_size"]), float(room["height"]), textures,
+                       strength * colour, light, intensity, seconds)
