@@ -85,6 +85,54 @@ def check(dataset_dir, split, models_dir, scale, max_images, iou_min, variant):
         sys.exit(1)
 
 
+@cli.command()
+@click.option("--objects", default="demo", show_default=True,
+              help="demo (embedded), lm, lmo, ycbv (need --bop-root) or a BOP models folder.")
+@click.option("--n", "n", type=int, default=25, show_default=True, help="Number of images.")
+@click.option("--out", type=click.Path(), required=True, help="Output dataset folder.")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--recipe", default="bop", show_default=True, help="A preset in scenes/ (bop, lm_upright) or a .toml file.")
+@click.option("--spp", type=int, default=None, help="Samples per pixel (default: the recipe's, 64).")
+@click.option("--format", "fmt", type=click.Choice(["bop", "wds", "both"]), default="bop", show_default=True,
+              help="BOP scene-wise folders, webdataset shards too (wds, both).")
+@click.option("--layout", type=click.Choice(["sogt", "sopose", "both"]), default="sogt", show_default=True,
+              help="Layout of the P/Q targets, as in `sogt targets`.")
+@click.option("--workers", type=int, default=1, show_default=True, help="Local worker processes.")
+@click.option("--shard", default=None, help="k/N: render scene folders f with f %% N == k (one of N machines).")
+@click.option("--resume", is_flag=True, help="Continue an interrupted run in the same --out.")
+@click.option("--bop-root", default=None, help="Folder of BOP datasets for the presets (default: $SOGT_BOP_ROOT).")
+@click.option("--obj-ids", default=None, help="Comma-separated obj_ids of the set to use (default: all).")
+@click.option("--scale", type=float, default=1.0, show_default=True, help="Mesh scale (1000 for metres).")
+@click.option("--variant", default=None, help="Force a Mitsuba variant (llvm_ad_rgb, cuda_ad_rgb, scalar_rgb).")
+@click.option("--image-format", type=click.Choice(["jpg", "png"]), default="jpg", show_default=True)
+@click.option("--images-per-scene", type=int, default=1000, show_default=True, help="Images per scene folder.")
+def render(objects, n, out, seed, recipe, spp, fmt, layout, workers, shard, resume, bop_root, obj_ids, scale,
+           variant, image_format, images_per_scene):
+    """Render physically-based BOP training images with exact GT (masks, depth, P, Q)."""
+    from .jobs.render import parse_shard, run_render
+
+    report = run_render(out, objects, n, seed, recipe, spp, fmt, layout, workers, parse_shard(shard), resume,
+                        bop_root, _ids(obj_ids), scale, variant, image_format,
+                        images_per_scene=images_per_scene)
+    stages = ", ".join(f"{k} {v / max(report.images, 1):.2f}" for k, v in report.stage_seconds.items())
+    click.echo(f"{report.images} images ({report.skipped_drops} drops already done), "
+               f"{report.images_per_s:.2f} images/s; seconds per image: {stages}")
+
+
+@cli.command()
+@click.argument("dataset_dir", type=click.Path())
+@click.option("--split", default="train_pbr", show_default=True)
+@click.option("--n", "n", type=int, default=4, show_default=True, help="How many images.")
+@click.option("--out", type=click.Path(), default=None, help="Folder of the PNGs (default: DATASET_DIR/sheets).")
+@click.option("--models", "models_dir", type=click.Path(), default=None)
+def show(dataset_dir, split, n, out, models_dir):
+    """Write PNG contact sheets: RGB, masks, cuboids, depth, P and Q as colour maps."""
+    from .jobs.show import run_show
+
+    for path in run_show(dataset_dir, split, n, out, models_dir):
+        click.echo(str(path))
+
+
 def main(argv=None):
     """Entry point: user errors print one line and exit 2."""
     try:

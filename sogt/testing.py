@@ -6,26 +6,12 @@ from pathlib import Path
 
 import imageio.v3 as iio
 import numpy as np
-import trimesh
 from scipy.spatial.transform import Rotation
 
-from .catalog.mesh import ObjectModel
 from .catalog.objectset import ObjectSet
+from .bop.writer import write_models
 from .fileio import write_json
 from .gt import first_hit, gt_info
-
-
-def write_models(models_dir: Path, objects: dict[int, ObjectModel], with_info: bool = True) -> None:
-    """Write objects as BOP obj_XXXXXX.ply meshes (mm) plus models_info.json."""
-    models_dir = Path(models_dir)
-    models_dir.mkdir(parents=True, exist_ok=True)
-    for obj_id, obj in objects.items():
-        mesh = trimesh.Trimesh(obj.vertices, obj.faces, process=False)
-        if obj.vertex_colors is not None:
-            mesh.visual = trimesh.visual.ColorVisuals(mesh, vertex_colors=(obj.vertex_colors * 255).astype(np.uint8))
-        mesh.export(models_dir / f"obj_{obj_id:06d}.ply", encoding="ascii")
-    if with_info:
-        write_json(models_dir / "models_info.json", {str(i): o.info for i, o in objects.items()})
 
 
 def random_poses(rng, n: int, K: np.ndarray, width: int, height: int, z_range=(500.0, 1000.0)):

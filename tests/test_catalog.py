@@ -11,7 +11,7 @@ from conftest import ape_object, shared_or_skip
 from sogt.catalog import PRESETS, compute_models_info, load_models_dir, load_object_set
 from sogt.catalog.mesh import load_mesh
 from sogt.errors import SogtError
-from sogt.testing import write_models
+from sogt.bop.writer import write_models
 
 
 def test_box_diameter_is_the_space_diagonal():

@@ -176,7 +176,14 @@ def load_object_set(
     if models_dir is None or not models_dir.is_dir():
         found = f"no {models_dir}" if models_dir else "no BOP root given"
         raise SogtError(f"{preset.name} models not found ({found}): {preset.download_hint(root)}")
-    ids = preset.obj_ids if obj_ids is None else list(obj_ids)
+    if obj_ids is None:
+        # A folder may hold more (lmo_models.zip ships all 15 LM objects) or fewer models.
+        present = set(available_obj_ids(models_dir))
+        ids = [i for i in preset.obj_ids if i in present]
+        if not ids:
+            raise SogtError(f"{models_dir} holds none of {preset.name}'s objects: {preset.download_hint(root)}")
+    else:
+        ids = list(obj_ids)
     outside = [i for i in ids if i not in preset.names]
     if outside:
         raise SogtError(f"unknown obj_id {_id_list(outside)} for preset {preset.name} (known: {_id_list(preset.obj_ids)})")

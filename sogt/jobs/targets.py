@@ -7,8 +7,6 @@ have no GT; without masks, the first hit among the GT instances is used instead.
 
 from __future__ import annotations
 
-import multiprocessing as mp
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,6 +22,7 @@ from ..fileio import ensure_writable_dir, remove_stale_temporaries, write_json
 from ..gt import first_hit
 from ..gt.targets import instance_targets, mask_iou
 from ..progress import progress
+from .pool import ordered_map
 
 # Below this IoU between the cast silhouette and the dataset's mask, poses, models or units
 # are suspect (edge pixels alone cost a few percent on small objects).
@@ -120,7 +119,7 @@ class TargetsReport:
 _worker: dict = {}
 
 
-def _init_worker(models_dir, model_ids, scale, variant, objects=None, threads=None):
+def _init_worker(models_dir, model_ids, scale, variant, threads=None, objects=None):
     from ..render.raycast import RayCaster
 
     if objects is None:
@@ -237,23 +236,13 @@ def run_targets(
 
     start = time.perf_counter()
     bar = progress(len(tasks), f"targets {split}", show_progress)
-    args = (str(models_dir), model_ids, scale, variant)
+    # One process per core: drjit's own thread pool in each worker would oversubscribe.
+    threads = 1 if workers > 1 else None
     try:
-        if workers <= 1:
-            _init_worker(*args, objects=objects)
-            for res in map(_process, tasks):
-                _collect(report, res, start)
-                bar.update(1)
-        else:
-            # Forking shares the loaded models for free, but is only safe before drjit has
-            # started its threads in this process; otherwise start fresh interpreters.
-            forkable = "drjit" not in sys.modules and "fork" in mp.get_all_start_methods()
-            ctx = mp.get_context("fork" if forkable else "spawn")
-            shared = objects if forkable else None
-            with ctx.Pool(workers, initializer=_init_worker, initargs=(*args, shared, 1)) as pool:
-                for res in pool.imap(_process, tasks, chunksize=4):
-                    _collect(report, res, start)
-                    bar.update(1)
+        for res in ordered_map(_process, tasks, workers, _init_worker,
+                               (str(models_dir), model_ids, scale, variant, threads), (objects,)):
+            _collect(report, res, start)
+            bar.update(1)
     finally:
         bar.close()
     report.seconds = time.perf_counter() - start

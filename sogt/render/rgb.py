@@ -42,9 +42,10 @@ def sensor_dict(R_w2c, t_w2c, K, width, height, spp):
         "type": "perspective",
         "fov": float(fov),
         "fov_axis": "x",
-        # BOP's pixel (u, v) is centred at integer coordinates, Mitsuba's at +0.5.
-        "principal_point_offset_x": float((K[0, 2] + 0.5 - width / 2) / width),
-        "principal_point_offset_y": float((K[1, 2] + 0.5 - height / 2) / height),
+        # BOP's pixel (u, v) is centred at integer coordinates, Mitsuba's at +0.5; Mitsuba's
+        # offsets move the image the other way (tests/test_render.py checks the alignment).
+        "principal_point_offset_x": float(-(K[0, 2] + 0.5 - width / 2) / width),
+        "principal_point_offset_y": float(-(K[1, 2] + 0.5 - height / 2) / height),
         "near_clip": 0.01,
         "far_clip": 100.0,
         "to_world": mi.ScalarTransform4f(camera_to_world_mitsuba(R_w2c, t_w2c).tolist()),

@@ -1,0 +1,219 @@
+"""`sogt render` end to end: exact GT on rendered images, determinism, shards, resume, shards."""
+
+import hashlib
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import ROOT
+from sogt.bop.scenewise import SceneReader, list_scene_dirs
+from sogt.catalog import load_object_set
+from sogt.jobs.check import run_check
+from sogt.jobs.render import run_render
+
+# Small, fast scenes: a handful of objects, short physics, 2 views per drop and per folder.
+FAST = {"objects.targets": [3, 5], "objects.distractors": [1, 2], "physics.max_seconds": 1.0,
+        "cameras.per_scene": 2, "render.spp": 2}
+
+
+def render(out, **kw):
+    args = dict(n=4, seed=3, fmt="both", layout="both", show_progress=False, recipe_overrides=FAST,
+                images_per_scene=2)
+    args.update(kw)
+    return run_render(out, **args)
+
+
+def digest(root: Path) -> dict:
+    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+@pytest.fixture(scope="module")
+def base(tmp_path_factory):
+    out = tmp_path_factory.mktemp("render") / "base"
+    report = render(out)
+    assert report.images == 4
+    return out
+
+
+def test_rendered_gt_passes_check(base):
+    report = run_check(base, "train_pbr", show_progress=False)
+    assert report.ok, report.summary()
+    assert report.targets > 5 and min(report.iou) == 1.0
+
+
+def test_visible_pixels_are_first_hits_and_depth_is_exact(base):
+    from sogt.render.raycast import RayCaster
+    from sogt.catalog.objectset import load_models_dir
+
+    objset = load_models_dir(base / "models")
+    caster = RayCaster(objset.objects)
+    for scene_dir in list_scene_dirs(base / "train_pbr"):
+        scene = SceneReader(scene_dir)
+        for im_id in scene.im_ids:
+            frame = scene.frame(im_id)
+            depth = scene.depth(im_id)
+            scale = frame.depth_scale
+            raw = depth / scale
+            assert raw.max() < 65535  # never clipped
+            assert (depth > 0).all()  # the room closes every ray
+            hits = caster.cast_frame(frame.K, [(i.R, i.t) for i in frame.instances],
+                                     [i.obj_id for i in frame.instances], 640, 480)
+            union = np.zeros((480, 640), int)
+            for k, ins in enumerate(frame.instances):
+                visib = scene.mask(im_id, ins.gt_id, "mask_visib")
+                full = scene.mask(im_id, ins.gt_id, "mask")
+                assert not (visib & ~full).any()
+                union += visib
+                info = scene.scene_gt_info[str(im_id)][k]
+                assert info["px_count_visib"] == visib.sum()
+                assert info["visib_fract"] == pytest.approx(visib.sum() / max(info["px_count_all"], 1))
+                sl = hits.of(k)
+                own = np.zeros((480, 640))
+                own[hits.v[sl], hits.u[sl]] = hits.z[sl]
+                # A visible pixel shows this instance's own surface: the depth is its depth.
+                assert np.all(np.abs(depth[visib] - own[visib]) <= scale / 2 + 1e-6)
+                # Elsewhere in its silhouette something is in front of it.
+                hidden = full & ~visib
+                assert np.all(depth[hidden] <= own[hidden] + scale / 2 + 1e-6)
+            assert union.max() <= 1
+
+
+def test_scene_files_and_coco(base):
+    scene = base / "train_pbr" / "000000"
+    cams = json.loads((scene / "scene_camera.json").read_text())
+    assert set(cams["0"]) >= {"cam_K", "depth_scale", "cam_R_w2c", "cam_t_w2c"}
+    coco = json.loads((scene / "scene_gt_coco.json").read_text())
+    from sogt.bop.rle import rle_to_binary_mask
+    from sogt.bop.scenewise import read_mask
+
+    ann = coco["annotations"][0]
+    mask = read_mask(scene / "mask_visib" / f"{ann['image_id']:06d}_{ann['id'] % 1000:06d}.png")
+    assert np.array_equal(rle_to_binary_mask(ann["segmentation"]), mask)
+    assert (base / "models" / "models_info.json").exists() and (base / "camera.json").exists()
+
+
+def test_same_seed_same_bytes(base, tmp_path):
+    render(tmp_path / "again")
+    assert digest(tmp_path / "again") == digest(base)
+
+
+def test_shards_and_workers_give_the_same_bytes(base, tmp_path):
+    out = tmp_path / "sharded"
+    render(out, shard=(1, 2))
+    render(out, shard=(0, 2), resume=True)
+    assert digest(out) == digest(base)
+    render(tmp_path / "workers", workers=2)
+    assert digest(tmp_path / "workers") == digest(base)
+
+
+def test_webdataset_shards_read_back(base):
+    import webdataset as wds
+    from sogt.bop.rle import rle_to_binary_mask
+    from sogt.bop.scenewise import read_mask
+
+    key_to_shard = json.loads((base / "wds" / "key_to_shard.json").read_text())
+    assert len(key_to_shard) == 4
+    seen = 0
+    for sample in wds.WebDataset(str(base / "wds" / "shard-{000000..000001}.tar"), shardshuffle=False):
+        scene_id, im_id = (int(x) for x in sample["__key__"].split("_"))
+        scene = base / "train_pbr" / f"{scene_id:06d}"
+        assert sample["rgb.jpg"] == (scene / "rgb" / f"{im_id:06d}.jpg").read_bytes()
+        assert json.loads(sample["gt.json"]) == json.loads((scene / "scene_gt.json").read_text())[str(im_id)]
+        masks = json.loads(sample["mask_visib.json"])
+        for g, rle in masks.items():
+            assert np.array_equal(rle_to_binary_mask(rle), read_mask(scene / "mask_visib" / f"{im_id:06d}_{int(g):06d}.png"))
+        assert any(k.startswith("target_") for k in sample)
+        assert key_to_shard[sample["__key__"]] == scene_id
+        seen += 1
+    assert seen == 4
+
+
+def test_existing_output_needs_resume(base):
+    from sogt.errors import SogtError
+
+    with pytest.raises(SogtError, match="--resume"):
+        render(base)
+
+
+def test_lmo_preset_renders_from_a_bop_models_folder(tmp_path, monkeypatch, real_objects):
+    from sogt.bop.writer import write_models
+
+    write_models(tmp_path / "bop" / "lmo" / "models", real_objects.objects)
+    monkeypatch.setenv("SOGT_BOP_ROOT", str(tmp_path / "bop"))
+    report = render(tmp_path / "out", objects="lmo", n=2, fmt="bop", layout="sogt")
+    assert report.images == 2
+    gt = json.loads((tmp_path / "out" / "train_pbr" / "000000" / "scene_gt.json").read_text())
+    assert {g["obj_id"] for g in gt["0"]} <= {1, 5, 6}
+    assert run_check(tmp_path / "out", "train_pbr", show_progress=False).ok
+
+
+def test_lmo_without_models_fails_with_download_hint(tmp_path, monkeypatch, capsys):
+    from sogt.cli import main
+
+    monkeypatch.delenv("SOGT_BOP_ROOT", raising=False)
+    with pytest.raises(SystemExit) as exc:
+        main(["render", "--objects", "lmo", "--n", "1", "--out", str(tmp_path / "o")])
+    assert exc.value.code == 2
+    assert "lmo_models.zip" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+
+
+def test_rgb_and_gt_share_pixel_centres(tmp_path):
+    """A bright object on a dark floor: its rendered silhouette sits on its GT mask."""
+    from scipy.spatial.transform import Rotation
+
+    from conftest import sphere_object
+    from sogt.catalog.objectset import ObjectSet
+    from sogt.render.gtpass import frame_gt
+    from sogt.render.raycast import RayCaster
+    from sogt.render.rgb import build_scene, render_view
+    from sogt.scene.layout import Placement, SceneLayout
+    from sogt.scene.recipe import load_recipe
+
+    K = np.array([[572.4114, 0, 325.2611], [0, 573.57043, 242.04899], [0, 0, 1]])
+    objset = ObjectSet("one", {1: sphere_object(1, radius=40.0)}, K=K)
+    black = [np.zeros((8, 8, 3), np.float32)] * 5
+    layout = SceneLayout([Placement(1, np.eye(3), np.array([60.0, -30.0, 40.0]), 1.0, 0.0, True)], {},
+                         2000.0, 2500.0, black, np.full(3, 3.0), np.array([0.0, 0.0, 2000.0]), np.zeros(3))
+    R_c2w = Rotation.from_euler("x", 180, degrees=True).as_matrix()  # looking straight down
+    R_w2c = R_c2w.T
+    t_w2c = -R_w2c @ np.array([0.0, 0.0, 900.0])
+    recipe = load_recipe("bop", {"render.spp": 64, "render.max_depth": 2})
+    scene = build_scene(layout, objset, [(R_w2c, t_w2c)], K, 640, 480, recipe)
+    rgb = render_view(scene, 0, 64, 1).astype(float).mean(axis=2)
+    gt = frame_gt(RayCaster(objset.objects), layout, objset, R_w2c, t_w2c, K, 640, 480)
+    mask = gt.masks_visib[0]
+    # The floor still reflects the ceiling: split object from floor half-way between them.
+    lit = rgb > (np.median(rgb[mask]) + np.median(rgb[~mask])) / 2
+    assert abs(lit.sum() - mask.sum()) < 0.05 * mask.sum()
+    vy, vx = np.nonzero(mask)
+    ly, lx = np.nonzero(lit)
+    assert abs(lx.mean() - vx.mean()) < 0.25 and abs(ly.mean() - vy.mean()) < 0.25
+
+
+@pytest.mark.slow
+def test_kill_and_resume_gives_identical_bytes(base, tmp_path):
+    out = tmp_path / "killed"
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    code = ("import sys; from sogt.jobs.render import run_render; "
+            f"run_render(sys.argv[1], n=4, seed=3, fmt='both', layout='both', show_progress=False, "
+            f"recipe_overrides={FAST!r}, images_per_scene=2, resume=len(sys.argv) > 2)")
+    proc = subprocess.Popen([sys.executable, "-c", code, str(out)], env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 240
+    while time.time() < deadline and not list(out.glob("train_pbr/*/rgb/*.jpg")):
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert not (out / "train_pbr" / "000001" / "scene_gt.json").exists(), "the kill must land mid-run"
+    subprocess.run([sys.executable, "-c", code, str(out), "resume"], env=env, check=True, capture_output=True)
+    assert digest(out) == digest(base)
