@@ -10,22 +10,26 @@ def first_hit(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Resolve per-instance hits into the frame's nearest surface.
 
-    inst, u, v: (N,) int instance index and pixel of each hit (hits outside the image are
-    ignored); depth: (N,) distance along the same pixel ray (camera Z, mm).
+    inst, u, v: (N,) int instance index and pixel of each hit, grouped by instance, each
+    instance hitting a pixel at most once (as RayCaster.cast_frame returns them); hits outside
+    the image are ignored. depth: (N,) distance along the same pixel ray (camera Z, mm).
 
     Returns ids (H, W) int32, the nearest instance per pixel or -1, and depth (H, W) float64
     of that hit (0 where none). Ties go to the lower instance index.
     """
     inst, u, v, depth = (np.asarray(a) for a in (inst, u, v, depth))
     inside = (u >= 0) & (u < width) & (v >= 0) & (v < height)
-    pix = (v[inside] * width + u[inside]).astype(np.int64)
+    pix = v[inside].astype(np.int64) * width + u[inside]
     d, k = depth[inside], inst[inside]
-    order = np.lexsort((k, d, pix))
-    pix, d, k = pix[order], d[order], k[order]
-    first = np.ones(len(pix), dtype=bool)
-    first[1:] = pix[1:] != pix[:-1]
     ids = np.full(height * width, -1, dtype=np.int32)
-    zmap = np.zeros(height * width)
-    ids[pix[first]] = k[first]
-    zmap[pix[first]] = d[first]
+    zmap = np.full(height * width, np.inf)
+    # A z-buffer, one instance at a time: each instance hits a pixel at most once, so a
+    # vectorised compare-and-assign per instance is exact; strict < keeps ties with the first.
+    bounds = np.flatnonzero(np.diff(k)) + 1
+    for start, stop in zip(np.r_[0, bounds], np.r_[bounds, len(k)]):
+        p, z = pix[start:stop], d[start:stop]
+        nearer = z < zmap[p]
+        zmap[p[nearer]] = z[nearer]
+        ids[p[nearer]] = k[start]
+    zmap[ids < 0] = 0.0
     return ids.reshape(height, width), zmap.reshape(height, width)

@@ -24,3 +24,39 @@ def ordered_map(func: Callable, tasks: list, workers: int, init: Callable, inita
     passed = shared if forkable else tuple(None for _ in shared)
     with ctx.Pool(workers, initializer=init, initargs=(*initargs, *passed)) as pool:
         yield from pool.imap(func, tasks, chunksize=1)
+
+
+def _ray_call(func: Callable, init: Callable, initargs: tuple, task):
+    # Ray keeps worker processes between tasks: initialise each one once per job config.
+    key = (init.__module__, init.__qualname__, repr(initargs))
+    if _ray_state.get("key") != key:
+        init(*initargs)
+        _ray_state["key"] = key
+    return func(task)
+
+
+_ray_state: dict = {}
+
+
+def ray_map(func: Callable, tasks: list, init: Callable, initargs: tuple, address: str | None = None) -> Iterator:
+    """func over tasks as Ray tasks on a cluster (or a local Ray instance), yielded in order.
+
+    Each task's result depends on the task alone, so the bytes equal a local run's.
+    """
+    try:
+        import ray
+    except ImportError:
+        from ..errors import SogtError
+
+        raise SogtError("--executor ray needs Ray: pip install 'sogt[ray]'") from None
+    started = not ray.is_initialized()
+    if started:
+        ray.init(address=address, include_dashboard=False, log_to_driver=False, ignore_reinit_error=True)
+    try:
+        remote = ray.remote(num_cpus=1)(_ray_call)
+        refs = [remote.remote(func, init, initargs, task) for task in tasks]
+        for ref in refs:
+            yield ray.get(ref)
+    finally:
+        if started:
+            ray.shutdown()

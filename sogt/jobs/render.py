@@ -27,7 +27,7 @@ from ..catalog.presets import PRESETS
 from ..errors import SogtError
 from ..fileio import ensure_writable_dir, remove_stale_temporaries, write_json
 from ..progress import progress
-from .pool import ordered_map
+from .pool import ordered_map, ray_map
 
 FORMATS = ("bop", "wds", "both")
 
@@ -188,6 +188,8 @@ def run_render(
     show_progress: bool = True,
     recipe_overrides: dict | None = None,
     images_per_scene: int = IMAGES_PER_SCENE,
+    executor: str = "local",
+    address: str | None = None,
 ) -> RenderReport:
     """Render n images of `objects` (demo, lm, lmo, ycbv or a models folder) into out/."""
     from ..render.variant import choose_variant
@@ -195,6 +197,8 @@ def run_render(
 
     if n < 1:
         raise SogtError("--n must be at least 1")
+    if executor not in ("local", "ray"):
+        raise SogtError(f"unknown executor '{executor}' (local or ray)")
     if fmt not in FORMATS:
         raise SogtError(f"unknown format '{fmt}' (choose from {', '.join(FORMATS)})")
     if layout not in LAYOUTS:
@@ -257,7 +261,11 @@ def run_render(
     try:
         for s in [s for s in mine if not pending[s]]:
             _finish_scene(split_path, s, plan, names, fmt, layout)
-        for res in ordered_map(render_drop, tasks, workers, _init_worker, (config, threads), (objset,)):
+        if executor == "ray":
+            results = ray_map(render_drop, tasks, _init_worker, (config, 1), address)
+        else:
+            results = ordered_map(render_drop, tasks, workers, _init_worker, (config, threads), (objset,))
+        for res in results:
             report.images += res["images"]
             for key, value in res["stages"].items():
                 report.stage_seconds[key] += value

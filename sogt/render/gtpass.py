@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -27,19 +28,26 @@ class FrameGT:
     targets: list
 
 
+@functools.lru_cache(maxsize=4)
+def _frame_rays(K_bytes: bytes, width: int, rows: int) -> np.ndarray:
+    """(rows * width, 3) camera-frame rays K⁻¹ [u, v, 1]ᵀ of every pixel, kept per camera."""
+    K = np.frombuffer(K_bytes).reshape(3, 3)
+    vv, uu = np.mgrid[0:rows, 0:width]
+    return pixel_rays(K, uu.ravel(), vv.ravel())
+
+
 def room_depth(K, R_w2c, t_w2c, half: float, height: float, width: int, rows: int) -> np.ndarray:
     """(rows, width) camera-frame depth (mm) where each pixel ray leaves the room box
     [-half, half]² × [0, height] (the camera is inside it): exact, no ray casting needed."""
-    vv, uu = np.mgrid[0:rows, 0:width]
-    d_cam = pixel_rays(K, uu.ravel(), vv.ravel())
-    d_world = d_cam @ R_w2c  # Rᵀ d
+    d_world = _frame_rays(np.ascontiguousarray(K, np.float64).tobytes(), width, rows) @ R_w2c  # Rᵀ d
     origin = -R_w2c.T @ t_w2c
-    lo, hi = np.array([-half, -half, 0.0]), np.array([half, half, height])
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t_hi = (hi - origin) / d_world
-        t_lo = (lo - origin) / d_world
-    exit_t = np.nanmin(np.where(d_world > 0, t_hi, np.where(d_world < 0, t_lo, np.inf)), axis=1)
-    # d_cam has z = 1, so the ray parameter is the camera-frame depth.
+    exit_t = np.full(len(d_world), np.inf)
+    for axis, (lo, hi) in enumerate(((-half, half), (-half, half), (0.0, height))):
+        d = d_world[:, axis]
+        with np.errstate(divide="ignore"):
+            t = np.where(d > 0, (hi - origin[axis]) / d, np.where(d < 0, (lo - origin[axis]) / d, np.inf))
+        np.minimum(exit_t, t, out=exit_t)
+    # The rays have camera z = 1, so the ray parameter is the camera-frame depth.
     return exit_t.reshape(rows, width)
 
 
@@ -57,17 +65,20 @@ def frame_gt(caster, layout, objset, R_w2c, t_w2c, K, width, height) -> FrameGT:
         sl = hits.of(slot)
         u, v = hits.u[sl], hits.v[sl]
         inside = (u >= 0) & (u < width) & (v >= 0) & (v < height)
+        ui, vi = u[inside], v[inside]
         full = np.zeros((height, width), bool)
-        full[v[inside], u[inside]] = True
-        visib = ids == slot
-        vy, vx = np.nonzero(visib)
+        full[vi, ui] = True
+        # The visible pixels are this instance's own hits that won the z-buffer.
+        won = ids[vi, ui] == slot
+        visib = np.zeros((height, width), bool)
+        visib[vi[won], ui[won]] = True
         R, t = poses[slot]
         gt_id = len(out.obj_ids)
         out.obj_ids.append(p.key)
         out.poses.append((R, t))
         out.masks_full.append(full)
         out.masks_visib.append(visib)
-        out.infos.append(gt_info(u, v, vx, vy, width, height))
+        out.infos.append(gt_info(u, v, ui[won], vi[won], width, height))
         obj = objset[p.key]
         tg: InstanceTargets | None = instance_targets(
             gt_id, p.key, u, v, hits.p0[sl], camera_center_in_model(R, t), obj.box_min, obj.box_max,

@@ -16,6 +16,7 @@ import numpy as np
 
 from ..camera import check_intrinsics, check_pose
 from ..catalog.mesh import ObjectModel
+from .variant import mesh_buffer as _buffer
 from .variant import set_variant
 
 
@@ -135,8 +136,8 @@ class RayCaster:
             has_vertex_normals=False, has_vertex_texcoords=False,
         )
         params = mi.traverse(mesh)
-        params["vertex_positions"] = mi.Float(vertices.ravel())
-        params["faces"] = mi.UInt(obj.faces.astype(np.uint32).ravel())
+        params["vertex_positions"] = _buffer(params, "vertex_positions", vertices.ravel())
+        params["faces"] = _buffer(params, "faces", obj.faces.astype(np.uint32).ravel())
         params.update()
         return mesh
 

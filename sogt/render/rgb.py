@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..catalog.mesh import ObjectModel
+from .variant import mesh_buffer as _buffer
 from .variant import set_variant
 
 M = 1e-3  # mm -> m
@@ -68,16 +69,17 @@ def object_mesh(name: str, obj: ObjectModel, R: np.ndarray, t: np.ndarray, rough
     mesh = mi.Mesh(name, vertex_count=len(vertices), face_count=len(obj.faces),
                    has_vertex_normals=True, has_vertex_texcoords=textured)
     params = mi.traverse(mesh)
-    params["vertex_positions"] = mi.Float(vertices.astype(np.float32).ravel())
-    params["vertex_normals"] = mi.Float(normals.ravel())
-    params["faces"] = mi.UInt(obj.faces.astype(np.uint32).ravel())
+    params["vertex_positions"] = _buffer(params, "vertex_positions", vertices.astype(np.float32).ravel())
+    params["vertex_normals"] = _buffer(params, "vertex_normals", normals.ravel())
+    params["faces"] = _buffer(params, "faces", obj.faces.astype(np.uint32).ravel())
     if textured:
         uv = obj.uv.astype(np.float32).copy()
         uv[:, 1] = 1.0 - uv[:, 1]  # image rows run down, OBJ's v runs up
-        params["vertex_texcoords"] = mi.Float(uv.ravel())
+        params["vertex_texcoords"] = _buffer(params, "vertex_texcoords", uv.ravel())
         base = {"type": "bitmap", "bitmap": mi.Bitmap(obj.texture.astype(np.float32) / 255.0), "raw": False}
     elif obj.vertex_colors is not None:
-        mesh.add_attribute("vertex_color", 3, mi.Float(obj.vertex_colors.astype(np.float32).ravel()))
+        mesh.add_attribute("vertex_color", 3, obj.vertex_colors.astype(np.float32).ravel().tolist()
+                           if mi.variant().startswith("scalar") else mi.Float(obj.vertex_colors.astype(np.float32).ravel()))
         base = {"type": "mesh_attribute", "name": "vertex_color"}
     else:
         base = {"type": "rgb", "value": [0.6, 0.6, 0.6]}

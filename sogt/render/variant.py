@@ -112,3 +112,9 @@ def set_variant(prefer: str | None = None) -> str:
 
 def active_variant() -> str | None:
     return _active
+
+
+def mesh_buffer(params, key: str, values):
+    """A flat array for a mesh parameter, in the parameter's own type (the array types differ
+    between the scalar and the JIT variants)."""
+    return type(params[key])(values)
