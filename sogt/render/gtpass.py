@@ -30,23 +30,25 @@ class FrameGT:
 
 @functools.lru_cache(maxsize=4)
 def _frame_rays(K_bytes: bytes, width: int, rows: int) -> np.ndarray:
-    """(rows * width, 3) camera-frame rays K⁻¹ [u, v, 1]ᵀ of every pixel, kept per camera."""
+    """(3, rows * width) camera-frame rays K⁻¹ [u, v, 1]ᵀ of every pixel (z = 1), per camera,
+    as contiguous rows for fast column arithmetic."""
     K = np.frombuffer(K_bytes).reshape(3, 3)
     vv, uu = np.mgrid[0:rows, 0:width]
-    return pixel_rays(K, uu.ravel(), vv.ravel())
+    return np.ascontiguousarray(pixel_rays(K, uu.ravel(), vv.ravel()).T)
 
 
 def room_depth(K, R_w2c, t_w2c, half: float, height: float, width: int, rows: int) -> np.ndarray:
     """(rows, width) camera-frame depth (mm) where each pixel ray leaves the room box
     [-half, half]² × [0, height] (the camera is inside it): exact, no ray casting needed."""
-    d_world = _frame_rays(np.ascontiguousarray(K, np.float64).tobytes(), width, rows) @ R_w2c  # Rᵀ d
+    dx, dy, _ = _frame_rays(np.ascontiguousarray(K, np.float64).tobytes(), width, rows)
     origin = -R_w2c.T @ t_w2c
-    exit_t = np.full(len(d_world), np.inf)
-    for axis, (lo, hi) in enumerate(((-half, half), (-half, half), (0.0, height))):
-        d = d_world[:, axis]
-        with np.errstate(divide="ignore"):
-            t = np.where(d > 0, (hi - origin[axis]) / d, np.where(d < 0, (lo - origin[axis]) / d, np.inf))
-        np.minimum(exit_t, t, out=exit_t)
+    exit_t = np.full(dx.shape, np.inf)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for axis, (lo, hi) in enumerate(((-half, half), (-half, half), (0.0, height))):
+            # The world direction's component along this axis: (Rᵀ d)[axis], with d_z = 1.
+            d = R_w2c[0, axis] * dx + R_w2c[1, axis] * dy + R_w2c[2, axis]
+            t = (np.where(d > 0, hi, lo) - origin[axis]) / d
+            np.minimum(exit_t, np.where(d != 0, t, np.inf), out=exit_t)
     # The rays have camera z = 1, so the ray parameter is the camera-frame depth.
     return exit_t.reshape(rows, width)
 
@@ -57,7 +59,8 @@ def frame_gt(caster, layout, objset, R_w2c, t_w2c, K, width, height) -> FrameGT:
     keys = [p.key for p in layout.placements]
     hits = caster.cast_frame(K, poses, keys, width, height, margin=1)
     ids, zmap = first_hit(hits.inst, hits.u, hits.v, hits.z, width, height)
-    depth = np.where(ids >= 0, zmap, room_depth(K, R_w2c, t_w2c, layout.room_half, layout.room_height, width, height))
+    depth = room_depth(K, R_w2c, t_w2c, layout.room_half, layout.room_height, width, height)
+    depth[ids >= 0] = zmap[ids >= 0]
     out = FrameGT(ids, depth, [], [], [], [], [], [])
     for slot, p in enumerate(layout.placements):
         if not p.is_target:
