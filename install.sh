@@ -11,4 +11,4 @@ if command -v apt-get >/dev/null 2>&1; then
 else
   echo "install.sh: no apt-get; install libLLVM >= 16 yourself and set DRJIT_LIBLLVM_PATH" >&2
 fi
-python3 -m pip install -q -e ".[test]"
+python3 -m pip install -q -e ".[test,ray]"

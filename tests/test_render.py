@@ -217,3 +217,14 @@ def test_kill_and_resume_gives_identical_bytes(base, tmp_path):
     assert not (out / "train_pbr" / "000001" / "scene_gt.json").exists(), "the kill must land mid-run"
     subprocess.run([sys.executable, "-c", code, str(out), "resume"], env=env, check=True, capture_output=True)
     assert digest(out) == digest(base)
+
+
+@pytest.mark.slow
+def test_ray_executor_gives_the_same_bytes(base, tmp_path):
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        render(tmp_path / "ray", executor="ray")
+    finally:
+        ray.shutdown()
+    assert digest(tmp_path / "ray") == digest(base)
