@@ -1,7 +1,7 @@
 """Benchmark of `sogt render` (issue 3). Prints ratios against baselines timed in this run.
 
 1. Seconds per 640x480 image at spp 16 and 64, split into physics, RGB, GT and writing.
-2. The llvm variant against scalar (RGB at 1 spp on one view, the GT pass on one frame).
+2. The llvm variant against scalar (RGB at 8 spp on one view, the GT pass on one frame).
 3. Milliseconds per frame of the GT pass with 20 objects.
 4. Peak RSS after 50 and after --long images (flat memory over long runs).
 
@@ -75,9 +75,10 @@ rng = np.random.default_rng([3, 0])
 layout = compose_scene(recipe, objset, rng)
 cams = sample_cameras(layout, objset, recipe, (350.0, 1500.0), objset.K, 640, 480, 2, rng)
 scene = build_scene(layout, objset, cams, objset.K, 640, 480, recipe, {variant!r})
-render_view(scene, 0, 1, 0)  # compile
-t = time.perf_counter(); render_view(scene, 1, 1, 0); rgb = time.perf_counter() - t
+render_view(scene, 0, 8, 0)  # compile
+t = time.perf_counter(); render_view(scene, 1, 8, 0); rgb = time.perf_counter() - t
 caster = RayCaster(objset.objects, {variant!r})
+frame_gt(caster, layout, objset, *cams[0], objset.K, 640, 480)  # compile
 t = time.perf_counter(); frame_gt(caster, layout, objset, *cams[1], objset.K, 640, 480); gt = time.perf_counter() - t
 print(rgb, gt)
 """
@@ -117,7 +118,7 @@ def main():
         if not args.skip_scalar:
             llvm = variant_times("llvm_ad_rgb")
             scalar = variant_times("scalar_rgb")
-            print(f"[variant] RGB 1 spp: llvm {llvm[0]:.2f} s, scalar {scalar[0]:.2f} s -> llvm {scalar[0] / llvm[0]:.1f}x faster")
+            print(f"[variant] RGB 8 spp: llvm {llvm[0]:.2f} s, scalar {scalar[0]:.2f} s -> llvm {scalar[0] / llvm[0]:.1f}x faster")
             print(f"[variant] GT pass, 10 objects: llvm {llvm[1] * 1e3:.0f} ms, scalar {scalar[1] * 1e3:.0f} ms "
                   f"-> llvm {scalar[1] / llvm[1]:.0f}x faster")
         rss = long_run_rss(args.long, tmp / "long")

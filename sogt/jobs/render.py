@@ -151,6 +151,13 @@ def render_drop(g: int) -> dict:
     write_fragment(scene_dir, drop_in_scene, frag)
     del scene, caster
     gc.collect()
+    if not cfg["variant_name"].startswith("scalar"):
+        import drjit as dr
+
+        # Each scene compiles its own kernels; drop them and the freed buffers, or a long run
+        # grows by a few MB a drop (they reload from drjit's disk cache when needed again).
+        dr.flush_kernel_cache()
+        dr.flush_malloc_cache()
     return {"drop": g, "images": plan.views(g), "stages": stages,
             "rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
 

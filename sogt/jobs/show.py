@@ -83,7 +83,7 @@ def sheet(scene: SceneReader, im_id: int, objset) -> Image.Image:
                 img[y1:y2 + 1, x1:x2 + 1][ok] = (np.clip(q[ok], 0, 1) * 255).astype(np.uint8)
     panels = [rgb, overlay.astype(np.uint8), depth_colors(scene.depth(im_id)) if (scene.path / "depth").is_dir()
               else np.zeros_like(rgb), p_img, qx_img, qz_img]
-    titles = ["RGB", "mask_visib + cuboids", "depth", "P0 (xyz in Ω)", "Q0 plane x (y, z)", "Q0 plane z (x, y)"]
+    titles = ["RGB", "mask_visib + cuboids", "depth", "P0 (xyz in the cuboid)", "Q0 plane x (y, z)", "Q0 plane z (x, y)"]
     canvas = Image.new("RGB", (3 * W, 2 * H))
     for k, (panel, title) in enumerate(zip(panels, titles)):
         tile = Image.fromarray(panel)

@@ -5,6 +5,9 @@ Physics runs in metres; poses come back in millimetres, model frame to world (z 
 
 from __future__ import annotations
 
+import os
+import pickle
+
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -26,10 +29,47 @@ def drop(
 
     area: x/y range of the start positions, height: their z range (mm). Returns the resting
     (R (3, 3), t (3,) mm) of each object and the simulated seconds.
+
+    The simulation runs in a forked child process: pybullet never frees the contact data of
+    convex hulls that collided (about 3 MB a drop), and a fresh process per drop also starts
+    every drop from the same state, whatever ran before, so the poses are reproducible.
     """
+    args = ([o.hull_vertices * MM for o in objects], int(rng.integers(2**63)), area, height,
+            room_half, max_seconds, settle_speed)
+    if not hasattr(os, "fork"):
+        return simulate_drop(*args)
+    # os.fork rather than multiprocessing: pool workers are daemons and may not have children.
+    read_end, write_end = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the child: simulate, send the result, leave without cleanup handlers
+        try:
+            os.close(read_end)
+            try:
+                payload = pickle.dumps((True, simulate_drop(*args)))
+            except BaseException as exc:
+                payload = pickle.dumps((False, exc))
+            with os.fdopen(write_end, "wb") as out:
+                out.write(payload)
+        finally:
+            os._exit(0)
+    os.close(write_end)
+    with os.fdopen(read_end, "rb") as inp:
+        payload = inp.read()
+    os.waitpid(pid, 0)
+    if not payload:
+        raise RuntimeError("the physics process died")
+    ok, result = pickle.loads(payload)
+    if not ok:
+        raise result
+    return result
+
+
+def simulate_drop(hulls, seed, area, height, room_half, max_seconds, settle_speed):
+    """The drop itself: hulls (list of (H, 3) m) fall from poses drawn from `seed`."""
     import pybullet
     from pybullet_utils import bullet_client
 
+    rng = np.random.default_rng(seed)
     sim = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
     try:
         sim.setGravity(0, 0, -9.81)
@@ -44,8 +84,7 @@ def drop(
             wall = sim.createCollisionShape(pybullet.GEOM_BOX, halfExtents=extent)
             sim.createMultiBody(0, wall, basePosition=pos)
         bodies = []
-        for obj in objects:
-            hull = obj.hull_vertices * MM
+        for hull in hulls:
             shape = sim.createCollisionShape(pybullet.GEOM_MESH, vertices=hull.tolist())
             quat = Rotation.random(random_state=int(rng.integers(2**31))).as_quat()
             pos = [rng.uniform(*area) * MM, rng.uniform(*area) * MM, rng.uniform(*height) * MM - hull[:, 2].min()]
@@ -65,8 +104,7 @@ def drop(
         poses = []
         for body in bodies:
             pos, quat = sim.getBasePositionAndOrientation(body)
-            R = Rotation.from_quat(quat).as_matrix()
-            poses.append((R, np.asarray(pos) / MM))
+            poses.append((Rotation.from_quat(quat).as_matrix(), np.asarray(pos) / MM))
         return poses, done * dt
     finally:
         sim.disconnect()
