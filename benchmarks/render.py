@@ -3,7 +3,7 @@
 1. Seconds per 640x480 image at spp 16 and 64, split into physics, RGB, GT and writing.
 2. The llvm variant against scalar (RGB at 8 spp on one view, the GT pass on one frame).
 3. Milliseconds per frame of the GT pass with 20 objects.
-4. Peak RSS after 50 and after --long images (flat memory over long runs).
+4. Resident and peak RSS after 50 and after --long images (flat memory over long runs).
 
 Run: python3 benchmarks/render.py [--views 5] [--long 500]
 """
@@ -96,7 +96,7 @@ def long_run_rss(n: int, out: Path) -> list:
 
     report = run_render(out, n=n, seed=2, spp=1, show_progress=False,
                         recipe_overrides={"physics.max_seconds": 1.5})
-    return report.peak_rss_mb
+    return report.rss_mb, report.peak_rss_mb
 
 
 def main():
@@ -105,27 +105,30 @@ def main():
     ap.add_argument("--long", type=int, default=500, help="images of the memory run")
     ap.add_argument("--skip-scalar", action="store_true")
     ap.add_argument("--skip-images", action="store_true", help="skip the spp 16/64 timings")
+    ap.add_argument("--only-memory", action="store_true", help="run the memory measurement alone")
     args = ap.parse_args()
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, python {platform.python_version()}")
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
+        if args.only_memory:
+            args.skip_images = args.skip_scalar = True
         for spp in () if args.skip_images else (16, 64):
             per = timed_drop(spp, args.views, tmp / f"spp{spp}")
             parts = ", ".join(f"{k} {v:.2f}" for k, v in per.items() if k != "total")
             print(f"[image] spp {spp:3d}: {per['total']:.2f} s per image ({parts}); goal <= 1.5 s at spp 64")
-        ms = gt_pass_ms()
-        print(f"[gt] GT pass with 20 objects: {ms:.1f} ms per frame; goal <= 30 ms")
+        if not args.only_memory:
+            print(f"[gt] GT pass with 20 objects: {gt_pass_ms():.1f} ms per frame; goal <= 30 ms")
         if not args.skip_scalar:
             llvm = variant_times("llvm_ad_rgb")
             scalar = variant_times("scalar_rgb")
             print(f"[variant] RGB 8 spp: llvm {llvm[0]:.2f} s, scalar {scalar[0]:.2f} s -> llvm {scalar[0] / llvm[0]:.1f}x faster")
             print(f"[variant] GT pass, 10 objects: llvm {llvm[1] * 1e3:.0f} ms, scalar {scalar[1] * 1e3:.0f} ms "
                   f"-> llvm {scalar[1] / llvm[1]:.0f}x faster")
-        rss = long_run_rss(args.long, tmp / "long")
-        at = lambda k: next((r for i, r in rss if i >= k), rss[-1][1])  # noqa: E731
-        first, last = at(50), rss[-1][1]
-        print(f"[memory] peak RSS after 50 images {first:.0f} MB, after {rss[-1][0]} images {last:.0f} MB "
-              f"-> growth {100 * (last - first) / first:+.1f}%; goal <= 5%")
+        for name, rss in zip(("resident", "peak"), long_run_rss(args.long, tmp / "long")):
+            at = lambda k: next((r for i, r in rss if i >= k), rss[-1][1])  # noqa: E731
+            first, last = at(50), rss[-1][1]
+            print(f"[memory] {name} RSS after 50 images {first:.0f} MB, after {rss[-1][0]} images {last:.0f} MB "
+                  f"-> growth {100 * (last - first) / first:+.1f}%; goal <= 5%")
 
 
 if __name__ == "__main__":

@@ -26,7 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from sogt.camera import camera_center_in_model  # noqa: E402
 from sogt.catalog import load_object_set  # noqa: E402
 from sogt.catalog.objectset import ObjectSet  # noqa: E402
-from sogt.gt import first_hit, q0_channels, q0_from_p0  # noqa: E402
+from sogt.gt import q0_channels, q0_from_p0  # noqa: E402
 from sogt.render.raycast import RayCaster  # noqa: E402
 from sogt.testing import make_bop_dataset  # noqa: E402
 

@@ -1,6 +1,5 @@
 """Catalog: exact diameters, models_info, units, presets, the demo set."""
 
-import json
 
 import numpy as np
 import pytest

@@ -3,7 +3,6 @@
 import hashlib
 import json
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -15,7 +14,6 @@ import pytest
 
 from conftest import ROOT
 from sogt.bop.scenewise import SceneReader, list_scene_dirs
-from sogt.catalog import load_object_set
 from sogt.jobs.check import run_check
 from sogt.jobs.render import run_render
 

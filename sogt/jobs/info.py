@@ -25,7 +25,7 @@ def info_lines(bop_root: str | None = None) -> list[str]:
         f"variant: {variant}",
         f"libLLVM: {find_libllvm() or 'not found (apt-get install libllvm19)'}",
         f"GPU: {'yes' if gpu_present() else 'no'}",
-        f"object sets:",
+        "object sets:",
         f"  demo: {len(DEMO_OBJECTS)} objects (embedded, from pybullet_data)",
     ]
     for name, preset in PRESETS.items():

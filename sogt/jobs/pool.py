@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import sys
-from typing import Callable, Iterable, Iterator
+from typing import Callable, Iterator
 
 
 def ordered_map(func: Callable, tasks: list, workers: int, init: Callable, initargs: tuple,

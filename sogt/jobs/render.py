@@ -76,6 +76,7 @@ class RenderReport:
     skipped_drops: int = 0
     seconds: float = 0.0
     stage_seconds: dict = field(default_factory=lambda: {"physics": 0.0, "rgb": 0.0, "gt": 0.0, "write": 0.0})
+    rss_mb: list = field(default_factory=list)  # (images so far, resident MB after the drop)
     peak_rss_mb: list = field(default_factory=list)
 
     @property
@@ -158,8 +159,17 @@ def render_drop(g: int) -> dict:
         # grows by a few MB a drop (they reload from drjit's disk cache when needed again).
         dr.flush_kernel_cache()
         dr.flush_malloc_cache()
-    return {"drop": g, "images": plan.views(g), "stages": stages,
-            "rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+    return {"drop": g, "images": plan.views(g), "stages": stages, "rss_mb": current_rss_mb(),
+            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+
+
+def current_rss_mb() -> float:
+    """Resident memory of this process now (MB); the peak where /proc is missing."""
+    try:
+        pages = int(Path("/proc/self/statm").read_text().split()[1])
+        return pages * resource.getpagesize() / 2**20
+    except (OSError, IndexError, ValueError):
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
 def parse_shard(text: str | None) -> tuple[int, int]:
@@ -276,7 +286,8 @@ def run_render(
             report.images += res["images"]
             for key, value in res["stages"].items():
                 report.stage_seconds[key] += value
-            report.peak_rss_mb.append((report.images, res["rss_mb"]))
+            report.rss_mb.append((report.images, res["rss_mb"]))
+            report.peak_rss_mb.append((report.images, res["peak_rss_mb"]))
             bar.update(res["images"])
             s = plan.scene_of(res["drop"])[0]
             pending[s].remove(res["drop"])

@@ -11,7 +11,6 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
 
 from ..bop.scenewise import SceneReader, image_size, list_scene_dirs, split_dir
 from ..bop.targets_out import LAYOUTS, target_paths, write_targets
