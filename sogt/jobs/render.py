@@ -159,8 +159,19 @@ def render_drop(g: int) -> dict:
         # grows by a few MB a drop (they reload from drjit's disk cache when needed again).
         dr.flush_kernel_cache()
         dr.flush_malloc_cache()
+    _trim_heap()
     return {"drop": g, "images": plan.views(g), "stages": stages, "rss_mb": current_rss_mb(),
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+
+
+def _trim_heap() -> None:
+    """Give freed heap pages back to the OS (glibc keeps them, so RSS would creep up)."""
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):
+        pass
 
 
 def current_rss_mb() -> float:
