@@ -8,11 +8,12 @@ from typing import Callable, Iterator
 
 
 def ordered_map(func: Callable, tasks: list, workers: int, init: Callable, initargs: tuple,
-                shared: tuple = ()) -> Iterator:
+                shared: tuple = (), chunksize: int = 1) -> Iterator:
     """func over tasks, in order, in `workers` processes (or here when workers <= 1).
 
     init(*initargs, *shared) runs once per process. `shared` holds large objects that
     forked workers inherit for free; started interpreters get `None`s and load their own.
+    chunksize: tasks sent to a worker at a time (more for many short tasks).
     Forking is only safe before drjit has started threads in this process.
     """
     if workers <= 1:
@@ -23,7 +24,7 @@ def ordered_map(func: Callable, tasks: list, workers: int, init: Callable, inita
     ctx = mp.get_context("fork" if forkable else "spawn")
     passed = shared if forkable else tuple(None for _ in shared)
     with ctx.Pool(workers, initializer=init, initargs=(*initargs, *passed)) as pool:
-        yield from pool.imap(func, tasks, chunksize=1)
+        yield from pool.imap(func, tasks, chunksize=chunksize)
 
 
 def _ray_call(func: Callable, init: Callable, initargs: tuple, task):

@@ -239,7 +239,7 @@ def run_targets(
     threads = 1 if workers > 1 else None
     try:
         for res in ordered_map(_process, tasks, workers, _init_worker,
-                               (str(models_dir), model_ids, scale, variant, threads), (objects,)):
+                               (str(models_dir), model_ids, scale, variant, threads), (objects,), chunksize=8):
             _collect(report, res, start)
             bar.update(1)
     finally:
