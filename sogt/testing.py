@@ -11,7 +11,7 @@ from scipy.spatial.transform import Rotation
 from .catalog.objectset import ObjectSet
 from .bop.writer import write_models
 from .fileio import write_json
-from .gt import first_hit, gt_info
+from .gt import first_hit, gt_info, in_image
 
 
 def random_poses(rng, n: int, K: np.ndarray, width: int, height: int, z_range=(500.0, 1000.0)):
@@ -74,7 +74,7 @@ def make_bop_dataset(
             for k in range(n):
                 sl = hits.of(k)
                 u, v = hits.u[sl], hits.v[sl]
-                inside = (u >= 0) & (u < W) & (v >= 0) & (v < H)
+                inside = in_image(u, v, W, H)
                 full = np.zeros((H, W), bool)
                 full[v[inside], u[inside]] = True
                 visib = inst_ids == k

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .info import in_image
+
 
 def first_hit(
     inst: np.ndarray, u: np.ndarray, v: np.ndarray, depth: np.ndarray, width: int, height: int
@@ -18,7 +20,7 @@ def first_hit(
     of that hit (0 where none). Ties go to the lower instance index.
     """
     inst, u, v, depth = (np.asarray(a) for a in (inst, u, v, depth))
-    inside = (u >= 0) & (u < width) & (v >= 0) & (v < height)
+    inside = in_image(u, v, width, height)
     pix = v[inside].astype(np.int64) * width + u[inside]
     d, k = depth[inside], inst[inside]
     ids = np.full(height * width, -1, dtype=np.int32)

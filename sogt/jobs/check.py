@@ -12,6 +12,7 @@ from ..bop.targets_exr import read_target_exr, target_exr_path
 from ..camera import camera_center_in_model
 from ..catalog.objectset import available_obj_ids, load_models_dir
 from ..errors import SogtError
+from ..gt.info import in_image
 from ..progress import progress
 
 GT_INFO_KEYS = ("bbox_obj", "bbox_visib", "px_count_all", "px_count_valid", "px_count_visib", "visib_fract")
@@ -137,7 +138,7 @@ def _check_image(report, scene, im_id, caster, objset, W, H, iou_min):
         here = f"{where} gt {ins.gt_id} (obj {ins.obj_id})"
         sl = hits.of(slot)
         u, v = hits.u[sl], hits.v[sl]
-        inside = (u >= 0) & (u < W) & (v >= 0) & (v < H)
+        inside = in_image(u, v, W, H)
         cast = np.zeros((H, W), bool)
         cast[v[inside], u[inside]] = True
         visib = None

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..camera import camera_center_in_model, pixel_rays
-from ..gt import first_hit, gt_info
+from ..gt import first_hit, gt_info, in_image
 from ..gt.targets import InstanceTargets, instance_targets
 
 
@@ -67,7 +67,7 @@ def frame_gt(caster, layout, objset, R_w2c, t_w2c, K, width, height) -> FrameGT:
             continue
         sl = hits.of(slot)
         u, v = hits.u[sl], hits.v[sl]
-        inside = (u >= 0) & (u < width) & (v >= 0) & (v < height)
+        inside = in_image(u, v, width, height)
         ui, vi = u[inside], v[inside]
         full = np.zeros((height, width), bool)
         full[vi, ui] = True

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..camera import project
+from ..gt.info import in_image
 from .layout import SceneLayout
 
 
@@ -68,7 +69,7 @@ def sample_cameras(
         cam = target_centres @ R_w2c.T + t_w2c
         front = cam[:, 2] > 0
         uv = project(K, cam[front]) if front.any() else np.zeros((0, 2))
-        seen = np.sum((uv[:, 0] >= 0) & (uv[:, 0] < width) & (uv[:, 1] >= 0) & (uv[:, 1] < height))
+        seen = np.count_nonzero(in_image(uv[:, 0], uv[:, 1], width, height))
         if seen < need:
             continue
         poses.append((R_w2c, t_w2c))
