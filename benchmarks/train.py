@@ -3,6 +3,7 @@
 1. Input pipeline, samples/s on ONE core: sogt's image-grouped SceneDataset (each RGB decoded
    once for all of its instances) against a per-instance pipeline that decodes the image for
    every instance (the usual map-style instance dataset). Goal: >= 300 samples/s per core.
+   Also the cost of the batch-side augmentation that the workers hand to the device.
 2. Train step time at batch 24 on the CPU (forward, backward, Ranger step) for cpu-mini and
    full ResNet-34, and on a GPU when one is present.
 
@@ -26,6 +27,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from sogt.train.dataset import ObjectTable, SceneDataset, rgb_path, read_rgb  # noqa: E402
+from sogt.train.augment import augment_batch  # noqa: E402
 from sogt.train.loop import collate  # noqa: E402
 from sogt.train.model import PRESETS, NetConfig, SOPoseNet  # noqa: E402
 from sogt.train.objective import LossWeights, crop_coords, total_loss  # noqa: E402
@@ -41,36 +43,55 @@ def render_demo(out: Path, n: int) -> Path:
     return out
 
 
-def bench_pipeline(data: Path, n_images: int, preset: str):
+def best_rate(make, repeats: int) -> float:
+    """Samples/s of the fastest of `repeats` passes (shared machines are noisy)."""
+    best = 0.0
+    for _ in range(repeats):
+        start = time.perf_counter()
+        n = make()
+        best = max(best, n / (time.perf_counter() - start))
+    return best
+
+
+def bench_pipeline(data: Path, n_images: int, preset: str, repeats: int = 3):
     p = PRESETS[preset]
     cfg = SampleConfig(in_res=p["in_res"], out_res=p["in_res"] // 4, augment=True)
     table = ObjectTable.from_models(data / "models", n_regions=p.get("n_regions", 64))
     ds = SceneDataset(data, "train_pbr", table, cfg)
     idx = list(range(min(n_images, len(ds))))
     ds[0]
-    start = time.perf_counter()
-    n = sum(len(ds[i]) for i in idx)
-    grouped = n / (time.perf_counter() - start)
+    grouped = best_rate(lambda: sum(len(ds[i]) for i in idx), repeats)
 
-    # Baseline: one decode per instance.
+    def per_instance():  # baseline: one decode per instance
+        m = 0
+        for i in idx:
+            scene_dir, im_id, chosen = ds.images[i]
+            frame = ds._scene(scene_dir).frame(im_id)
+            for gt_id, obj_id, bbox in chosen:
+                rgb = read_rgb(rgb_path(Path(scene_dir), im_id))
+                ins = frame.instances[gt_id]
+                table.sample(rgb, frame.K, ins.R, ins.t, bbox, ds.target(scene_dir, im_id, gt_id),
+                             (frame.scene_id, im_id, gt_id, obj_id), 0, 0, cfg)
+                m += 1
+        return m
+
+    baseline = best_rate(per_instance, repeats)
+    n = sum(len(ds.images[i][2]) for i in idx)
+    # What the workers no longer do: the batch-side colour jitter and erosion, timed here on
+    # one CPU thread (on a GPU it is a few kernels).
+    samples = [s for i in idx[:4] for s in ds[i]][:24]
+    batch = collate(samples)
+    augment_batch(dict(batch))
     start = time.perf_counter()
-    m = 0
-    for i in idx:
-        scene_dir, im_id, chosen = ds.images[i]
-        frame = ds._scene(scene_dir).frame(im_id)
-        for gt_id, obj_id, bbox in chosen:
-            rgb = read_rgb(rgb_path(Path(scene_dir), im_id))
-            ins = frame.instances[gt_id]
-            table.sample(rgb, frame.K, ins.R, ins.t, bbox, ds.target(scene_dir, im_id, gt_id),
-                         (frame.scene_id, im_id, gt_id, obj_id), 0, 0, cfg)
-            m += 1
-    per_instance = m / (time.perf_counter() - start)
+    for _ in range(5):
+        augment_batch(dict(batch))
+    aug_ms = (time.perf_counter() - start) / 5 * 1e3
     print(f"[pipeline {preset}: {cfg.in_res}x{cfg.in_res} in, {cfg.out_res}x{cfg.out_res} out, "
-          f"{n / len(idx):.1f} instances/image, 1 core]")
-    print(f"    per-instance decoding (baseline): {per_instance:7.1f} samples/s")
-    print(f"    sogt image-grouped              : {grouped:7.1f} samples/s  -> {grouped / per_instance:4.2f}x"
+          f"{n / len(idx):.1f} instances/image, {len(idx)} images, 1 core, best of {repeats}]")
+    print(f"    per-instance decoding (baseline): {baseline:7.1f} samples/s")
+    print(f"    sogt image-grouped              : {grouped:7.1f} samples/s  -> {grouped / baseline:4.2f}x"
           f"  (goal >= 300: {'met' if grouped >= 300 else 'NOT met'})")
-
+    print(f"    batch-side augmentation, batch 24 on 1 CPU thread: {aug_ms:6.1f} ms ({aug_ms / 24:4.2f} ms per sample)")
 
 
 def bench_step(data: Path, preset: str, device: str, steps: int, batch: int = 24):

@@ -28,7 +28,7 @@ def check_pose(R, t) -> tuple[np.ndarray, np.ndarray]:
     t = np.asarray(t, dtype=np.float64).reshape(3)
     if not (np.isfinite(R).all() and np.isfinite(t).all()):
         raise SogtError("pose has NaN or infinite entries")
-    if np.abs(R @ R.T - np.eye(3)).max() > 1e-4 or np.dot(np.cross(R[0], R[1]), R[2]) < 0:
+    if np.abs(R @ R.T - np.eye(3)).max() > 1e-4 or np.linalg.det(R) < 0:
         raise SogtError(f"cam_R_m2c is not a rotation matrix: {R.round(6).tolist()}")
     return R, t
 

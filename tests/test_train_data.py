@@ -70,18 +70,27 @@ def test_crop_follows_bop_pixel_centres():
     img[..., 1] = np.arange(60)[:, None]
     # scale == res: crop pixel j sits exactly on image pixel cx - res/2 + j + 0.5.
     crop = crop_image(img, np.array([40.5, 30.5]), 16.0, 16)
-    assert np.array_equal(crop[0, :, 0], np.arange(33, 49))
-    assert np.array_equal(crop[:, 0, 1], np.arange(23, 39))
+    assert np.array_equal(crop[0, 0, :], np.arange(33, 49))
+    assert np.array_equal(crop[1, :, 0], np.arange(23, 39))
+    # Twice the resolution: crop pixel j samples x0 - 0.5 + (j + 0.5) / 2, bilinear.
+    up = crop_image(img, np.array([40.5, 30.5]), 16.0, 32)
+    x = 33 - 0.5 + (np.arange(32) + 0.5) / 2  # a linear ramp interpolates to itself
+    assert np.abs(up[0, 5].astype(float) - x).max() <= 0.5
+    # Off the image is black; a box off whole pixels is refused.
+    assert crop_image(img, np.array([2.5, 2.5]), 8.0, 8)[:, :2, :2].max() == 0
+    with pytest.raises(ValueError):
+        crop_image(img, np.array([40.0, 30.5]), 16.0, 16)
 
 
 def test_zoom_box_jitter_bounds():
     rng = np.random.default_rng(0)
     for _ in range(200):
         c, s = zoom_box([100, 50, 40, 20], rng, (640, 480))
-        assert abs(c[0] - 120) <= 0.25 * 40 + 1e-9 and abs(c[1] - 60) <= 0.25 * 20 + 1e-9
-        assert 40 * 1.5 * 0.75 - 1e-9 <= s <= 40 * 1.5 * 1.25 + 1e-9
+        assert abs(c[0] - 120) <= 0.25 * 40 + 0.5 and abs(c[1] - 60) <= 0.25 * 20 + 0.5
+        assert round(40 * 1.5 * 0.75) <= s <= round(40 * 1.5 * 1.25) and s == int(s)
+        assert np.array_equal(c - (s - 1) / 2, np.round(c - (s - 1) / 2))  # whole pixels
     c, s = zoom_box([100, 50, 40, 20], None, (640, 480))
-    assert np.allclose(c, [120, 60]) and s == 60.0
+    assert np.abs(c - [120, 60]).max() <= 0.5 and s == 60.0
 
 
 def test_same_seed_same_samples_for_any_worker_count(rendered, table):

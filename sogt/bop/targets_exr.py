@@ -11,6 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import Imath
 import OpenEXR
 
 from ..errors import SogtError
@@ -75,27 +76,49 @@ def write_target_exr(
             raise SogtError(f"cannot write {path}: {str(exc).splitlines()[0] if str(exc) else exc!r}") from None
 
 
-def read_target_exr(path: str | Path) -> dict:
-    """Read a target EXR: {"xyxy", "image_size", "p0", "q6", "valid", "mask_full",
-    "mask_visib", "obj_id", "scene_id", "im_id", "gt_id", "units"} with arrays as written."""
+PARTS = {"p0": P_CHANNELS, "q6": Q_CHANNELS, "valid": VALID_CHANNELS,
+         "mask_full": ("mask.full",), "mask_visib": ("mask.visib",)}
+_FLOAT = Imath.PixelType(Imath.PixelType.FLOAT)
+
+
+def read_target_exr(path: str | Path, parts=tuple(PARTS)) -> dict:
+    """Read a target EXR: {"xyxy", "image_size", "obj_id", "scene_id", "im_id", "gt_id",
+    "units"} plus the requested parts among "p0", "q6", "valid", "mask_full", "mask_visib",
+    with the float arrays in the type they were written in.
+
+    Reading only the parts needed (the trainer needs P0 and the masks) saves about half of
+    the time: OpenEXR then converts only those channels.
+    """
     path = Path(path)
     try:
-        with OpenEXR.File(str(path), separate_channels=True) as exr:
-            # Copies: the File's header and pixels die with the context.
-            header = dict(exr.header())
-            ch = {k: np.array(v.pixels) for k, v in exr.channels().items()}
+        exr = OpenEXR.InputFile(str(path))
+        try:
+            header = exr.header()
+            names = [n for part in parts for n in PARTS[part]]
+            # One call for all channels (one decode), as float32; halves convert exactly.
+            raw = exr.channels(names, _FLOAT)
+        finally:
+            exr.close()
+        box = header["dataWindow"]
+        shape = (box.max.y - box.min.y + 1, box.max.x - box.min.x + 1)
+        ch = {n: np.frombuffer(b, np.float32).reshape(shape) for n, b in zip(names, raw)}
+        written = {n: np.float16 if str(header["channels"][n].type) == "HALF" else np.float32
+                   for n in (PARTS[part][0] for part in parts)}
+        display = header["displayWindow"]
+        out = {
+            "xyxy": [box.min.x, box.min.y, box.max.x, box.max.y],
+            "image_size": (display.max.x + 1, display.max.y + 1),
+            "units": header.get("sogt_units", b"").decode() or None,
+            **{k: int(header[f"sogt_{k}"]) for k in ("obj_id", "scene_id", "im_id", "gt_id")},
+        }
     except Exception:
         raise SogtError(f"cannot read target EXR {path}") from None
-    (x1, y1), (x2, y2) = header["dataWindow"]
-    (_, _), (w1, h1) = header["displayWindow"]
-    return {
-        "xyxy": [int(x1), int(y1), int(x2), int(y2)],
-        "image_size": (int(w1) + 1, int(h1) + 1),
-        "p0": np.stack([ch[n] for n in P_CHANNELS], axis=-1),
-        "q6": np.stack([ch[n] for n in Q_CHANNELS], axis=-1),
-        "valid": np.stack([ch[n] for n in VALID_CHANNELS], axis=-1) > 0.5,
-        "mask_full": ch["mask.full"] > 0.5,
-        "mask_visib": ch["mask.visib"] > 0.5,
-        "units": header.get("sogt_units"),
-        **{k: int(header[f"sogt_{k}"]) for k in ("obj_id", "scene_id", "im_id", "gt_id")},
-    }
+    for part in parts:
+        stack = [ch[n] for n in PARTS[part]]
+        if part in ("p0", "q6"):
+            out[part] = np.stack(stack, axis=-1).astype(written[PARTS[part][0]], copy=False)
+        elif part == "valid":
+            out[part] = np.stack(stack, axis=-1) > 0.5
+        else:
+            out[part] = stack[0] > 0.5
+    return out

@@ -71,12 +71,12 @@ def predict(checkpoint, data_dir, split: str, detections=None, seed: int = 0, de
         scene = scenes[scene_id]
         rgb = read_rgb(rgb_path(scene.path, im_id))
         K = scene.frame(im_id).K
-        width, height = rgb.size
+        height, width = rgb.shape[:2]
         start = time.perf_counter()
         crops, centers, scales, uvs, idx = [], [], [], [], []
         for obj_id, box, _ in items:
             center, scale = zoom_box(box, None, (width, height))
-            crops.append(crop_image(rgb, center, scale, res_in).transpose(2, 0, 1))
+            crops.append(crop_image(rgb, center, scale, res_in))
             uu, vv = nearest_pixels(center, scale, res_out)
             uvs.append(np.stack([uu, vv]))
             centers.append(center)

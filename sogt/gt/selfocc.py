@@ -62,9 +62,13 @@ def q0_from_p0(
     return q0, valid
 
 
+# Where each channel sits in a flattened (3, 3) q0: plane a, axis b -> 3 a + b.
+_CHANNEL_FLAT = [3 * a + b for a, free in enumerate(_FREE) for b in free]
+
+
 def q0_channels(q0: np.ndarray) -> np.ndarray:
     """(..., 6) SO-Pose channels [Qx.y, Qx.z, Qy.x, Qy.z, Qz.x, Qz.y] from (..., 3, 3) q0."""
-    return np.stack([q0[..., a, c] for a, free in enumerate(_FREE) for c in free], axis=-1)
+    return q0.reshape(q0.shape[:-2] + (9,))[..., _CHANNEL_FLAT]
 
 
 def channel_validity(valid: np.ndarray) -> np.ndarray:

@@ -1,58 +1,124 @@
-"""Training-time augmentation: colour jitter of the input crop and erosion of the loss mask.
+"""Training-time augmentation: colour jitter of the input crops and erosion of the loss mask.
 
-Every random number comes from the caller's numpy Generator, so a sample is the same whichever
-worker makes it. Brightness, contrast, saturation and hue are all linear in RGB, so the jitter
-is one 3x4 colour matrix that Pillow applies in C (torchvision's tensor ops cost ~0.2 s per
-256x256 crop on a CPU core, which would starve a GPU).
+Both are split in two. The data workers only draw each sample's parameters (a few numbers
+from the caller's numpy Generator, so a sample is the same whichever worker makes it);
+`augment_batch` then applies them to the whole batch on the training device. Pixel work in
+the workers is what starves a GPU: done per crop with Pillow and scipy it cost about 1.6 ms
+of each sample's ~7 ms there, while on the batch it is one matrix product, one grouped
+convolution, a little noise and a few shifted ANDs.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
-from PIL import Image, ImageFilter
-from scipy import ndimage
-from scipy.spatial.transform import Rotation
+import torch
+import torch.nn.functional as F
 
 COLOR_PROB = 0.8  # GDR-Net applies its colour augmentation to 80% of the crops
-LUMA = np.array([0.299, 0.587, 0.114])
+LUMA = (0.299, 0.587, 0.114)
+# brightness, contrast, saturation, hue (turns), blur sigma (px, 0: none), noise amplitude (0: none)
+IDENTITY = np.array([1.0, 1.0, 1.0, 0.0, 0.0, 0.0], np.float32)
+BLUR_RADIUS = 3  # taps on each side; enough for the largest sigma drawn (1 px)
 
 
-def color_matrix(brightness: float, contrast: float, saturation: float, hue: float, mean_luma: float) -> np.ndarray:
-    """(3, 4) RGB affine map: saturation (blend with luma), hue (rotation by `hue` turns about
-    the grey axis), contrast (blend with the mean luma), then brightness (scale)."""
-    grey = np.tile(LUMA, (3, 1))
-    sat = saturation * np.eye(3) + (1.0 - saturation) * grey
-    rot = Rotation.from_rotvec(2.0 * np.pi * hue * np.ones(3) / np.sqrt(3.0)).as_matrix()
-    lin = brightness * contrast * rot @ sat
-    offset = brightness * (1.0 - contrast) * mean_luma * np.ones(3)
-    return np.concatenate([lin, offset[:, None]], axis=1)
-
-
-def color_jitter(rgb: np.ndarray, rng: np.random.Generator, prob: float = COLOR_PROB) -> np.ndarray:
-    """(H, W, 3) uint8 crop -> jittered (H, W, 3) uint8: brightness, contrast, saturation and
-    hue, an occasional blur and sensor noise."""
+def draw_color(rng: np.random.Generator, prob: float = COLOR_PROB) -> tuple[np.ndarray, np.int64]:
+    """One crop's colour parameters: ((6,) float32 as in IDENTITY, noise seed). With
+    probability 1 - prob the crop is left as it is."""
     if rng.random() >= prob:
-        return rgb
-    b, c, s = rng.uniform(0.6, 1.4), rng.uniform(0.6, 1.4), rng.uniform(0.5, 1.5)
-    h = rng.uniform(-0.05, 0.05)
-    mean_luma = float((rgb[::4, ::4].reshape(-1, 3) @ LUMA).mean())
-    im = Image.fromarray(rgb).convert("RGB", tuple(color_matrix(b, c, s, h, mean_luma).ravel()))
-    if rng.random() < 0.2:
-        im = im.filter(ImageFilter.GaussianBlur(float(rng.uniform(0.3, 1.0))))
-    out = np.asarray(im)
-    if rng.random() < 0.3:
-        # Uniform integer noise: a tenth of the cost of drawing Gaussian floats per pixel.
-        amp = int(rng.integers(2, 9))
-        out = np.clip(out + rng.integers(-amp, amp + 1, out.shape, dtype=np.int16), 0, 255).astype(np.uint8)
-    return out
+        return IDENTITY.copy(), np.int64(0)
+    params = [rng.uniform(0.6, 1.4), rng.uniform(0.6, 1.4), rng.uniform(0.5, 1.5), rng.uniform(-0.05, 0.05)]
+    params.append(rng.uniform(0.3, 1.0) if rng.random() < 0.2 else 0.0)
+    params.append(float(rng.integers(2, 9)) if rng.random() < 0.3 else 0.0)
+    return np.array(params, np.float32), np.int64(rng.integers(1, 2**62))
 
 
-def erode_mask(mask: np.ndarray, rng: np.random.Generator, max_px: int = 1, prob: float = 0.5) -> np.ndarray:
-    """(H, W) bool mask eroded by 1..max_px pixels with probability `prob`.
+def color_matrices(params: torch.Tensor, mean_luma: torch.Tensor) -> torch.Tensor:
+    """(B, 3, 4) RGB affine maps from (B, >= 4) parameters and (B,) mean luma of each crop:
+    saturation (blend with luma), hue (rotation about the grey axis), contrast (blend with the
+    mean luma), then brightness (scale)."""
+    b, c, s, h = params[:, 0], params[:, 1], params[:, 2], params[:, 3]
+    eye = torch.eye(3, dtype=params.dtype, device=params.device)
+    grey = torch.tensor(LUMA, dtype=params.dtype, device=params.device).expand(3, 3)
+    sat = s[:, None, None] * eye + (1.0 - s)[:, None, None] * grey
+    # Rodrigues' rotation by 2π h about k = (1, 1, 1)/√3.
+    theta = 2.0 * math.pi * h
+    k = torch.full((3,), 1.0 / math.sqrt(3.0), dtype=params.dtype, device=params.device)
+    kx = torch.tensor([[0.0, -1.0, 1.0], [1.0, 0.0, -1.0], [-1.0, 1.0, 0.0]],
+                      dtype=params.dtype, device=params.device) / math.sqrt(3.0)
+    rot = (torch.cos(theta)[:, None, None] * eye + torch.sin(theta)[:, None, None] * kx
+           + (1.0 - torch.cos(theta))[:, None, None] * torch.outer(k, k))
+    lin = (b * c)[:, None, None] * rot @ sat
+    offset = (b * (1.0 - c) * mean_luma)[:, None].expand(-1, 3)
+    return torch.cat([lin, offset[..., None]], dim=2)
 
-    Applied to the mask that weights the xyz and Q losses: the pixels at a silhouette are the
-    least reliable, in real data and in the network's low-resolution outputs alike.
+
+def gaussian_taps(sigma: torch.Tensor, radius: int = BLUR_RADIUS) -> torch.Tensor:
+    """(B, 2 radius + 1) normalised 1D Gaussian taps; sigma 0 gives the identity tap."""
+    x = torch.arange(-radius, radius + 1, dtype=sigma.dtype, device=sigma.device)
+    safe = sigma.clamp_min(1e-6)[:, None]
+    taps = torch.exp(-0.5 * (x / safe) ** 2)
+    taps = torch.where(sigma[:, None] > 0, taps, (x == 0).to(sigma.dtype).expand_as(taps))
+    return taps / taps.sum(dim=1, keepdim=True)
+
+
+def color_augment(rgb: torch.Tensor, params: torch.Tensor, noise_seed: torch.Tensor) -> torch.Tensor:
+    """Apply drawn colour parameters to a batch.
+
+    rgb (B, 3, H, W) uint8; params (B, 6) from `draw_color`; noise_seed (B,) int64.
+    Returns (B, 3, H, W) float32 in [0, 1]: colour matrix, clamp, blur, integer noise, clamp.
+    The noise of each crop comes from its own seed, so a batch is the same on any device
+    count or worker split.
     """
+    x = rgb.float()
+    params = params.to(x.device, torch.float32)
+    luma = torch.tensor(LUMA, device=x.device)
+    mean_luma = torch.einsum("bchw,c->b", x, luma) / (x.shape[2] * x.shape[3])
+    m = color_matrices(params, mean_luma)
+    x = (torch.einsum("bij,bjhw->bihw", m[:, :, :3], x) + m[:, :, 3, None, None]).clamp(0.0, 255.0)
+    blurred = torch.nonzero(params[:, 4] > 0).flatten()
+    if len(blurred):
+        taps = gaussian_taps(params[blurred, 4]).repeat_interleave(3, dim=0)  # one per channel
+        n, size = taps.shape
+        flat = x[blurred].reshape(1, n, *x.shape[2:])
+        r = BLUR_RADIUS
+        flat = F.conv2d(F.pad(flat, (r, r, 0, 0), mode="replicate"), taps.view(n, 1, 1, size), groups=n)
+        flat = F.conv2d(F.pad(flat, (0, 0, r, r), mode="replicate"), taps.view(n, 1, size, 1), groups=n)
+        x[blurred] = flat.reshape(len(blurred), *x.shape[1:])
+    amp = params[:, 5]
+    for i in torch.nonzero(amp > 0).flatten().tolist():
+        gen = torch.Generator(device=x.device).manual_seed(int(noise_seed[i]))
+        a = int(amp[i])
+        x[i] += torch.randint(-a, a + 1, x.shape[1:], generator=gen, device=x.device, dtype=torch.int16)
+    return x.clamp_(0.0, 255.0) / 255.0
+
+
+def draw_erosion(rng: np.random.Generator, max_px: int = 1, prob: float = 0.5) -> np.int64:
+    """How many pixels (0..max_px) `erode_masks` takes off one sample's loss mask."""
     if max_px <= 0 or rng.random() >= prob:
-        return mask
-    return ndimage.binary_erosion(mask, iterations=int(rng.integers(1, max_px + 1)))
+        return np.int64(0)
+    return np.int64(rng.integers(1, max_px + 1))
+
+
+def erode_masks(masks: torch.Tensor, pixels: torch.Tensor) -> torch.Tensor:
+    """(B, H, W) masks, each eroded by its own (B,) number of pixels (4-neighbourhood, outside
+    counts as empty; the same as scipy.ndimage.binary_erosion).
+
+    It erodes the mask that weights the xyz, region and Q losses: the pixels at a silhouette
+    are the least reliable, in real data and in the network's low-resolution outputs alike.
+    """
+    out = masks > 0.5
+    for step in range(int(pixels.max()) if len(pixels) else 0):
+        p = F.pad(out, (1, 1, 1, 1))
+        shrunk = out & p[:, :-2, 1:-1] & p[:, 2:, 1:-1] & p[:, 1:-1, :-2] & p[:, 1:-1, 2:]
+        out = torch.where((pixels.to(out.device) > step)[:, None, None], shrunk, out)
+    return out.to(masks.dtype)
+
+
+def augment_batch(batch: dict) -> dict:
+    """Apply the colour jitter and the loss-mask erosion the workers drew to a collated batch
+    (on its device); the other entries are untouched."""
+    batch["rgb"] = color_augment(batch["rgb"], batch["color"], batch["noise_seed"])
+    batch["loss_mask"] = erode_masks(batch["loss_mask"], batch["erode"])
+    return batch

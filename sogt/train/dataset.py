@@ -18,7 +18,6 @@ from pathlib import Path
 import numpy as np
 import torch
 from PIL import Image
-from scipy.spatial import cKDTree
 
 from ..bop.scenewise import SceneReader, list_scene_dirs, split_dir
 from ..bop.sopose import MM_TO_M, q0_pkl_path, read_pickle, xyz_pkl_path
@@ -38,14 +37,14 @@ class ObjectTable:
     """Per-object constants the trainer needs, in a fixed order (index = position in obj_ids).
 
     box_min, box_size (O, 3) mm; points (O, P, 3) mm (vertices sampled for point matching);
-    regions: KD-trees over region centres.
+    regions (O, R, 3) mm: surface-region centres.
     """
 
     obj_ids: list[int]
     box_min: np.ndarray
     box_size: np.ndarray
     points: np.ndarray
-    regions: list
+    regions: np.ndarray
 
     def index(self, obj_id: int) -> int:
         try:
@@ -62,13 +61,15 @@ class ObjectTable:
         for i in ids:
             v = objset[i].vertices
             pts.append(v[rng.choice(len(v), N_MODEL_POINTS, replace=len(v) < N_MODEL_POINTS)])
-            regions.append(cKDTree(region_centers(v, n_regions)))
+            centers = region_centers(v, n_regions)
+            # A mesh with fewer vertices than regions repeats its last centre (never nearest).
+            regions.append(np.concatenate([centers, np.repeat(centers[-1:], n_regions - len(centers), 0)]))
         return cls(
             obj_ids=ids,
             box_min=np.array([objset[i].box_min for i in ids]),
             box_size=np.array([objset[i].box_max - objset[i].box_min for i in ids]),
             points=np.stack(pts),
-            regions=regions,
+            regions=np.stack(regions),
         )
 
     def sample(self, rgb, K, R, t, bbox, target: "InstanceTarget", ids: tuple, seed: int, epoch: int,
@@ -95,16 +96,19 @@ def rgb_path(scene_dir: Path, im_id: int) -> Path:
     raise SogtError(f"no RGB image for image {im_id} in {scene_dir / 'rgb'}")
 
 
-def read_rgb(path_or_bytes) -> Image.Image:
-    """An RGB PIL image from a JPEG/PNG path or its bytes (decoded now)."""
+def read_rgb(path_or_bytes) -> np.ndarray:
+    """(H, W, 3) uint8 RGB image from a JPEG/PNG path or its bytes."""
     src = io.BytesIO(path_or_bytes) if isinstance(path_or_bytes, bytes) else path_or_bytes
     with Image.open(src) as im:
-        return im.convert("RGB")
+        return np.array(im if im.mode == "RGB" else im.convert("RGB"))
 
 
-def exr_target(path: Path) -> InstanceTarget:
-    d = read_target_exr(path)
-    return InstanceTarget(d["xyxy"], d["p0"], d["mask_full"], d["mask_visib"], d["q6"], d["valid"])
+def exr_target(path: Path, with_q: bool = False) -> InstanceTarget:
+    """Targets from a sogt EXR; Q0 and its validity only when with_q (they are otherwise
+    recomputed from P0, and not reading them saves a fifth of the read)."""
+    parts = ("p0", "mask_full", "mask_visib") + (("q6", "valid") if with_q else ())
+    d = read_target_exr(path, parts)
+    return InstanceTarget(d["xyxy"], d["p0"], d["mask_full"], d["mask_visib"], d.get("q6"), d.get("valid"))
 
 
 def sopose_target(split_path: Path, scene: SceneReader, im_id: int, gt_id: int) -> InstanceTarget:
@@ -169,9 +173,12 @@ class SceneDataset(torch.utils.data.Dataset):
         if self.layout == "sopose":
             return sopose_target(self.split_path, self._scene(scene_dir), im_id, gt_id)
         path = target_exr_path(Path(scene_dir), im_id, gt_id)
-        if not path.exists():
-            raise SogtError(f"missing target {path}: run `sogt targets` on this split first")
-        return exr_target(path)
+        try:
+            return exr_target(path, self.cfg.q_source == "precomputed")
+        except SogtError:
+            if not path.exists():
+                raise SogtError(f"missing target {path}: run `sogt targets` on this split first") from None
+            raise
 
     def __getitem__(self, index: int) -> list[dict]:
         scene_dir, im_id, chosen = self.images[index]
@@ -232,6 +239,6 @@ class ShardDataset(torch.utils.data.IterableDataset):
             path = tmp / f"{os.getpid()}.exr"
             path.write_bytes(record[member])
             R, t = check_pose(gt["cam_R_m2c"], gt["cam_t_m2c"])
-            yield self.table.sample(rgb, K, R, t, info["bbox_visib"], exr_target(path),
+            yield self.table.sample(rgb, K, R, t, info["bbox_visib"], exr_target(path, self.cfg.q_source == "precomputed"),
                                     (scene_id, im_id, gt_id, obj_id), self.seed, self.epoch, self.cfg)
 

@@ -16,6 +16,7 @@ import torch
 from ..errors import SogtError
 from ..fileio import atomic_path, ensure_writable_dir, write_json
 from ..progress import progress
+from .augment import augment_batch
 from .dataset import ObjectTable, SceneDataset, ShardDataset
 from .model import PRESETS, NetConfig, SOPoseNet
 from .objective import LossWeights, crop_coords, total_loss
@@ -227,6 +228,8 @@ def train(cfg: TrainConfig, resume: bool = False, show_progress: bool = True, lo
             for samples in rebatch(image_stream(loader, consumed), cfg.batch, mix):
                 batch = collate(samples)
                 batch = to_device(batch, device)
+                if cfg.augment:  # what the workers drew, applied on the device
+                    batch = augment_batch(batch)
                 with torch.autocast(device.type, dtype=torch.float16, enabled=amp):
                     outputs = ddp(batch["rgb"], batch["obj_index"], crop_coords(batch))
                 outputs = {k: v.float() for k, v in outputs.items()}

@@ -10,12 +10,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from ..camera import camera_center_in_model
 from ..gt.selfocc import Q_AXES, channel_validity, q0_channels, q0_from_p0
-from .augment import color_jitter, erode_mask
-from .zoom import crop_image, image_wh, nearest_pixels, sample_window, zoom_box
+from .augment import IDENTITY, draw_color, draw_erosion
+from .zoom import crop_image, nearest_pixels, zoom_box
 
 @dataclass(frozen=True)
 class SampleConfig:
@@ -53,6 +52,14 @@ def region_centers(vertices: np.ndarray, n_regions: int) -> np.ndarray:
     return pts[chosen]
 
 
+def nearest_region(points: np.ndarray, centers: np.ndarray) -> np.ndarray:
+    """(M,) index of the nearest of (R, 3) centres for (M, 3) points, mm. Brute force: for
+    GDR-Net's 64 regions it is ten times faster than a KD-tree query."""
+    c = centers.astype(np.float32)
+    d = (c * c).sum(axis=1) - 2.0 * points.astype(np.float32) @ c.T
+    return np.argmin(d, axis=1)
+
+
 def normalise(values: np.ndarray, lo: np.ndarray, size: np.ndarray) -> np.ndarray:
     """Map box coordinates (..., C) in mm to [0, 1] per channel."""
     return (values - lo) / size
@@ -60,62 +67,83 @@ def normalise(values: np.ndarray, lo: np.ndarray, size: np.ndarray) -> np.ndarra
 
 def make_sample(rgb, K: np.ndarray, R: np.ndarray, t: np.ndarray, bbox_xywh,
                 target: InstanceTarget, box_min: np.ndarray, box_max: np.ndarray,
-                regions: cKDTree, rng: np.random.Generator | None, cfg: SampleConfig) -> dict:
+                regions: np.ndarray, rng: np.random.Generator | None, cfg: SampleConfig) -> dict:
     """Build one sample as a dict of arrays (channel-first images, float32 unless noted).
 
-    rgb: the image, (H, W, 3) uint8 or a PIL RGB image; K (3, 3); R (3, 3), t (3,) mm
-    model-to-camera; bbox_xywh the box the crop is zoomed on; regions: a KD-tree over the
-    object's region centres (mm).
-    Keys: rgb (3, in, in) uint8; xyz (3, out, out) and q (6, out, out) normalised to [0, 1]
-    by Ω; mask_visib, mask_full, loss_mask (out, out); q_valid (6, out, out); region (out, out)
-    int64 (0 = background); uv (2, out, out) the image pixels the outputs were sampled at; R, t (m),
-    K, center (2,), scale ().
+    rgb: the image, (H, W, 3) uint8; K (3, 3); R (3, 3), t (3,) mm
+    model-to-camera; bbox_xywh the box the crop is zoomed on; regions (R, 3): the object's
+    surface-region centres (mm).
+    Keys: rgb (3, in, in) uint8, not yet colour-jittered; color (6,), noise_seed () and erode
+    (), the jitter and erosion `augment.augment_batch` applies on the batch; xyz (3, out, out) and q (6, out, out)
+    normalised to [0, 1] by Ω; mask_visib, mask_full, loss_mask (out, out); q_valid
+    (6, out, out); region (out, out) int64, 1 + the surface region at visible pixels, else 0;
+    uv (2, out, out) the image pixels the outputs were sampled at; R, t (m), K, center (2,),
+    scale ().
     """
-    width, height = image_wh(rgb)
+    height, width = rgb.shape[:2]
     aug = rng if cfg.augment else None
     center, scale = zoom_box(bbox_xywh, aug, (width, height))
     crop = crop_image(rgb, center, scale, cfg.in_res)
-    if aug is not None:
-        crop = color_jitter(crop, aug)
+    color, noise_seed = draw_color(aug) if aug is not None else (IDENTITY, np.int64(0))
 
-    uu, vv = nearest_pixels(center, scale, cfg.out_res)
-    full = sample_window(target.mask_full, target.xyxy, uu, vv, False)
-    visib = sample_window(target.mask_visib, target.xyxy, uu, vv, False) & full
-    p0 = sample_window(target.p0, target.xyxy, uu, vv, 0.0).astype(np.float64)
+    # The output grid's source pixels; the grid rows and columns that meet the target window.
+    res = cfg.out_res
+    uu, vv = nearest_pixels(center, scale, res)
+    u, v = uu[0], vv[:, 0]
+    x1, y1, x2, y2 = target.xyxy
+    grid_cols = np.flatnonzero((u >= x1) & (u <= x2))
+    grid_rows = np.flatnonzero((v >= y1) & (v <= y2))
+    covered = target.mask_full[np.ix_(v[grid_rows] - y1, u[grid_cols] - x1)]
+    # Everything below works on the M covered pixels only, then scatters into the grid.
+    r, c = np.nonzero(covered)
+    gi, gj = grid_rows[r], grid_cols[c]
+    rows, cols = v[gi] - y1, u[gj] - x1
+    pix = gi * res + gj
+    seen = target.mask_visib[rows, cols]
+    seen_pix = pix[seen]
+    p0 = target.p0[rows, cols].astype(np.float64)
+    p0_seen = p0[seen]
 
     size = box_max - box_min
-    q6 = np.zeros(full.shape + (6,))
-    q_ok = np.zeros(full.shape + (6,), bool)
+    # SO-Pose supervises Q0 at visible pixels only, so it is made there only.
     if cfg.q_source == "precomputed" and target.q6 is not None:
-        q6 = sample_window(target.q6, target.xyxy, uu, vv, 0.0).astype(np.float64)
-        q_ok = channel_validity(sample_window(target.valid, target.xyxy, uu, vv, False))
+        q6 = target.q6[rows[seen], cols[seen]].astype(np.float64)
+        q_ok = channel_validity(target.valid[rows[seen], cols[seen]])
     else:
-        q0, valid = q0_from_p0(p0[full], camera_center_in_model(R, t), box_min, box_max)
-        q6[full] = q0_channels(q0)
-        q_ok[full] = channel_validity(valid)
-    q_ok &= visib[..., None]  # SO-Pose supervises Q0 at visible pixels only
-
-    region = np.zeros(full.shape, np.int64)
-    if full.any():
-        region[full] = regions.query(p0[full])[1] + 1
-    loss_mask = erode_mask(visib, aug) if aug is not None else visib
-    # The source pixels themselves: P0 lies exactly on their rays (2D consistency holds at GT).
-    uv = np.stack([uu, vv], axis=0)
-
-    xyz = np.where(full[..., None], normalise(p0, box_min, size), 0.0)
+        q0, valid = q0_from_p0(p0_seen, camera_center_in_model(R, t), box_min, box_max)
+        q6, q_ok = q0_channels(q0), channel_validity(valid)
     axes = list(Q_AXES)
-    qn = np.where(q_ok, normalise(q6, box_min[axes], size[axes]), 0.0)
+
+    n = res * res
+    full, visib = np.zeros(n, bool), np.zeros(n, bool)
+    full[pix], visib[seen_pix] = True, True
+    xyz, q, q_valid = np.zeros((3, n), np.float32), np.zeros((6, n), np.float32), np.zeros((6, n), np.float32)
+    xyz[:, pix] = normalise(p0, box_min, size).T
+    q[:, seen_pix] = np.where(q_ok, normalise(q6, box_min[axes], size[axes]), 0.0).T
+    q_valid[:, seen_pix] = q_ok.T
+    region = np.zeros(n, np.int64)  # its loss is taken over visible pixels only
+    if len(seen_pix):
+        region[seen_pix] = nearest_region(p0_seen, regions) + 1
+    visib = visib.reshape(res, res)
+    erode = draw_erosion(aug) if aug is not None else np.int64(0)
+    # The source pixels themselves: P0 lies exactly on their rays (2D consistency holds at GT).
+    uv = np.empty((2, res, res), np.float32)
+    uv[0], uv[1] = uu, vv
+    grid_shape = (res, res)
     f32 = np.float32
     return {
-        "rgb": np.ascontiguousarray(crop.transpose(2, 0, 1)),  # uint8: 4x less to ship from workers
-        "xyz": xyz.transpose(2, 0, 1).astype(f32),
-        "q": qn.transpose(2, 0, 1).astype(f32),
-        "q_valid": q_ok.transpose(2, 0, 1).astype(f32),
+        "rgb": crop,  # uint8: 4x less to ship from workers than float32
+        "color": color,
+        "noise_seed": noise_seed,
+        "xyz": xyz.reshape(3, *grid_shape),
+        "q": q.reshape(6, *grid_shape),
+        "q_valid": q_valid.reshape(6, *grid_shape),
         "mask_visib": visib.astype(f32),
-        "mask_full": full.astype(f32),
-        "loss_mask": loss_mask.astype(f32),
-        "region": region,
-        "uv": uv.astype(f32),
+        "mask_full": full.reshape(grid_shape).astype(f32),
+        "loss_mask": visib.astype(f32),  # eroded by `erode` pixels on the batch
+        "erode": erode,
+        "region": region.reshape(grid_shape),
+        "uv": uv,
         "R": R.astype(f32),
         "t": (t / 1000.0).astype(f32),
         "K": K.astype(f32),
