@@ -25,6 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from sogt.catalog import load_object_set  # noqa: E402
 from sogt.scene.recipe import load_recipe  # noqa: E402
+from sogt.jobs.render import DROPS_PER_PROCESS  # noqa: E402
 
 
 def timed_drop(spp: int, views: int, out: Path) -> dict:
@@ -124,12 +125,20 @@ def main():
             print(f"[variant] RGB 8 spp: llvm {llvm[0]:.2f} s, scalar {scalar[0]:.2f} s -> llvm {scalar[0] / llvm[0]:.1f}x faster")
             print(f"[variant] GT pass, 10 objects: llvm {llvm[1] * 1e3:.0f} ms, scalar {scalar[1] * 1e3:.0f} ms "
                   f"-> llvm {scalar[1] / llvm[1]:.0f}x faster")
-        for name, rss in zip(("resident", "peak"), long_run_rss(args.long, tmp / "long")):
-            at = lambda k: next((r for i, r in rss if i >= k), rss[-1][1])  # noqa: E731
-            first, last = at(50), rss[-1][1]
+        resident, peak = long_run_rss(args.long, tmp / "long")
+        print(f"[memory] resident RSS after each drop (MB): {[round(r) for _, r in resident]}")
+        at = lambda rss, k: next((r for i, r in rss if i >= k), rss[-1][1])  # noqa: E731
+        for name, rss in (("resident", resident), ("peak", peak)):
+            first, last = at(rss, 50), rss[-1][1]
             print(f"[memory] {name} RSS after 50 images {first:.0f} MB, after {rss[-1][0]} images {last:.0f} MB "
                   f"-> growth {100 * (last - first) / first:+.1f}%; goal <= 5%")
-
+        # One drop's figure swings by +-10% with its scene (what its allocations leave behind),
+        # so compare the first and last 100 images' medians as well.
+        early = np.median([r for i, r in resident if i <= 100])
+        late = np.median([r for i, r in resident if i > resident[-1][0] - 100])
+        print(f"[memory] resident RSS, median over the first 100 images {early:.0f} MB, over the last 100 "
+              f"{late:.0f} MB -> growth {100 * (late - early) / early:+.1f}% (render processes are replaced "
+              f"every {DROPS_PER_PROCESS} drops)")
 
 if __name__ == "__main__":
     main()

@@ -212,3 +212,50 @@ def test_ray_executor_gives_the_same_bytes(base, tmp_path):
     finally:
         ray.shutdown()
     assert digest(tmp_path / "ray") == digest(base)
+
+
+def test_distractors_get_gt_only_when_asked(base, tmp_path):
+    def obj_ids(root):
+        return {gt["obj_id"] for d in list_scene_dirs(root / "train_pbr")
+                for gts in SceneReader(d).scene_gt.values() for gt in gts}
+
+    assert max(obj_ids(base)) < 100000  # the default: distractors are occluders only
+    overrides = {**FAST, "objects.distractors": [2, 2]}
+    out = tmp_path / "with_gt"
+    render(out, fmt="bop", layout="sogt", recipe_overrides=overrides, distractor_gt=True)
+    ids = obj_ids(out)
+    extra = {i for i in ids if i >= 100000}
+    assert extra and ids - extra
+    info = json.loads((out / "models" / "models_info.json").read_text())
+    assert extra <= {int(k) for k in info}
+    assert all((out / "models" / f"obj_{i:06d}.ply").exists() for i in extra)
+    # Their masks, depth and targets pass the same checks as the targets' (poses against models/).
+    report = run_check(out, "train_pbr", show_progress=False)
+    assert report.ok, report.summary()
+    assert min(report.iou) == 1.0
+    # Every shard lists the distractors of the whole run, so shards merge into one models/.
+    shard = tmp_path / "shard"
+    render(shard, fmt="bop", layout="sogt", recipe_overrides=overrides, distractor_gt=True, shard=(1, 2))
+    assert digest(shard / "models") == digest(out / "models")
+
+
+def test_room_depth_matches_a_per_pixel_slab_test():
+    from scipy.spatial.transform import Rotation
+    from sogt.render.gtpass import room_depth
+
+    half, height = 2000.0, 2500.0
+    rng = np.random.default_rng(5)
+    for skew in (0.0, 3.0):
+        K = np.array([[572.4, skew, 325.3], [0, 573.6, 242.0], [0, 0, 1]])
+        R_w2c = Rotation.random(random_state=int(rng.integers(1000))).as_matrix()
+        position = np.array([rng.uniform(-1500, 1500), rng.uniform(-1500, 1500), rng.uniform(100, 2400)])
+        t_w2c = -R_w2c @ position
+        depth = room_depth(K, R_w2c, t_w2c, half, height, 64, 48)
+        Kinv = np.linalg.inv(K)
+        for v, u in zip(rng.integers(0, 48, 40), rng.integers(0, 64, 40)):
+            d = R_w2c.T @ (Kinv @ [u, v, 1.0])
+            exits = []
+            for axis, (lo, hi) in enumerate(((-half, half), (-half, half), (0.0, height))):
+                if d[axis] != 0:
+                    exits.append(((hi if d[axis] > 0 else lo) - position[axis]) / d[axis])
+            assert depth[v, u] == pytest.approx(min(exits), rel=1e-12)

@@ -8,22 +8,27 @@ from typing import Callable, Iterator
 
 
 def ordered_map(func: Callable, tasks: list, workers: int, init: Callable, initargs: tuple,
-                shared: tuple = (), chunksize: int = 1) -> Iterator:
+                shared: tuple = (), chunksize: int = 1, tasks_per_process: int | None = None) -> Iterator:
     """func over tasks, in order, in `workers` processes (or here when workers <= 1).
 
     init(*initargs, *shared) runs once per process. `shared` holds large objects that
     forked workers inherit for free; started interpreters get `None`s and load their own.
     chunksize: tasks sent to a worker at a time (more for many short tasks).
+    tasks_per_process: replace each worker process after this many tasks, so that what native
+    libraries keep (caches, heap fragments) cannot pile up over a long run; with it, even one
+    worker runs in a child process once there are more tasks than that.
     Forking is only safe before drjit has started threads in this process.
     """
-    if workers <= 1:
+    recycle = tasks_per_process is not None and len(tasks) > tasks_per_process
+    if workers <= 1 and not recycle:
         init(*initargs, *shared)
         yield from map(func, tasks)
         return
     forkable = "drjit" not in sys.modules and "fork" in mp.get_all_start_methods()
     ctx = mp.get_context("fork" if forkable else "spawn")
     passed = shared if forkable else tuple(None for _ in shared)
-    with ctx.Pool(workers, initializer=init, initargs=(*initargs, *passed)) as pool:
+    with ctx.Pool(max(workers, 1), initializer=init, initargs=(*initargs, *passed),
+                  maxtasksperchild=tasks_per_process) as pool:
         yield from pool.imap(func, tasks, chunksize=chunksize)
 
 
@@ -39,10 +44,12 @@ def _ray_call(func: Callable, init: Callable, initargs: tuple, task):
 _ray_state: dict = {}
 
 
-def ray_map(func: Callable, tasks: list, init: Callable, initargs: tuple, address: str | None = None) -> Iterator:
+def ray_map(func: Callable, tasks: list, init: Callable, initargs: tuple, address: str | None = None,
+            tasks_per_process: int | None = None) -> Iterator:
     """func over tasks as Ray tasks on a cluster (or a local Ray instance), yielded in order.
 
     Each task's result depends on the task alone, so the bytes equal a local run's.
+    tasks_per_process: Ray's max_calls, as in ordered_map.
     """
     try:
         import ray
@@ -54,7 +61,7 @@ def ray_map(func: Callable, tasks: list, init: Callable, initargs: tuple, addres
     if started:
         ray.init(address=address, include_dashboard=False, log_to_driver=False, ignore_reinit_error=True)
     try:
-        remote = ray.remote(num_cpus=1)(_ray_call)
+        remote = ray.remote(num_cpus=1, max_calls=tasks_per_process or 0)(_ray_call)
         refs = [remote.remote(func, init, initargs, task) for task in tasks]
         for ref in refs:
             yield ray.get(ref)

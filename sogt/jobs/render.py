@@ -30,6 +30,10 @@ from ..progress import progress
 from .pool import ordered_map, ray_map
 
 FORMATS = ("bop", "wds", "both")
+# Each render process is replaced after this many drops: Mitsuba, drjit and pybullet keep a
+# little per scene that no flush returns (about 0.04 MB an image), so a fresh process every
+# few hundred images keeps a long run's memory flat, for a second or two of start-up.
+DROPS_PER_PROCESS = 8
 
 
 @dataclass(frozen=True)
@@ -101,6 +105,23 @@ def _init_worker(config: dict, threads=None, objset=None):
 
 
 def render_drop(g: int) -> dict:
+    """Render drop g (`_render_drop`), then give its memory back before measuring what the
+    process still holds: {"drop", "images", "stages", "rss_mb", "peak_rss_mb"}."""
+    result = _render_drop(g)
+    gc.collect()
+    if not _worker["config"]["variant_name"].startswith("scalar"):
+        import drjit as dr
+
+        # Each scene compiles its own kernels; drop them and the freed buffers, or a long run
+        # grows by a few MB a drop (they reload from drjit's disk cache when needed again).
+        dr.flush_kernel_cache()
+        dr.flush_malloc_cache()
+    _trim_heap()
+    return {**result, "rss_mb": current_rss_mb(),
+            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+
+
+def _render_drop(g: int) -> dict:
     """Compose, settle, render and write drop g; its fragment is written last."""
     from ..render.gtpass import frame_gt
     from ..render.raycast import RayCaster
@@ -150,18 +171,7 @@ def render_drop(g: int) -> dict:
         stages["gt"] += t2 - t1
         stages["write"] += t3 - t2
     write_fragment(scene_dir, drop_in_scene, frag)
-    del scene, caster
-    gc.collect()
-    if not cfg["variant_name"].startswith("scalar"):
-        import drjit as dr
-
-        # Each scene compiles its own kernels; drop them and the freed buffers, or a long run
-        # grows by a few MB a drop (they reload from drjit's disk cache when needed again).
-        dr.flush_kernel_cache()
-        dr.flush_malloc_cache()
-    _trim_heap()
-    return {"drop": g, "images": plan.views(g), "stages": stages, "rss_mb": current_rss_mb(),
-            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+    return {"drop": g, "images": plan.views(g), "stages": stages}
 
 
 def _trim_heap() -> None:
@@ -218,8 +228,10 @@ def run_render(
     images_per_scene: int = IMAGES_PER_SCENE,
     executor: str = "local",
     address: str | None = None,
+    distractor_gt: bool = False,
 ) -> RenderReport:
-    """Render n images of `objects` (demo, lm, lmo, ycbv or a models folder) into out/."""
+    """Render n images of `objects` (demo, lm, lmo, ycbv or a models folder) into out/.
+    distractor_gt: give the distractors GT too (the recipe's `objects.distractor_gt`)."""
     from ..render.variant import choose_variant
     from ..scene.recipe import load_recipe
 
@@ -236,6 +248,8 @@ def run_render(
     overrides = dict(recipe_overrides or {})
     if spp is not None:
         overrides["render.spp"] = int(spp)
+    if distractor_gt:
+        overrides["objects.distractor_gt"] = True
     rec = load_recipe(recipe, overrides)
     objset = load_object_set(objects, bop_root, obj_ids, scale)
     if objset.K is None:
@@ -255,7 +269,13 @@ def run_render(
         taken = [s for s in mine if (split_path / f"{s:06d}").exists()]
         if taken:
             raise SogtError(f"{split_path / f'{taken[0]:06d}'} exists: pass --resume to continue that run, or a new --out")
-    write_models(out / "models", objset.objects)
+    models = dict(objset.objects)
+    if rec["objects"].get("distractor_gt", False):
+        from ..scene.layout import run_distractors
+
+        # Every drop of the run, not only this shard's, so all shards write the same models/.
+        models.update(run_distractors(rec, objset, int(seed), range(plan.n_drops)))
+    write_models(out / "models", models)
     write_json(out / "camera.json", {"cx": objset.K[0, 2], "cy": objset.K[1, 2], "fx": objset.K[0, 0],
                                      "fy": objset.K[1, 1], "width": objset.width, "height": objset.height,
                                      "depth_scale": 0.1})
@@ -280,7 +300,7 @@ def run_render(
         "variant_name": choose_variant(variant), "objects": objects, "bop_root": bop_root, "obj_ids": obj_ids,
         "scale": scale,
     }
-    names = {i: objset[i].name for i in objset.obj_ids}
+    names = {i: m.name for i, m in models.items()}
     pending = {s: [g for g in plan.drops(s) if g in set(tasks)] for s in mine}
     total = sum(plan.views(g) for g in tasks)
     bar = progress(total, "render", show_progress)
@@ -290,9 +310,10 @@ def run_render(
         for s in [s for s in mine if not pending[s]]:
             _finish_scene(split_path, s, plan, names, fmt, layout)
         if executor == "ray":
-            results = ray_map(render_drop, tasks, _init_worker, (config, 1), address)
+            results = ray_map(render_drop, tasks, _init_worker, (config, 1), address, DROPS_PER_PROCESS)
         else:
-            results = ordered_map(render_drop, tasks, workers, _init_worker, (config, threads), (objset,))
+            results = ordered_map(render_drop, tasks, workers, _init_worker, (config, threads), (objset,),
+                                  tasks_per_process=DROPS_PER_PROCESS)
         for res in results:
             report.images += res["images"]
             for key, value in res["stages"].items():

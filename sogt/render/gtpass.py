@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
 
 import numpy as np
 
-from ..camera import camera_center_in_model, pixel_rays
+from ..camera import camera_center_in_model
 from ..gt import first_hit, gt_info, in_image
 from ..gt.targets import InstanceTargets, instance_targets
 
@@ -28,29 +27,22 @@ class FrameGT:
     targets: list
 
 
-@functools.lru_cache(maxsize=4)
-def _frame_rays(K_bytes: bytes, width: int, rows: int) -> np.ndarray:
-    """(3, rows * width) camera-frame rays K⁻¹ [u, v, 1]ᵀ of every pixel (z = 1), per camera,
-    as contiguous rows for fast column arithmetic."""
-    K = np.frombuffer(K_bytes).reshape(3, 3)
-    vv, uu = np.mgrid[0:rows, 0:width]
-    return np.ascontiguousarray(pixel_rays(K, uu.ravel(), vv.ravel()).T)
-
-
 def room_depth(K, R_w2c, t_w2c, half: float, height: float, width: int, rows: int) -> np.ndarray:
     """(rows, width) camera-frame depth (mm) where each pixel ray leaves the room box
     [-half, half]² × [0, height] (the camera is inside it): exact, no ray casting needed."""
-    dx, dy, _ = _frame_rays(np.ascontiguousarray(K, np.float64).tobytes(), width, rows)
     origin = -R_w2c.T @ t_w2c
-    exit_t = np.full(dx.shape, np.inf)
+    # World direction of pixel (u, v)'s ray Rᵀ K⁻¹ [u, v, 1]ᵀ (camera z = 1): each component
+    # is alpha u + beta v + gamma, so one row vector plus one column vector per axis.
+    M = R_w2c.T @ np.linalg.inv(K)
+    u, v = np.arange(width, dtype=np.float64), np.arange(rows, dtype=np.float64)
+    exit_t = np.full((rows, width), np.inf)
     with np.errstate(divide="ignore", invalid="ignore"):
         for axis, (lo, hi) in enumerate(((-half, half), (-half, half), (0.0, height))):
-            # The world direction's component along this axis: (Rᵀ d)[axis], with d_z = 1.
-            d = R_w2c[0, axis] * dx + R_w2c[1, axis] * dy + R_w2c[2, axis]
-            t = (np.where(d > 0, hi, lo) - origin[axis]) / d
+            d = (M[axis, 0] * u + M[axis, 2])[None, :] + (M[axis, 1] * v)[:, None]
+            t = np.where(d > 0, hi - origin[axis], lo - origin[axis]) / d
             np.minimum(exit_t, np.where(d != 0, t, np.inf), out=exit_t)
     # The rays have camera z = 1, so the ray parameter is the camera-frame depth.
-    return exit_t.reshape(rows, width)
+    return exit_t
 
 
 def frame_gt(caster, layout, objset, R_w2c, t_w2c, K, width, height) -> FrameGT:
@@ -63,7 +55,7 @@ def frame_gt(caster, layout, objset, R_w2c, t_w2c, K, width, height) -> FrameGT:
     depth[ids >= 0] = zmap[ids >= 0]
     out = FrameGT(ids, depth, [], [], [], [], [], [])
     for slot, p in enumerate(layout.placements):
-        if not p.is_target:
+        if not layout.has_gt(p):
             continue
         sl = hits.of(slot)
         u, v = hits.u[sl], hits.v[sl]
@@ -82,7 +74,7 @@ def frame_gt(caster, layout, objset, R_w2c, t_w2c, K, width, height) -> FrameGT:
         out.masks_full.append(full)
         out.masks_visib.append(visib)
         out.infos.append(gt_info(u, v, ui[won], vi[won], width, height))
-        obj = objset[p.key]
+        obj = layout.model(objset, p.key)
         tg: InstanceTargets | None = instance_targets(
             gt_id, p.key, u, v, hits.p0[sl], camera_center_in_model(R, t), obj.box_min, obj.box_max,
             visib, width, height)

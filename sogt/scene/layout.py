@@ -12,7 +12,7 @@ import numpy as np
 
 from ..catalog.mesh import ObjectModel
 from ..catalog.objectset import ObjectSet
-from .distractors import distractor_count, load_distractor
+from .distractors import DISTRACTOR_ID_BASE, distractor_count, load_distractor
 from .physics import drop, upright
 from .textures import folder_textures, pick_texture
 
@@ -33,7 +33,8 @@ class Placement:
 @dataclass
 class SceneLayout:
     """A composed scene: placements, the extra meshes they use (distractors), the room's
-    textures (floor, then the four walls), the ceiling's radiance and the point light."""
+    textures (floor, then the four walls), the ceiling's radiance and the point light.
+    Placements from the object set are the targets (cameras look at them)."""
 
     placements: list[Placement]
     distractors: dict[int, ObjectModel]
@@ -45,6 +46,10 @@ class SceneLayout:
     light_intensity: np.ndarray
     physics_seconds: float = 0.0
     extras: dict = field(default_factory=dict)
+    distractor_gt: bool = False  # distractors get GT like the targets
+
+    def has_gt(self, placement: "Placement") -> bool:
+        return placement.is_target or self.distractor_gt
 
     def model(self, objset: ObjectSet, key: int) -> ObjectModel:
         return self.distractors[key] if key in self.distractors else objset[key]
@@ -58,17 +63,47 @@ def _range(rng, pair) -> float:
     return float(rng.uniform(float(pair[0]), float(pair[1])))
 
 
-def compose_scene(recipe: dict, objset: ObjectSet, rng: np.random.Generator) -> SceneLayout:
-    """Draw a scene from the recipe: targets, distractors, resting poses, room and lights."""
-    obj_cfg, phys, room, lights = recipe["objects"], recipe["physics"], recipe["room"], recipe["lights"]
+def draw_objects(recipe: dict, objset: ObjectSet, rng: np.random.Generator) -> tuple[list[int], list[tuple]]:
+    """The first draws of a drop: its target obj_ids and its distractors as (random_urdfs
+    index, diameter mm, RGB colour), in draw order.
+
+    With `objects.distractor_gt`, a distractor's size and colour follow from its index alone
+    (the same draws are still taken), so that each distractor obj_id names one mesh in models/.
+    """
+    obj_cfg = recipe["objects"]
     n_targets = int(rng.integers(int(obj_cfg["targets"][0]), int(obj_cfg["targets"][1]) + 1))
     keys = [int(k) for k in rng.choice(objset.obj_ids, size=n_targets, replace=True)]
     n_distractors = int(rng.integers(int(obj_cfg["distractors"][0]), int(obj_cfg["distractors"][1]) + 1))
-    distractors = {}
+    sizes = obj_cfg.get("distractor_diameter", (60, 200))
     total = distractor_count() if n_distractors else 0
+    specs = []
     for _ in range(n_distractors):
-        model = load_distractor(int(rng.integers(total)), _range(rng, obj_cfg.get("distractor_diameter", (60, 200))),
-                                rng.uniform(0.1, 0.9, 3))
+        index, diameter, colour = int(rng.integers(total)), _range(rng, sizes), rng.uniform(0.1, 0.9, 3)
+        if obj_cfg.get("distractor_gt", False):
+            own = np.random.default_rng([DISTRACTOR_ID_BASE, index])
+            diameter, colour = _range(own, sizes), own.uniform(0.1, 0.9, 3)
+        specs.append((index, diameter, colour))
+    return keys, specs
+
+
+def run_distractors(recipe: dict, objset: ObjectSet, seed: int, drops: range) -> dict[int, ObjectModel]:
+    """Every distractor that drops (seeded by (seed, g)) place, by obj_id: the models a run
+    with `objects.distractor_gt` lists in models/."""
+    found: dict[int, tuple] = {}
+    for g in drops:
+        for spec in draw_objects(recipe, objset, np.random.default_rng([seed, g]))[1]:
+            found.setdefault(spec[0], spec)
+    return {DISTRACTOR_ID_BASE + i: load_distractor(*found[i]) for i in sorted(found)}
+
+
+def compose_scene(recipe: dict, objset: ObjectSet, rng: np.random.Generator) -> SceneLayout:
+    """Draw a scene from the recipe: targets, distractors, resting poses, room and lights.
+    Distractors get GT (they count as targets) only with `objects.distractor_gt`."""
+    obj_cfg, phys, room, lights = recipe["objects"], recipe["physics"], recipe["room"], recipe["lights"]
+    keys, specs = draw_objects(recipe, objset, rng)
+    distractors = {}
+    for spec in specs:
+        model = load_distractor(*spec)
         distractors[model.obj_id] = model
         keys.append(model.obj_id)
     models = [distractors[k] if k in distractors else objset[k] for k in keys]
@@ -95,4 +130,5 @@ def compose_scene(recipe: dict, objset: ObjectSet, rng: np.random.Generator) -> 
     light[2] = min(light[2], float(room["height"]) - 100.0)
     intensity = np.full(3, _range(rng, lights["point_strength"])) * rng.uniform(0.7, 1.0, 3)
     return SceneLayout(placements, distractors, float(room["half_size"]), float(room["height"]), textures,
-                       strength * colour, light, intensity, seconds)
+                       strength * colour, light, intensity, seconds,
+                       distractor_gt=bool(obj_cfg.get("distractor_gt", False)))
