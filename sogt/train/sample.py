@@ -54,7 +54,7 @@ def region_centers(vertices: np.ndarray, n_regions: int) -> np.ndarray:
 
 def nearest_region(points: np.ndarray, centers: np.ndarray) -> np.ndarray:
     """(M,) index of the nearest of (R, 3) centres for (M, 3) points, mm. Brute force: for
-    GDR-Net's 64 regions it is ten times faster than a KD-tree query."""
+    GDR-Net's 64 regions it is several times faster than a KD-tree query."""
     c = centers.astype(np.float32)
     d = (c * c).sum(axis=1) - 2.0 * points.astype(np.float32) @ c.T
     return np.argmin(d, axis=1)
@@ -70,12 +70,13 @@ def make_sample(rgb, K: np.ndarray, R: np.ndarray, t: np.ndarray, bbox_xywh,
                 regions: np.ndarray, rng: np.random.Generator | None, cfg: SampleConfig) -> dict:
     """Build one sample as a dict of arrays (channel-first images, float32 unless noted).
 
-    rgb: the image, (H, W, 3) uint8; K (3, 3); R (3, 3), t (3,) mm
-    model-to-camera; bbox_xywh the box the crop is zoomed on; regions (R, 3): the object's
-    surface-region centres (mm).
+    rgb: the image, (H, W, 3) uint8; K (3, 3); R (3, 3), t (3,) mm model-to-camera;
+    bbox_xywh the box the crop is zoomed on; regions (R, 3): the object's surface-region
+    centres (mm).
     Keys: rgb (3, in, in) uint8, not yet colour-jittered; color (6,), noise_seed () and erode
-    (), the jitter and erosion `augment.augment_batch` applies on the batch; xyz (3, out, out) and q (6, out, out)
-    normalised to [0, 1] by Ω; mask_visib, mask_full, loss_mask (out, out); q_valid
+    (): the jitter and erosion that `augment.augment_batch` applies to the batch; xyz
+    (3, out, out) and q (6, out, out) normalised to [0, 1] by Ω; mask_visib, mask_full,
+    loss_mask (out, out), loss_mask not yet eroded; q_valid
     (6, out, out); region (out, out) int64, 1 + the surface region at visible pixels, else 0;
     uv (2, out, out) the image pixels the outputs were sampled at; R, t (m), K, center (2,),
     scale ().
@@ -84,7 +85,7 @@ def make_sample(rgb, K: np.ndarray, R: np.ndarray, t: np.ndarray, bbox_xywh,
     aug = rng if cfg.augment else None
     center, scale = zoom_box(bbox_xywh, aug, (width, height))
     crop = crop_image(rgb, center, scale, cfg.in_res)
-    color, noise_seed = draw_color(aug) if aug is not None else (IDENTITY, np.int64(0))
+    color, noise_seed = draw_color(aug) if aug is not None else (IDENTITY.copy(), np.int64(0))
 
     # The output grid's source pixels; the grid rows and columns that meet the target window.
     res = cfg.out_res
