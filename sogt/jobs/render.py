@@ -30,9 +30,9 @@ from ..progress import progress
 from .pool import ordered_map, ray_map
 
 FORMATS = ("bop", "wds", "both")
-# Each render process is replaced after this many drops: Mitsuba, drjit and pybullet keep a
-# little per scene that no flush returns (about 0.04 MB an image), so a fresh process every
-# few hundred images keeps a long run's memory flat, for a second or two of start-up.
+# Each render process is replaced after this many drops: Mitsuba, drjit and glibc keep a
+# little per scene that no flush returns (about 1.4 MB a drop), so a fresh process every
+# few hundred images bounds a long run's memory, for a second or two of start-up.
 DROPS_PER_PROCESS = 8
 
 
@@ -233,6 +233,7 @@ def run_render(
     """Render n images of `objects` (demo, lm, lmo, ycbv or a models folder) into out/.
     distractor_gt: give the distractors GT too (the recipe's `objects.distractor_gt`)."""
     from ..render.variant import choose_variant
+    from ..scene.layout import distractors_have_gt, run_distractors
     from ..scene.recipe import load_recipe
 
     if n < 1:
@@ -270,9 +271,7 @@ def run_render(
         if taken:
             raise SogtError(f"{split_path / f'{taken[0]:06d}'} exists: pass --resume to continue that run, or a new --out")
     models = dict(objset.objects)
-    if rec["objects"].get("distractor_gt", False):
-        from ..scene.layout import run_distractors
-
+    if distractors_have_gt(rec):
         # Every drop of the run, not only this shard's, so all shards write the same models/.
         models.update(run_distractors(rec, objset, int(seed), range(plan.n_drops)))
     write_models(out / "models", models)

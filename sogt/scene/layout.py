@@ -63,6 +63,11 @@ def _range(rng, pair) -> float:
     return float(rng.uniform(float(pair[0]), float(pair[1])))
 
 
+def distractors_have_gt(recipe: dict) -> bool:
+    """Whether the recipe gives distractors GT (`objects.distractor_gt`, off by default)."""
+    return bool(recipe["objects"].get("distractor_gt", False))
+
+
 def draw_objects(recipe: dict, objset: ObjectSet, rng: np.random.Generator) -> tuple[list[int], list[tuple]]:
     """The first draws of a drop: its target obj_ids and its distractors as (random_urdfs
     index, diameter mm, RGB colour), in draw order.
@@ -79,7 +84,7 @@ def draw_objects(recipe: dict, objset: ObjectSet, rng: np.random.Generator) -> t
     specs = []
     for _ in range(n_distractors):
         index, diameter, colour = int(rng.integers(total)), _range(rng, sizes), rng.uniform(0.1, 0.9, 3)
-        if obj_cfg.get("distractor_gt", False):
+        if distractors_have_gt(recipe):
             own = np.random.default_rng([DISTRACTOR_ID_BASE, index])
             diameter, colour = _range(own, sizes), own.uniform(0.1, 0.9, 3)
         specs.append((index, diameter, colour))
@@ -131,4 +136,4 @@ def compose_scene(recipe: dict, objset: ObjectSet, rng: np.random.Generator) -> 
     intensity = np.full(3, _range(rng, lights["point_strength"])) * rng.uniform(0.7, 1.0, 3)
     return SceneLayout(placements, distractors, float(room["half_size"]), float(room["height"]), textures,
                        strength * colour, light, intensity, seconds,
-                       distractor_gt=bool(obj_cfg.get("distractor_gt", False)))
+                       distractor_gt=distractors_have_gt(recipe))

@@ -174,7 +174,7 @@ class SceneDataset(torch.utils.data.Dataset):
             return sopose_target(self.split_path, self._scene(scene_dir), im_id, gt_id)
         path = target_exr_path(Path(scene_dir), im_id, gt_id)
         try:
-            return exr_target(path, self.cfg.q_source == "precomputed")
+            return exr_target(path, self.cfg.stored_q)
         except SogtError:
             if not path.exists():
                 raise SogtError(f"missing target {path}: run `sogt targets` on this split first") from None
@@ -239,6 +239,6 @@ class ShardDataset(torch.utils.data.IterableDataset):
             path = tmp / f"{os.getpid()}.exr"
             path.write_bytes(record[member])
             R, t = check_pose(gt["cam_R_m2c"], gt["cam_t_m2c"])
-            yield self.table.sample(rgb, K, R, t, info["bbox_visib"], exr_target(path, self.cfg.q_source == "precomputed"),
+            yield self.table.sample(rgb, K, R, t, info["bbox_visib"], exr_target(path, self.cfg.stored_q),
                                     (scene_id, im_id, gt_id, obj_id), self.seed, self.epoch, self.cfg)
 

@@ -26,6 +26,11 @@ class SampleConfig:
     augment: bool = True
     q_source: str = "recompute"  # or "precomputed": resample the stored Q0 instead
 
+    @property
+    def stored_q(self) -> bool:
+        """Whether samples read the stored Q0 (else it is recomputed from P0)."""
+        return self.q_source == "precomputed"
+
 
 @dataclass
 class InstanceTarget:
@@ -107,7 +112,7 @@ def make_sample(rgb, K: np.ndarray, R: np.ndarray, t: np.ndarray, bbox_xywh,
 
     size = box_max - box_min
     # SO-Pose supervises Q0 at visible pixels only, so it is made there only.
-    if cfg.q_source == "precomputed" and target.q6 is not None:
+    if cfg.stored_q and target.q6 is not None:
         q6 = target.q6[rows[seen], cols[seen]].astype(np.float64)
         q_ok = channel_validity(target.valid[rows[seen], cols[seen]])
     else:
