@@ -26,6 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from sogt.catalog import load_object_set  # noqa: E402
 from sogt.scene.recipe import load_recipe  # noqa: E402
 from sogt.jobs.render import DROPS_PER_PROCESS  # noqa: E402
+from sogt.render.rgb import AUX_SPP  # noqa: E402
 
 
 def timed_drop(spp: int, views: int, out: Path) -> dict:
@@ -51,10 +52,10 @@ def gt_pass_ms(n_objects: int = 20, frames: int = 20) -> float:
     layout = compose_scene(recipe, objset, rng)
     cams = sample_cameras(layout, objset, recipe, (350.0, 1500.0), objset.K, 640, 480, frames, rng)
     caster = RayCaster(objset.objects)
-    frame_gt(caster, layout, objset, *cams[0], objset.K, 640, 480)
+    frame_gt(caster, layout, *cams[0], objset.K, 640, 480)
     start = time.perf_counter()
     for R, t in cams:
-        frame_gt(caster, layout, objset, R, t, objset.K, 640, 480)
+        frame_gt(caster, layout, R, t, objset.K, 640, 480)
     return (time.perf_counter() - start) / frames * 1e3
 
 
@@ -79,8 +80,8 @@ scene = build_scene(layout, objset, cams, objset.K, 640, 480, recipe, {variant!r
 render_view(scene, 0, 8, 0)  # compile
 t = time.perf_counter(); render_view(scene, 1, 8, 0); rgb = time.perf_counter() - t
 caster = RayCaster(objset.objects, {variant!r})
-frame_gt(caster, layout, objset, *cams[0], objset.K, 640, 480)  # compile
-t = time.perf_counter(); frame_gt(caster, layout, objset, *cams[1], objset.K, 640, 480); gt = time.perf_counter() - t
+frame_gt(caster, layout, *cams[0], objset.K, 640, 480)  # compile
+t = time.perf_counter(); frame_gt(caster, layout, *cams[1], objset.K, 640, 480); gt = time.perf_counter() - t
 print(rgb, gt)
 """
 
@@ -90,6 +91,32 @@ def variant_times(variant: str) -> tuple[float, float]:
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     rgb, gt = (float(x) for x in out.stdout.split()[-2:])
     return rgb, gt
+
+
+def denoise_quality(reference_spp: int = 256, spps=(4, 16, 64)) -> list:
+    """PSNR (dB, sRGB 8 bit) of plain and Open-Image-Denoised renders of one 640x480 BOP view
+    against a `reference_spp` render, with the seconds each took: [(spp, plain, denoised, s, s)]."""
+    from sogt.render.rgb import build_scene, render_view
+    from sogt.scene.cameras import sample_cameras
+    from sogt.scene.layout import compose_scene
+
+    objset = load_object_set("demo")
+    recipe = load_recipe("bop")
+    rng = np.random.default_rng([5, 0])
+    layout = compose_scene(recipe, objset, rng)
+    cams = sample_cameras(layout, objset, recipe, (350.0, 1500.0), objset.K, 640, 480, 1, rng)
+    plain = build_scene(layout, objset, cams, objset.K, 640, 480, recipe)
+    reference = render_view(plain, 0, reference_spp, 1).astype(float)
+    psnr = lambda x: 10 * np.log10(255.0**2 / np.mean((x.astype(float) - reference) ** 2))  # noqa: E731
+    render_view(plain, 0, 1, 0, denoised=True)  # compile the kernels, start the denoiser
+    rows = []
+    for spp in spps:
+        start = time.perf_counter()
+        noisy = render_view(plain, 0, spp, 2)
+        middle = time.perf_counter()
+        denoised = render_view(plain, 0, spp, 2, denoised=True)
+        rows.append((spp, psnr(noisy), psnr(denoised), middle - start, time.perf_counter() - middle))
+    return rows
 
 
 def long_run_rss(n: int, out: Path) -> list:
@@ -107,18 +134,26 @@ def main():
     ap.add_argument("--skip-scalar", action="store_true")
     ap.add_argument("--skip-images", action="store_true", help="skip the spp 16/64 timings")
     ap.add_argument("--only-memory", action="store_true", help="run the memory measurement alone")
+    ap.add_argument("--only-denoise", action="store_true", help="run the denoising measurement alone")
     args = ap.parse_args()
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, python {platform.python_version()}")
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        if args.only_memory:
+        if args.only_memory or args.only_denoise:
             args.skip_images = args.skip_scalar = True
         for spp in () if args.skip_images else (16, 64):
             per = timed_drop(spp, args.views, tmp / f"spp{spp}")
             parts = ", ".join(f"{k} {v:.2f}" for k, v in per.items() if k != "total")
             print(f"[image] spp {spp:3d}: {per['total']:.2f} s per image ({parts}); goal <= 1.5 s at spp 64")
-        if not args.only_memory:
+        if not (args.only_memory or args.only_denoise):
             print(f"[gt] GT pass with 20 objects: {gt_pass_ms():.1f} ms per frame; goal <= 30 ms")
+        if not args.only_memory:
+            for spp, plain, denoised, t_plain, t_denoised in denoise_quality():
+                print(f"[denoise] spp {spp:3d}: PSNR against 256 spp {plain:.2f} dB plain ({t_plain:.2f} s), "
+                      f"{denoised:.2f} dB with Open Image Denoise ({t_denoised:.2f} s: the same render, albedo and normals at "
+                      f"{min(spp, AUX_SPP)} spp, denoising)")
+            if args.only_denoise:
+                return
         if not args.skip_scalar:
             llvm = variant_times("llvm_ad_rgb")
             scalar = variant_times("scalar_rgb")
@@ -127,18 +162,25 @@ def main():
                   f"-> llvm {scalar[1] / llvm[1]:.0f}x faster")
         resident, peak = long_run_rss(args.long, tmp / "long")
         print(f"[memory] resident RSS after each drop (MB): {[round(r) for _, r in resident]}")
+        print(f"[memory] peak RSS of its process after each drop (MB): {[round(r) for _, r in peak]}")
         at = lambda rss, k: next((r for i, r in rss if i >= k), rss[-1][1])  # noqa: E731
         for name, rss in (("resident", resident), ("peak", peak)):
             first, last = at(rss, 50), rss[-1][1]
             print(f"[memory] {name} RSS after 50 images {first:.0f} MB, after {rss[-1][0]} images {last:.0f} MB "
                   f"-> growth {100 * (last - first) / first:+.1f}%; goal <= 5%")
-        # One drop's figure swings by +-10% with its scene (what its allocations leave behind),
-        # so compare the first and last 100 images' medians as well.
-        early = np.median([r for i, r in resident if i <= 100])
-        late = np.median([r for i, r in resident if i > resident[-1][0] - 100])
-        print(f"[memory] resident RSS, median over the first 100 images {early:.0f} MB, over the last 100 "
-              f"{late:.0f} MB -> growth {100 * (late - early) / early:+.1f}% (render processes are replaced "
-              f"every {DROPS_PER_PROCESS} drops)")
+        # Each drop runs in a fresh process, so what a drop leaves depends on its scene alone
+        # (+-10%); a trend over the whole run and the first and last 100 images' medians
+        # separate growth from that spread.
+        images = np.array([i for i, _ in resident], float)
+        for name, rss in (("resident", resident), ("peak", peak)):
+            values = np.array([r for _, r in rss])
+            slope, base = np.polyfit(images, values, 1)
+            early = np.median(values[images <= 100])
+            late = np.median(values[images > images[-1] - 100])
+            print(f"[memory] {name} RSS: least-squares trend {100 * slope * 450 / (base + 50 * slope):+.1f}% from 50 "
+                  f"to 500 images; median over the first 100 images {early:.0f} MB, over the last 100 {late:.0f} MB "
+                  f"-> {100 * (late - early) / early:+.1f}%; spread over drops {values.min():.0f}-{values.max():.0f} MB "
+                  f"(a fresh process every {DROPS_PER_PROCESS} drop(s))")
 
 if __name__ == "__main__":
     main()

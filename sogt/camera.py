@@ -33,6 +33,18 @@ def check_pose(R, t) -> tuple[np.ndarray, np.ndarray]:
     return R, t
 
 
+def check_poses(Rs, ts) -> tuple[np.ndarray, np.ndarray]:
+    """check_pose for many poses at once: (Rs (n, 3, 3), ts (n, 3)) float64, or SogtError."""
+    Rs = np.asarray(Rs, dtype=np.float64).reshape(-1, 3, 3)
+    ts = np.asarray(ts, dtype=np.float64).reshape(-1, 3)
+    err = np.abs(Rs @ Rs.transpose(0, 2, 1) - np.eye(3)).max(axis=(1, 2), initial=0.0)
+    bad = ~np.isfinite(Rs).all(axis=(1, 2)) | ~np.isfinite(ts).all(axis=1) | ~(err <= 1e-4)
+    bad |= np.linalg.det(Rs) < 0
+    for k in np.flatnonzero(bad)[:1]:
+        check_pose(Rs[k], ts[k])
+    return Rs, ts
+
+
 def pixel_rays(K: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     """(N, 3) camera-frame ray directions K⁻¹ [u, v, 1]ᵀ (z = 1) for pixel centres (N,), (N,)."""
     uv1 = np.stack([np.asarray(u, np.float64), np.asarray(v, np.float64), np.ones(np.shape(u))], axis=-1)

@@ -115,15 +115,17 @@ def check(dataset_dir, split, models_dir, scale, max_images, iou_min, variant):
 @click.option("--address", default=None, help="Ray cluster address (default: start a local Ray instance).")
 @click.option("--distractor-gt", is_flag=True,
               help="Give the distractors GT too (they are then listed in models/ with obj_id 100000 + index).")
+@click.option("--denoise/--no-denoise", default=None,
+              help="Open Image Denoise on the colour, as Blender does (default: the recipe's, off).")
 def render(objects, n, out, seed, recipe, spp, fmt, layout, workers, shard, resume, bop_root, obj_ids, scale,
-           variant, image_format, images_per_scene, executor, address, distractor_gt):
+           variant, image_format, images_per_scene, executor, address, distractor_gt, denoise):
     """Render physically-based BOP training images with exact GT (masks, depth, P, Q)."""
     from .jobs.render import parse_shard, run_render
 
     report = run_render(out, objects, n, seed, recipe, spp, fmt, layout, workers, parse_shard(shard), resume,
                         bop_root, _ids(obj_ids), scale, variant, image_format,
                         images_per_scene=images_per_scene, executor=executor, address=address,
-                        distractor_gt=distractor_gt)
+                        distractor_gt=distractor_gt, denoise=denoise)
     stages = ", ".join(f"{k} {v / max(report.images, 1):.2f}" for k, v in report.stage_seconds.items())
     click.echo(f"{report.images} images ({report.skipped_drops} drops already done), "
                f"{report.images_per_s:.2f} images/s; seconds per image: {stages}")

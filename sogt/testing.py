@@ -11,7 +11,7 @@ from scipy.spatial.transform import Rotation
 from .catalog.objectset import ObjectSet
 from .bop.writer import write_models
 from .fileio import write_json
-from .gt import first_hit, gt_info, in_image
+from .gt import first_hit, gt_infos, instance_masks
 
 
 def random_poses(rng, n: int, K: np.ndarray, width: int, height: int, z_range=(500.0, 1000.0)):
@@ -70,19 +70,12 @@ def make_bop_dataset(
                 for (R, t), o in zip(poses, obj_ids)
             ]
             scene_cam[str(im_id)] = {"cam_K": K.ravel().tolist(), "depth_scale": depth_scale}
-            infos = []
-            for k in range(n):
-                sl = hits.of(k)
-                u, v = hits.u[sl], hits.v[sl]
-                inside = in_image(u, v, W, H)
-                full = np.zeros((H, W), bool)
-                full[v[inside], u[inside]] = True
-                visib = inst_ids == k
-                if with_masks:
-                    iio.imwrite(_mk(sdir / "mask" / f"{im_id:06d}_{k:06d}.png"), full.astype(np.uint8) * 255)
-                    iio.imwrite(_mk(sdir / "mask_visib" / f"{im_id:06d}_{k:06d}.png"), visib.astype(np.uint8) * 255)
-                vv, uu = np.nonzero(visib)
-                infos.append(gt_info(u, v, uu, vv, W, H, depth > 0))
+            full, visib, full_px, visib_px = instance_masks(hits.inst, hits.u, hits.v, inst_ids, list(range(n)), W, H)
+            if with_masks:
+                for k in range(n):
+                    iio.imwrite(_mk(sdir / "mask" / f"{im_id:06d}_{k:06d}.png"), full[k].astype(np.uint8) * 255)
+                    iio.imwrite(_mk(sdir / "mask_visib" / f"{im_id:06d}_{k:06d}.png"), visib[k].astype(np.uint8) * 255)
+            infos = gt_infos(full_px, visib_px, n, W, H, depth > 0)
             scene_info[str(im_id)] = infos
         write_json(sdir / "scene_gt.json", scene_gt)
         write_json(sdir / "scene_camera.json", scene_cam)

@@ -8,7 +8,7 @@ from scipy.spatial.transform import Rotation
 from conftest import LM_K, analytic_set
 from reference import ray_box, ray_triangles
 from sogt.camera import camera_center_in_model, pixel_rays, project, transform
-from sogt.gt import first_hit
+from sogt.gt import first_hit, q0_channels, q0_from_p0
 from sogt.render.raycast import RayCaster
 
 W, H = 640, 480
@@ -132,3 +132,103 @@ def test_canvas_margin_counts_pixels_outside_the_image(caster):
 def test_behind_camera_gives_no_hits(caster):
     hits = caster.cast_frame(LM_K, [(np.eye(3), np.array([0.0, 0.0, -500.0]))], [1], W, H)
     assert len(hits.u) == 0
+
+
+def _box_hits_on_canvas(K, R, t, lo, hi, window):
+    """Reference: every canvas pixel whose ray meets the box, by a vectorised slab test."""
+    vv, uu = np.mgrid[window[1]:window[3], window[0]:window[2]]
+    d = pixel_rays(K, uu.ravel(), vv.ravel()) @ R  # model-frame directions
+    o = camera_center_in_model(R, t)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t1, t2 = (lo - o) / d, (hi - o) / d
+    enter = np.nanmax(np.minimum(t1, t2), axis=1)
+    leave = np.nanmin(np.maximum(t1, t2), axis=1)
+    hit = leave >= np.maximum(enter, 0)
+    return set(zip(uu.ravel()[hit].tolist(), vv.ravel()[hit].tolist()))
+
+
+def test_object_straddling_the_camera_plane_casts_a_bounded_window(caster, analytic_objects):
+    # The 60 x 120 x 40 box, turned to span z = -50 ... 70 mm beside the camera (outside its
+    # bounding sphere): its near part fills a strip of the 3x canvas, and its part behind the
+    # camera must not open the whole canvas.
+    R, t = Rotation.from_euler("x", 90, degrees=True).as_matrix(), np.array([100.0, 0.0, 10.0])
+    window = (-W, -H, 2 * W, 2 * H)
+    box = caster.projected_windows(np.array([caster.slot(3)]), LM_K, R[None], t[None], window)[0]
+    assert box is not None and (box[2] - box[0]) * (box[3] - box[1]) < 0.5 * (3 * W) * (3 * H)
+    hits = caster.cast_frame(LM_K, [(R, t)], [3], W, H, margin=1)
+    got = set(zip(hits.u.tolist(), hits.v.tolist()))
+    ref = _box_hits_on_canvas(LM_K, R, t, analytic_objects[3].box_min, analytic_objects[3].box_max, window)
+    assert len(ref) > 20000
+    assert len(got ^ ref) <= 0.002 * len(ref)  # grazing rays along the box's edges only
+
+
+def test_bounding_vertices_contain_the_hull(real_objects):
+    from scipy.spatial import Delaunay
+
+    from sogt.render.raycast import bounding_vertices
+
+    for obj in real_objects.objects.values():
+        hull = obj.hull_vertices
+        bound = bounding_vertices(hull, most=16)
+        assert len(bound) <= 48 < len(hull)
+        # Every hull vertex lies inside (or on) the bounding polytope.
+        inside = Delaunay(bound).find_simplex(hull, tol=1e-6) >= 0
+        assert inside.all()
+    small = real_objects[1].hull_vertices[:10]
+    assert bounding_vertices(small) is small
+
+
+def test_q0_of_the_cast_equals_q0_from_p0(caster, analytic_objects):
+    poses = [(Rotation.random(random_state=k).as_matrix(), np.array([80.0 * k - 80, 10.0, 650.0])) for k in range(3)]
+    obj_ids = [1, 2, 3]
+    hits = caster.cast_frame(LM_K, poses, obj_ids, W, H, with_q0=True)
+    for k, ((R, t), obj_id) in enumerate(zip(poses, obj_ids)):
+        sl = hits.of(k)
+        obj = analytic_objects[obj_id]
+        q0, valid = q0_from_p0(hits.p0[sl], camera_center_in_model(R, t), obj.box_min, obj.box_max)
+        assert sl.stop - sl.start > 1000 and valid.any()
+        # The same lines of maths, fused into the device kernel: the same bits.
+        assert np.array_equal(hits.q6[sl], q0_channels(q0))
+        assert np.array_equal(hits.valid[sl], valid)
+
+
+SCALAR_PROBE = """
+import sys, numpy as np
+sys.path.insert(0, {tests!r})
+from conftest import LM_K, analytic_set
+from scipy.spatial.transform import Rotation
+from sogt.render.raycast import RayCaster
+caster = RayCaster(analytic_set().objects, {variant!r})
+poses = [(Rotation.random(random_state=k).as_matrix(), np.array([70.0 * k - 70, 0.0, 1800.0])) for k in range(3)]
+h = caster.cast_frame(LM_K, poses, [1, 2, 3], 640, 480, margin=1, with_q0=True)
+np.savez({out!r}, inst=h.inst, u=h.u, v=h.v, p0=h.p0, z=h.z, q6=h.q6, valid=h.valid)
+"""
+
+
+def test_scalar_and_llvm_variants_give_the_same_hits(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    out = {}
+    for variant in ("scalar_rgb", "llvm_ad_rgb"):
+        path = tmp_path / f"{variant}.npz"
+        code = SCALAR_PROBE.format(tests=str(Path(__file__).parent), variant=variant, out=str(path))
+        subprocess.run([sys.executable, "-c", code], check=True)
+        out[variant] = np.load(path)
+    scalar, llvm = out["scalar_rgb"], out["llvm_ad_rgb"]
+    assert len(scalar["u"]) > 1000
+    for name in scalar.files:
+        assert np.array_equal(scalar[name], llvm[name]), name
+
+
+def test_waves_of_rays_give_the_same_hits(caster, monkeypatch):
+    import sogt.render.raycast as raycast
+
+    poses = [(Rotation.random(random_state=k).as_matrix(), np.array([90.0 * k - 90, 0.0, 500.0])) for k in range(3)]
+    whole = caster.cast_frame(LM_K, poses, [1, 2, 3], W, H, margin=1, with_q0=True)
+    monkeypatch.setattr(raycast, "WAVE_RAYS", 5000)  # a window's rows split across waves
+    waves = caster.cast_frame(LM_K, poses, [1, 2, 3], W, H, margin=1, with_q0=True)
+    assert len(whole.u) > 5 * 5000
+    for name in ("inst", "u", "v", "p0", "z", "offsets", "q6", "valid"):
+        assert np.array_equal(getattr(whole, name), getattr(waves, name)), name

@@ -174,7 +174,7 @@ def test_rgb_and_gt_share_pixel_centres(tmp_path):
     recipe = load_recipe("bop", {"render.spp": 64, "render.max_depth": 2})
     scene = build_scene(layout, objset, [(R_w2c, t_w2c)], K, 640, 480, recipe)
     rgb = render_view(scene, 0, 64, 1).astype(float).mean(axis=2)
-    gt = frame_gt(RayCaster(objset.objects), layout, objset, R_w2c, t_w2c, K, 640, 480)
+    gt = frame_gt(RayCaster(objset.objects), layout, R_w2c, t_w2c, K, 640, 480)
     mask = gt.masks_visib[0]
     # The floor still reflects the ceiling: split object from floor half-way between them.
     lit = rgb > (np.median(rgb[mask]) + np.median(rgb[~mask])) / 2
@@ -259,3 +259,42 @@ def test_room_depth_matches_a_per_pixel_slab_test():
                 if d[axis] != 0:
                     exits.append(((hi if d[axis] > 0 else lo) - position[axis]) / d[axis])
             assert depth[v, u] == pytest.approx(min(exits), rel=1e-12)
+
+
+def _psnr(a, b):
+    return 10 * np.log10(255.0 ** 2 / np.mean((a.astype(float) - b.astype(float)) ** 2))
+
+
+def test_denoise_brings_a_few_samples_close_to_many():
+    """Open Image Denoise on a 2-spp render lands nearer a 256-spp reference than the noise."""
+    from sogt.catalog import load_object_set
+    from sogt.render.rgb import build_scene, render_view
+    from sogt.scene.cameras import sample_cameras
+    from sogt.scene.layout import compose_scene
+    from sogt.scene.recipe import load_recipe
+
+    objset = load_object_set("demo")
+    K = objset.K * np.array([[0.25], [0.25], [1.0]])  # a 160 x 120 view, for speed
+    rng = np.random.default_rng([11, 0])
+    recipe = load_recipe("bop", {**FAST, "render.max_depth": 3})
+    layout = compose_scene(recipe, objset, rng)
+    cameras = sample_cameras(layout, objset, recipe, (350.0, 1500.0), K, 160, 120, 1, rng)
+    plain = build_scene(layout, objset, cameras, K, 160, 120, recipe)
+    reference = render_view(plain, 0, 256, 1)
+    noisy = render_view(plain, 0, 2, 2)
+    denoised = render_view(plain, 0, 2, 2, denoised=True)
+    assert denoised.shape == reference.shape == (120, 160, 3) and denoised.dtype == np.uint8
+    assert _psnr(denoised, reference) > _psnr(noisy, reference) + 4.0
+
+
+def test_denoised_renders_are_deterministic_across_workers(tmp_path):
+    overrides = {**FAST, "render.denoise": True}
+    render(tmp_path / "one", n=2, recipe_overrides=overrides, fmt="bop", layout="sogt")
+    render(tmp_path / "two", n=2, recipe_overrides=overrides, fmt="bop", layout="sogt", workers=2)
+    assert digest(tmp_path / "one") == digest(tmp_path / "two")
+    # Denoising changes the colour images only: GT, targets and metadata keep their bytes.
+    render(tmp_path / "plain", n=2, fmt="bop", layout="sogt")
+    denoised, plain = digest(tmp_path / "one"), digest(tmp_path / "plain")
+    assert denoised.keys() == plain.keys()
+    for name in denoised:
+        assert (denoised[name] != plain[name]) == ("/rgb/" in name), name

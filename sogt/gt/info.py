@@ -9,10 +9,7 @@ NO_BOX = [-1, -1, -1, -1]
 
 def bbox_xywh(u: np.ndarray, v: np.ndarray) -> list[int]:
     """[x, y, w, h] of pixel coordinates (N,), (N,), with w = x_max − x_min (no +1), as BOP."""
-    if len(u) == 0:
-        return list(NO_BOX)
-    x0, y0 = int(np.min(u)), int(np.min(v))
-    return [x0, y0, int(np.max(u)) - x0, int(np.max(v)) - y0]
+    return _boxes(np.zeros(len(u), np.int64), np.asarray(u, np.int64), np.asarray(v, np.int64), 1)[0]
 
 
 def crop_xyxy(u: np.ndarray, v: np.ndarray) -> list[int] | None:
@@ -42,19 +39,46 @@ def gt_info(
     image (BOP measures it on a 3x canvas); visib_u, visib_v: (M,) visible pixels in the
     image; depth_valid: (H, W) bool where the depth image is non-zero (None: everywhere).
     """
-    full_u, full_v = np.asarray(full_u), np.asarray(full_v)
+    one = lambda u: np.zeros(len(u), np.int64)  # noqa: E731
+    return gt_infos((one(full_u), full_u, full_v), (one(visib_u), visib_u, visib_v), 1, width, height,
+                    depth_valid)[0]
+
+
+def gt_infos(full: tuple, visib: tuple, n: int, width: int, height: int,
+             depth_valid: np.ndarray | None = None) -> list[dict]:
+    """The scene_gt_info entries of n instances at once.
+
+    full = (inst, u, v): (N,) arrays, every silhouette pixel of instance inst, including the
+    part outside the image; visib = (inst, u, v): (M,) visible pixels in the image; both
+    grouped by instance (sorted inst). depth_valid as in `gt_info`.
+    """
+    full_k, full_u, full_v = (np.asarray(a, np.int64) for a in full)
+    visib_k, visib_u, visib_v = (np.asarray(a, np.int64) for a in visib)
     inside = in_image(full_u, full_v, width, height)
-    px_all = int(len(full_u))
-    if depth_valid is None:
-        px_valid = int(inside.sum())
-    else:
-        px_valid = int(np.count_nonzero(depth_valid[full_v[inside], full_u[inside]]))
-    px_visib = int(len(visib_u))
-    return {
-        "bbox_obj": bbox_xywh(full_u, full_v) if px_visib > 0 else list(NO_BOX),
-        "bbox_visib": bbox_xywh(visib_u, visib_v) if px_visib > 0 else list(NO_BOX),
-        "px_count_all": px_all,
-        "px_count_valid": px_valid,
-        "px_count_visib": px_visib,
-        "visib_fract": px_visib / px_all if px_all > 0 else 0.0,
-    }
+    if depth_valid is not None:
+        inside[inside] = depth_valid[full_v[inside], full_u[inside]]
+    px_all = np.bincount(full_k, minlength=n)
+    px_valid = np.bincount(full_k[inside], minlength=n)
+    px_visib = np.bincount(visib_k, minlength=n)
+    box_obj, box_visib = _boxes(full_k, full_u, full_v, n), _boxes(visib_k, visib_u, visib_v, n)
+    return [{
+        "bbox_obj": box_obj[k] if px_visib[k] > 0 else list(NO_BOX),
+        "bbox_visib": box_visib[k] if px_visib[k] > 0 else list(NO_BOX),
+        "px_count_all": int(px_all[k]),
+        "px_count_valid": int(px_valid[k]),
+        "px_count_visib": int(px_visib[k]),
+        "visib_fract": float(px_visib[k] / px_all[k]) if px_all[k] > 0 else 0.0,
+    } for k in range(n)]
+
+
+def _boxes(inst: np.ndarray, u: np.ndarray, v: np.ndarray, n: int) -> list:
+    """bbox_xywh of each of n instances from pixels grouped by (sorted) instance."""
+    boxes = [list(NO_BOX) for _ in range(n)]
+    if len(inst) == 0:
+        return boxes
+    starts = np.flatnonzero(np.r_[True, inst[1:] != inst[:-1]])
+    lo_u, hi_u = np.minimum.reduceat(u, starts), np.maximum.reduceat(u, starts)
+    lo_v, hi_v = np.minimum.reduceat(v, starts), np.maximum.reduceat(v, starts)
+    for k, x0, y0, x1, y1 in zip(inst[starts].tolist(), lo_u.tolist(), lo_v.tolist(), hi_u.tolist(), hi_v.tolist()):
+        boxes[k] = [x0, y0, x1 - x0, y1 - y0]
+    return boxes

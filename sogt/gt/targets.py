@@ -7,7 +7,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from .info import crop_xyxy, in_image
-from .selfocc import q0_channels, q0_from_p0
 
 
 @dataclass
@@ -35,37 +34,41 @@ def instance_targets(
     u: np.ndarray,
     v: np.ndarray,
     p0: np.ndarray,
-    o0: np.ndarray,
-    box_min: np.ndarray,
-    box_max: np.ndarray,
+    q6: np.ndarray,
+    valid: np.ndarray,
     visible: np.ndarray,
     width: int,
     height: int,
 ) -> InstanceTargets | None:
     """Targets from an instance's amodal hits.
 
-    u, v (N,) pixels and p0 (N, 3) mm of the object cast alone (pixels outside the image are
-    dropped); o0 (3,) camera centre in the model frame; visible (H, W) bool, the pixels where
-    this instance is the first hit. The crop is the full mask's box; None if it is empty.
+    u, v (N,) pixels, p0 (N, 3) mm, q6 (N, 6) mm and valid (N, 3) bool of the object cast
+    alone (`q0_from_p0`'s Q0 as channels; pixels outside the image are dropped); visible
+    (H, W) bool, the pixels where this instance is the first hit. The crop is the full
+    mask's box; None if it is empty.
     """
     keep = in_image(u, v, width, height)
-    u, v, p0 = u[keep], v[keep], p0[keep]
+    if not keep.all():  # most instances lie wholly in the image: spare the row gathers
+        u, v, p0, q6, valid = u[keep], v[keep], p0[keep], q6[keep], valid[keep]
     xyxy = crop_xyxy(u, v)
     if xyxy is None:
         return None
     x1, y1, x2, y2 = xyxy
     h, w = y2 - y1 + 1, x2 - x1 + 1
-    full = np.zeros((h, w), bool)
-    full[v - y1, u - x1] = True
+    # Flat indices into the crop: numpy scatters by one index array faster than by pairs.
+    at = (v - y1) * w + (u - x1)
+    full = np.zeros(h * w, bool)
+    full[at] = True
+    full = full.reshape(h, w)
     visib = visible[y1:y2 + 1, x1:x2 + 1] & full
-    q0, valid = q0_from_p0(p0, o0, box_min, box_max)
-    p0_img = np.zeros((h, w, 3))
-    q6_img = np.zeros((h, w, 6))
-    valid_img = np.zeros((h, w, 3), bool)
-    p0_img[v - y1, u - x1] = p0
-    q6_img[v - y1, u - x1] = q0_channels(q0)
-    valid_img[v - y1, u - x1] = valid
-    return InstanceTargets(gt_id, obj_id, xyxy, p0_img, q6_img, valid_img, full, visib)
+    p0_img = np.zeros((h * w, 3))
+    q6_img = np.zeros((h * w, 6))
+    valid_img = np.zeros((h * w, 3), bool)
+    p0_img[at] = p0
+    q6_img[at] = q6
+    valid_img[at] = valid
+    return InstanceTargets(gt_id, obj_id, xyxy, p0_img.reshape(h, w, 3), q6_img.reshape(h, w, 6),
+                           valid_img.reshape(h, w, 3), full, visib)
 
 
 def mask_iou(given: np.ndarray, target: InstanceTargets) -> float:

@@ -28,10 +28,40 @@ def first_hit(
     # A z-buffer, one instance at a time: each instance hits a pixel at most once, so a
     # vectorised compare-and-assign per instance is exact; strict < keeps ties with the first.
     bounds = np.flatnonzero(np.diff(k)) + 1
-    for start, stop in zip(np.r_[0, bounds], np.r_[bounds, len(k)]):
+    for start, stop in zip(np.r_[0, bounds], np.r_[bounds, len(k)]) if len(k) else ():
         p, z = pix[start:stop], d[start:stop]
         nearer = z < zmap[p]
         zmap[p[nearer]] = z[nearer]
         ids[p[nearer]] = k[start]
     zmap[ids < 0] = 0.0
     return ids.reshape(height, width), zmap.reshape(height, width)
+
+
+def instance_masks(
+    inst: np.ndarray, u: np.ndarray, v: np.ndarray, ids: np.ndarray, wanted: list[int], width: int, height: int
+) -> tuple[np.ndarray, np.ndarray, tuple, tuple]:
+    """Full and visible masks of the instances `wanted` (ascending), from every instance's hits.
+
+    inst, u, v: (N,) hits grouped by instance, as for `first_hit`, canvas margin included;
+    ids (H, W) its first-hit map. Returns full, visib (len(wanted), H, W) bool in the order
+    of `wanted`, and for `gt_infos` the silhouette pixels (row, u, v), margin included, and
+    the visible pixels (row, u, v), each grouped by row.
+    """
+    size = max(int(inst.max(initial=-1)), max(wanted, default=-1)) + 1
+    row = np.full(size, -1, np.int64)
+    row[wanted] = np.arange(len(wanted))
+    r = row[inst]
+    mine = r >= 0
+    r, u, v = r[mine], u[mine], v[mine]
+    inside = in_image(u, v, width, height)
+    ri, ui, vi = r[inside], u[inside], v[inside]
+    pixel = vi.astype(np.int64) * width + ui
+    # Flat indices: numpy scatters into a raveled array much faster than by index tuples.
+    at = ri * (height * width) + pixel
+    full = np.zeros((len(wanted), height, width), bool)
+    full.reshape(-1)[at] = True
+    # The visible pixels are an instance's own hits that won the z-buffer.
+    won = ids.reshape(-1)[pixel] == np.asarray(wanted, np.int64)[ri]
+    visib = np.zeros_like(full)
+    visib.reshape(-1)[at[won]] = True
+    return full, visib, (r, u, v), (ri[won], ui[won], vi[won])

@@ -30,10 +30,10 @@ from ..progress import progress
 from .pool import ordered_map, ray_map
 
 FORMATS = ("bop", "wds", "both")
-# Each render process is replaced after this many drops: Mitsuba, drjit and glibc keep a
-# little per scene that no flush returns (about 1.4 MB a drop), so a fresh process every
-# few hundred images bounds a long run's memory, for a second or two of start-up.
-DROPS_PER_PROCESS = 8
+# Each drop renders in a fresh process, as BlenderProc starts a fresh Blender per scene:
+# a long-lived one kept 1-2 MB a drop, and now and then 30-50 MB more, that no flush or trim
+# returned. Start-up costs about 0.4 s a drop (25 images).
+DROPS_PER_PROCESS = 1
 
 
 @dataclass(frozen=True)
@@ -94,6 +94,7 @@ _worker: dict = {}
 def _init_worker(config: dict, threads=None, objset=None):
     from ..render.variant import set_variant
 
+    _heap_returns_large_blocks()
     set_variant(config["variant"])
     if threads is not None and not config["variant_name"].startswith("scalar"):
         import drjit as dr
@@ -112,13 +113,12 @@ def render_drop(g: int) -> dict:
     if not _worker["config"]["variant_name"].startswith("scalar"):
         import drjit as dr
 
-        # Each scene compiles its own kernels; drop them and the freed buffers, or a long run
-        # grows by a few MB a drop (they reload from drjit's disk cache when needed again).
+        # Each scene compiles its own kernels; drop them, or a long run grows by a few MB a
+        # drop (they reload from drjit's disk cache when needed again).
         dr.flush_kernel_cache()
-        dr.flush_malloc_cache()
+        _release_device_buffers()
     _trim_heap()
-    return {**result, "rss_mb": current_rss_mb(),
-            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+    return {**result, "rss_mb": current_rss_mb(), "peak_rss_mb": peak_rss_mb()}
 
 
 def _render_drop(g: int) -> dict:
@@ -149,9 +149,11 @@ def _render_drop(g: int) -> dict:
     for view, (R_w2c, t_w2c) in enumerate(cameras):
         im_id = plan.im_id(g, view)
         t0 = time.perf_counter()
-        rgb = render_view(scene, view, spp, int(np.random.default_rng([cfg["seed"], g, view]).integers(2**31)))
+        rgb = render_view(scene, view, spp, int(np.random.default_rng([cfg["seed"], g, view]).integers(2**31)),
+                          bool(cfg["recipe"]["render"].get("denoise", False)))
         t1 = time.perf_counter()
-        gt = frame_gt(caster, layout, objset, R_w2c, t_w2c, K, W, H)
+        gt = frame_gt(caster, layout, R_w2c, t_w2c, K, W, H)
+        _release_device_buffers()
         t2 = time.perf_counter()
         depth_scale = depth_scale_for(float(gt.depth.max()))
         write_frame(scene_dir, im_id, rgb, cfg["rgb_format"], gt.depth, depth_scale, gt.masks_full, gt.masks_visib)
@@ -174,6 +176,29 @@ def _render_drop(g: int) -> dict:
     return {"drop": g, "images": plan.views(g), "stages": stages}
 
 
+def _release_device_buffers() -> None:
+    """Free the buffers drjit caches for reuse: the next frame's sizes differ anyway."""
+    if not _worker["config"]["variant_name"].startswith("scalar"):
+        import drjit as dr
+
+        dr.flush_malloc_cache()
+
+
+def _heap_returns_large_blocks(threshold: int = 256 * 1024) -> None:
+    """Serve allocations above `threshold` bytes by mmap, so that freeing them returns them.
+
+    glibc otherwise raises its mmap threshold as large blocks are freed and carves later ones
+    out of the heap, where a few live bytes pin whole freed regions: after a drop such a
+    process held 0 or about 45 MB more, depending on the scenes it had seen.
+    """
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6").mallopt(-3, int(threshold))  # M_MMAP_THRESHOLD
+    except (OSError, AttributeError):
+        pass
+
+
 def _trim_heap() -> None:
     """Give freed heap pages back to the OS (glibc keeps them, so RSS would creep up)."""
     try:
@@ -182,6 +207,18 @@ def _trim_heap() -> None:
         ctypes.CDLL("libc.so.6").malloc_trim(0)
     except (OSError, AttributeError):
         pass
+
+
+def peak_rss_mb() -> float:
+    """High-water mark of this process's resident memory since it started (MB). /proc's
+    VmHWM, since getrusage's maxrss also counts the parent's memory at fork."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024
+    except (OSError, IndexError, ValueError):
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
 def current_rss_mb() -> float:
@@ -229,9 +266,11 @@ def run_render(
     executor: str = "local",
     address: str | None = None,
     distractor_gt: bool = False,
+    denoise: bool | None = None,
 ) -> RenderReport:
     """Render n images of `objects` (demo, lm, lmo, ycbv or a models folder) into out/.
-    distractor_gt: give the distractors GT too (the recipe's `objects.distractor_gt`)."""
+    distractor_gt: give the distractors GT too (the recipe's `objects.distractor_gt`);
+    denoise: Open Image Denoise on the colour (None: the recipe's `render.denoise`)."""
     from ..render.variant import choose_variant
     from ..scene.layout import distractors_have_gt, run_distractors
     from ..scene.recipe import load_recipe
@@ -251,6 +290,8 @@ def run_render(
         overrides["render.spp"] = int(spp)
     if distractor_gt:
         overrides["objects.distractor_gt"] = True
+    if denoise is not None:
+        overrides["render.denoise"] = bool(denoise)
     rec = load_recipe(recipe, overrides)
     objset = load_object_set(objects, bop_root, obj_ids, scale)
     if objset.K is None:

@@ -15,7 +15,6 @@ from pathlib import Path
 from ..bop.scenewise import SceneReader, image_size, list_scene_dirs, split_dir
 from ..bop.targets_out import LAYOUTS, target_paths, write_targets
 from ..catalog.objectset import available_obj_ids, load_models_dir
-from ..camera import camera_center_in_model
 from ..errors import SogtError
 from ..fileio import ensure_writable_dir, remove_stale_temporaries, write_json
 from ..gt import first_hit
@@ -47,7 +46,8 @@ def frame_targets(caster, frame, obj_ids, width, height, visib_masks=None, full_
     if not wanted:
         return []
     instances = [frame.instances[k] for k in cast]
-    hits = caster.cast_frame(frame.K, [(i.R, i.t) for i in instances], [i.obj_id for i in instances], width, height)
+    hits = caster.cast_frame(frame.K, [(i.R, i.t) for i in instances], [i.obj_id for i in instances], width, height,
+                             with_q0=True)
     ids = None
     if visib_masks is None:
         ids, _ = first_hit(hits.inst, hits.u, hits.v, hits.z, width, height)
@@ -58,9 +58,8 @@ def frame_targets(caster, frame, obj_ids, width, height, visib_masks=None, full_
         ins = frame.instances[k]
         sl = hits.of(slot)
         visible = visib_masks[ins.gt_id] if visib_masks is not None else ids == slot
-        tg = instance_targets(ins.gt_id, ins.obj_id, hits.u[sl], hits.v[sl], hits.p0[sl],
-                              camera_center_in_model(ins.R, ins.t), *caster.box(ins.obj_id),
-                              visible, width, height)
+        tg = instance_targets(ins.gt_id, ins.obj_id, hits.u[sl], hits.v[sl], hits.p0[sl], hits.q6[sl],
+                              hits.valid[sl], visible, width, height)
         if tg is None:
             continue
         if full_masks is not None and ins.gt_id in full_masks:

@@ -1,4 +1,4 @@
-"""The exact GT ray-cast pass: every instance cast alone, all in one Mitsuba call per frame.
+"""The exact GT ray-cast pass: every instance cast alone, one Mitsuba call per wave of rays.
 
 Each object sits once in an 'atlas' scene, at its own grid cell far enough from the others
 that their bounding spheres are disjoint. A ray meant for an instance is expressed in that
@@ -10,12 +10,13 @@ object. The frame's first-hit map is then the nearest of these per-instance hits
 from __future__ import annotations
 
 from dataclasses import dataclass
-from types import SimpleNamespace
 
 import numpy as np
 
-from ..camera import check_intrinsics, check_pose
+from ..arrays import NUMPY_OPS, drjit_ops
+from ..camera import check_intrinsics, check_poses
 from ..catalog.mesh import ObjectModel
+from ..gt.selfocc import q0_columns
 from .variant import mesh_buffer as _buffer
 from .variant import set_variant
 
@@ -27,6 +28,8 @@ class FrameHits:
     inst (N,) int32 instance index; u, v (N,) int32 pixel (may lie outside the image when a
     canvas margin is used); p0 (N, 3) float64 model-frame surface point, mm; z (N,) float64
     camera-frame depth, mm. offsets (n + 1,): instance k owns rows offsets[k]:offsets[k+1].
+    With `with_q0`: q6 (N, 6) float64 SO-Pose channels, mm, and valid (N, 3) bool per plane,
+    as `sogt.gt.q0_from_p0` gives them for the object's cuboid Ω.
     """
 
     inst: np.ndarray
@@ -35,9 +38,19 @@ class FrameHits:
     p0: np.ndarray
     z: np.ndarray
     offsets: np.ndarray
+    q6: np.ndarray | None = None
+    valid: np.ndarray | None = None
 
     def of(self, k: int) -> slice:
         return slice(int(self.offsets[k]), int(self.offsets[k + 1]))
+
+
+def _model_direction(xp, u, v, slot, Kinv, R_columns):
+    """(R, d): instance slot's rotation (9 columns, row-major) and the model-frame direction
+    Rᵀ K⁻¹ [u, v, 1]ᵀ (3 columns, unnormalised) of pixel (u, v)'s ray."""
+    cam = [Kinv[3 * i] * u + Kinv[3 * i + 1] * v + Kinv[3 * i + 2] for i in range(3)]
+    R = [xp.gather(R_columns[k], slot) for k in range(9)]
+    return R, [R[i] * cam[0] + R[3 + i] * cam[1] + R[6 + i] * cam[2] for i in range(3)]
 
 
 def instance_rays(xp, u, v, slot, Kinv, params):
@@ -48,10 +61,7 @@ def instance_rays(xp, u, v, slot, Kinv, params):
     frame), c (3, sphere centre), r (sphere radius), off (3, atlas offset).
     Returns (live, origin (3) in atlas coordinates, direction (3), maxt, t0).
     """
-    cam = [Kinv[3 * i] * u + Kinv[3 * i + 1] * v + Kinv[3 * i + 2] for i in range(3)]
-    R = [xp.gather(params["R"][k], slot) for k in range(9)]
-    # Rᵀ d: the model-frame direction.
-    d = [R[i] * cam[0] + R[3 + i] * cam[1] + R[6 + i] * cam[2] for i in range(3)]
+    _, d = _model_direction(xp, u, v, slot, Kinv, params["R"])
     inv_len = 1.0 / xp.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
     d = [x * inv_len for x in d]
     o = [xp.gather(params["o0"][i], slot) for i in range(3)]
@@ -67,7 +77,109 @@ def instance_rays(xp, u, v, slot, Kinv, params):
     return live, origin, d, t_out - t0, t0
 
 
-NUMPY_OPS = SimpleNamespace(sqrt=np.sqrt, maximum=np.maximum, gather=lambda a, i: a[i])
+def surface_points(xp, u, v, slot, face, Kinv, params, planes):
+    """Where the exact pixel ray of (u, v) for instance `slot` meets triangle `face`'s plane.
+
+    Mitsuba names the triangle in float32; solving its plane in float64 puts P0 on both the
+    pixel ray and the triangle to rounding. Written once for numpy and drjit arrays.
+    Kinv: 9 floats, row-major. params: per-instance columns R (9, row-major), o0 (3), tz.
+    planes: per-triangle columns normal (3, unnormalised) and level (normal · vertex).
+    Returns (p0 (3), z): the model-frame point (mm) and its camera-frame depth (mm).
+    """
+    R, d = _model_direction(xp, u, v, slot, Kinv, params["R"])
+    o = [xp.gather(params["o0"][i], slot) for i in range(3)]
+    n = [xp.gather(planes["normal"][i], face) for i in range(3)]
+    level = xp.gather(planes["level"], face)
+    s = (level - (n[0] * o[0] + n[1] * o[1] + n[2] * o[2])) / (n[0] * d[0] + n[1] * d[1] + n[2] * d[2])
+    p0 = [o[i] + s * d[i] for i in range(3)]
+    z = R[6] * p0[0] + R[7] * p0[1] + R[8] * p0[2] + xp.gather(params["tz"], slot)
+    return p0, z
+
+
+# Directions of the 26-DOP: the axes, the face and the space diagonals of a cube.
+_DOP_DIRECTIONS = np.array([(x, y, z) for x in (-1, 0, 1) for y in (-1, 0, 1) for z in (-1, 0, 1)
+                            if (x, y, z) != (0, 0, 0)], float)
+_DOP_DIRECTIONS /= np.linalg.norm(_DOP_DIRECTIONS, axis=1, keepdims=True)
+
+
+def bounding_vertices(hull: np.ndarray, most: int = 64) -> np.ndarray:
+    """(P, 3) vertices of a convex polytope that contains the (H, 3) hull vertices: the hull
+    itself when it has at most `most` vertices, else its 26-DOP (at most 48 vertices), which
+    bounds projections almost as tightly at a fraction of the cost per frame."""
+    if len(hull) <= most:
+        return hull
+    from scipy.spatial import HalfspaceIntersection
+
+    centre = hull.mean(axis=0)
+    reach = ((hull - centre) @ _DOP_DIRECTIONS.T).max(axis=0)
+    try:
+        corners = HalfspaceIntersection(np.c_[_DOP_DIRECTIONS, -reach], np.zeros(3)).intersections
+    except Exception:  # a flat hull has no interior point: keep it as it is
+        return hull
+    return corners + centre
+
+
+def _hit_q0(xp, p0, slot, cols):
+    """Q0 columns of hits p0 (3 columns), with each hit's instance columns gathered by slot."""
+    take = lambda name: [xp.gather(c, slot) for c in cols[name]]  # noqa: E731
+    return q0_columns(xp, p0, take("o0"), take("box_min"), take("box_max"))
+
+
+def _q0_arrays(q) -> tuple:
+    """(q6 (N, 6), valid (N, 3)) from q0_columns' output, or (None, None) without it."""
+    if not q:
+        return None, None
+    channels, ok = q
+    as_np = lambda c: c.numpy() if hasattr(c, "numpy") else np.asarray(c)  # noqa: E731
+    return np.stack([as_np(c) for c in channels], axis=1), np.stack([as_np(m) for m in ok], axis=1).astype(bool)
+
+
+# Rays per device call: a bound on the GT pass's transient memory (about 70 bytes a ray)
+# whatever the frame, e.g. objects close to the camera or cut by the border of BOP's 3x canvas.
+WAVE_RAYS = 1 << 18
+
+
+def ray_waves(boxes: list, limit: int):
+    """The pixel rays of instance windows as waves of at most `limit` rays (a window's rows
+    split between waves as needed, one row at least), in instance then row-major order: each
+    wave is (u (M,), v (M,), inst (M,)) int32."""
+    pieces, size = [], 0
+    for k, box in enumerate(boxes):
+        if box is None:
+            continue
+        u0, v0, u1, v1 = box
+        width = u1 - u0
+        while v0 < v1:
+            rows = min(v1 - v0, max(limit - size, 0) // width)
+            if rows == 0 and size:
+                yield _wave(pieces)
+                pieces, size = [], 0
+                continue
+            rows = max(rows, 1)
+            pieces.append((k, u0, u1, v0, v0 + rows))
+            size += rows * width
+            v0 += rows
+    if pieces:
+        yield _wave(pieces)
+
+
+def _wave(pieces: list) -> tuple:
+    u = [np.tile(np.arange(u0, u1, dtype=np.int32), v1 - v0) for _, u0, u1, v0, v1 in pieces]
+    v = [np.repeat(np.arange(v0, v1, dtype=np.int32), u1 - u0) for _, u0, u1, v0, v1 in pieces]
+    k = [np.full((u1 - u0) * (v1 - v0), k, np.int32) for k, u0, u1, v0, v1 in pieces]
+    return np.concatenate(u), np.concatenate(v), np.concatenate(k)
+
+
+def _no_hits(n_inst: int, with_q0: bool) -> FrameHits:
+    empty = np.zeros(0, np.int32)
+    q = (np.zeros((0, 6)), np.zeros((0, 3), bool)) if with_q0 else (None, None)
+    return FrameHits(empty, empty, empty, np.zeros((0, 3)), np.zeros(0), np.zeros(n_inst + 1, np.int64), *q)
+
+
+def _longest_ray(K: np.ndarray, window: tuple) -> float:
+    """max |K⁻¹ [u, v, 1]ᵀ| over the window: |.|² is convex in (u, v), so a corner attains it."""
+    corners = np.array([[u, v, 1.0] for u in (window[0], window[2]) for v in (window[1], window[3])])
+    return float(np.linalg.norm(corners @ np.linalg.inv(K).T, axis=1).max())
 
 
 class RayCaster:
@@ -84,6 +196,10 @@ class RayCaster:
         self.obj_ids = sorted(objects)
         self.objects = {i: objects[i] for i in self.obj_ids}
         n = len(self.obj_ids)
+        # Each object's bounding polytope, padded by repeating a vertex: (n, P, 3) mm.
+        bounds = [bounding_vertices(obj.hull_vertices) for obj in self.objects.values()]
+        size = max(len(b) for b in bounds)
+        self._bound = np.stack([np.concatenate([b, np.repeat(b[:1], size - len(b), axis=0)]) for b in bounds])
         self.center = np.zeros((n, 3))
         self.radius = np.zeros(n)
         for s, obj in enumerate(self.objects.values()):
@@ -102,8 +218,7 @@ class RayCaster:
             n_f = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
             normals.append(n_f)
             levels.append(np.einsum("ij,ij->i", n_f, tri[:, 0]))
-        self._plane_normal = np.concatenate(normals)
-        self._plane_level = np.concatenate(levels)
+        self._planes = {"normal": np.concatenate(normals).T.copy(), "level": np.concatenate(levels)}
         self._face_start = np.concatenate([[0], np.cumsum([len(o.faces) for o in self.objects.values()])[:-1]])
         shapes = {"type": "scene"}
         for s, obj_id in enumerate(self.obj_ids):
@@ -115,9 +230,11 @@ class RayCaster:
             import drjit as dr
 
             self._dr = dr
-            self._ops = SimpleNamespace(
-                sqrt=dr.sqrt, maximum=dr.maximum, gather=lambda a, i: dr.gather(mi.Float, a, i)
-            )
+            self._ops = drjit_ops(dr)
+            self._planes_dr = {
+                "normal": [mi.Float64(c) for c in self._planes["normal"]],
+                "level": mi.Float64(self._planes["level"]),
+            }
 
     def slot(self, obj_id: int) -> int:
         return self.obj_ids.index(int(obj_id))
@@ -141,22 +258,45 @@ class RayCaster:
         params.update()
         return mesh
 
-    def projected_window(
-        self, obj_id: int, K: np.ndarray, R: np.ndarray, t: np.ndarray, window: tuple
-    ) -> tuple[int, int, int, int] | None:
-        """Integer pixel box (u0, v0, u1, v1), exclusive ends, covering the object's projection,
-        clipped to window = (u0, v0, u1, v1); None when the object is entirely behind the camera."""
-        hull = self.objects[obj_id].hull_vertices @ R.T + t
-        if (hull[:, 2] <= 1e-6).all():
-            return None
-        if (hull[:, 2] <= 1e-6).any():
-            return window  # straddles the camera plane: projection unbounded
-        uvw = hull @ K.T
-        uv = uvw[:, :2] / uvw[:, 2:3]
-        u0, v0 = np.floor(uv.min(axis=0)).astype(int) - 1
-        u1, v1 = np.ceil(uv.max(axis=0)).astype(int) + 2
-        box = (max(u0, window[0]), max(v0, window[1]), min(u1, window[2]), min(v1, window[3]))
-        return box if box[0] < box[2] and box[1] < box[3] else None
+    def projected_windows(
+        self, slots: np.ndarray, K: np.ndarray, Rs: np.ndarray, ts: np.ndarray, window: tuple
+    ) -> list[tuple[int, int, int, int] | None]:
+        """Per instance, the integer pixel box (u0, v0, u1, v1), exclusive ends, covering every
+        pixel of window = (u0, v0, u1, v1) whose ray can meet it; None when no ray can.
+
+        slots (n,) caster slots; Rs (n, 3, 3), ts (n, 3) mm: model-to-camera poses.
+        """
+        n = len(slots)
+        centre = np.einsum("kij,kj->ki", Rs, self.center[slots]) + ts
+        rho = np.linalg.norm(centre, axis=1) - self.radius[slots]
+        # A point of the window's frustum at distance >= rho from the camera has depth
+        # z >= rho / longest_ray, so the part of a hull below that depth projects outside.
+        near = rho / _longest_ray(K, window)
+        cam = self._bound[slots] @ Rs.transpose(0, 2, 1) + ts[:, None]
+        front = cam[..., 2] >= near[:, None]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            uv = np.where(front[..., None], (cam @ K.T)[..., :2] / cam[..., 2:3], np.nan)
+        lo, hi = np.fmin.reduce(uv, axis=1), np.fmax.reduce(uv, axis=1)
+        boxes = []
+        for k in range(n):
+            if rho[k] <= 0:
+                boxes.append(window)  # the camera is inside the bounding sphere
+                continue
+            if not front[k].any():
+                boxes.append(None)
+                continue
+            if not front[k].all():
+                # The polytope's section at z = near is the hull of its vertex pairs' crossings.
+                a, b = cam[k][front[k]], cam[k][~front[k]]
+                w = (near[k] - b[None, :, 2]) / (a[:, None, 2] - b[None, :, 2])
+                cut = (b[None] + w[..., None] * (a[:, None] - b[None])).reshape(-1, 3) @ K.T
+                cut_uv = cut[:, :2] / cut[:, 2:3]
+                lo[k], hi[k] = np.minimum(lo[k], cut_uv.min(axis=0)), np.maximum(hi[k], cut_uv.max(axis=0))
+            u0, v0 = np.floor(lo[k]).astype(int) - 1
+            u1, v1 = np.ceil(hi[k]).astype(int) + 2
+            box = (max(u0, window[0]), max(v0, window[1]), min(u1, window[2]), min(v1, window[3]))
+            boxes.append(box if box[0] < box[2] and box[1] < box[3] else None)
+        return boxes
 
     def cast_frame(
         self,
@@ -166,100 +306,119 @@ class RayCaster:
         width: int,
         height: int,
         margin: int = 0,
+        with_q0: bool = False,
     ) -> FrameHits:
         """Cast every instance of a frame alone, in one ray-cast call.
 
         K: (3, 3) pixels; poses: per instance (R (3, 3), t (3,) mm), model to camera; obj_ids:
         per instance. margin: how many image widths/heights the canvas extends on each side
         (1 gives BOP's 3x canvas for px_count_all). Pixel centres sit at integer (u, v).
+        with_q0: also derive every hit's Q0 (FrameHits.q6, .valid) in the same kernel.
         """
         K = check_intrinsics(K)
         n_inst = len(poses)
         window = (-margin * width, -margin * height, (1 + margin) * width, (1 + margin) * height)
-        Rs, ts, slots, us, vs, ks = [], [], [], [], [], []
-        for k, ((R, t), obj_id) in enumerate(zip(poses, obj_ids)):
-            R, t = check_pose(R, t)
-            Rs.append(R)
-            ts.append(t)
-            slots.append(self.slot(obj_id))
-            box = self.projected_window(int(obj_id), K, R, t, window)
-            if box is None:
-                continue
-            w, h = box[2] - box[0], box[3] - box[1]
-            idx = np.arange(w * h)
-            us.append(box[0] + idx % w)
-            vs.append(box[1] + idx // w)
-            ks.append(np.full(w * h, k, np.int32))
-        if not us:
-            empty = np.zeros(0, np.int32)
-            return FrameHits(empty, empty, empty, np.zeros((0, 3)), np.zeros(0), np.zeros(n_inst + 1, np.int64))
-        u, v, inst = np.concatenate(us), np.concatenate(vs), np.concatenate(ks)
-        Rs, ts, slots = np.array(Rs), np.array(ts), np.array(slots)
+        if not poses:
+            return _no_hits(0, with_q0)
+        Rs, ts = check_poses([R for R, _ in poses], [t for _, t in poses])
+        slots = np.array([self.slot(obj_id) for obj_id in obj_ids])
+        windows = self.projected_windows(slots, K, Rs, ts, window)
+        if all(box is None for box in windows):
+            return _no_hits(n_inst, with_q0)
         o0 = -np.einsum("kji,kj->ki", Rs, ts)
         per_inst = {
             "R": Rs.reshape(n_inst, 9).T, "o0": o0.T, "c": self.center[slots].T,
             "r": self.radius[slots], "off": self.offset[slots].T,
         }
-        hit, prim = self._intersect(u, v, inst, np.linalg.inv(K).ravel(), per_inst)
-        u, v, inst = u[hit], v[hit], inst[hit]
+        solve = {"R": per_inst["R"], "o0": per_inst["o0"], "tz": ts[:, 2]}
+        if with_q0:
+            cuboids = [self.box(self.obj_ids[s]) for s in slots]
+            solve["box_min"] = np.array([lo for lo, _ in cuboids]).T
+            solve["box_max"] = np.array([hi for _, hi in cuboids]).T
+        face_start = self._face_start[slots]
+        Kinv = np.linalg.inv(K).ravel()
+        parts = []
+        for u, v, inst in ray_waves(windows, WAVE_RAYS):
+            hit, p0, z, q = self._intersect(u, v, inst, Kinv, per_inst, solve, face_start)
+            parts.append((inst[hit], u[hit], v[hit], p0, z) + q)
+        inst, u, v, p0, z, q6, valid = (
+            None if part[0] is None else np.concatenate(part) for part in zip(*parts))
         offsets = np.searchsorted(inst, np.arange(n_inst + 1)).astype(np.int64)
-        # Mitsuba names the triangle; the point is then solved in float64 where the exact pixel
-        # ray meets that triangle's plane, so P0 lies on both to rounding.
-        Kinv_T = np.linalg.inv(K).T
-        p0 = np.empty((len(u), 3))
-        z = np.empty(len(u))
-        face = self._face_start[slots[inst]] + prim
-        for k in range(n_inst):
-            sl = slice(offsets[k], offsets[k + 1])
-            if sl.start == sl.stop:
-                continue
-            uv1 = np.ones((sl.stop - sl.start, 3))
-            uv1[:, 0], uv1[:, 1] = u[sl], v[sl]
-            dirs = uv1 @ (Kinv_T @ Rs[k])  # Rᵀ K⁻¹ [u, v, 1]ᵀ, row-wise
-            normal = self._plane_normal[face[sl]]
-            s = (self._plane_level[face[sl]] - normal @ o0[k]) / np.einsum("ij,ij->i", normal, dirs)
-            p0[sl] = o0[k] + s[:, None] * dirs
-            z[sl] = p0[sl] @ Rs[k, 2] + ts[k, 2]
-        return FrameHits(inst, u.astype(np.int32), v.astype(np.int32), p0, z, offsets)
+        return FrameHits(inst, u, v, p0, z, offsets, q6, valid)
 
-    def _intersect(self, u, v, inst, Kinv, per_inst):
-        """Hit mask (N,) and the triangle index (M,) of each hit."""
+    def _intersect(self, u, v, inst, Kinv, per_inst, solve, face_start):
+        """Indices (M,) of the rays that hit, with their P0 (M, 3) and depth (M,) in float64.
+
+        per_inst: instance_rays' columns (float32 on the device); solve: surface_points'
+        columns (float64); face_start (n,): each instance's first row in the plane table.
+        """
         if self._ops is NUMPY_OPS:
-            return self._intersect_scalar(u.astype(float), v.astype(float), inst, Kinv, per_inst)
+            return self._intersect_scalar(u, v, inst, Kinv, per_inst, solve, face_start)
         mi, dr = self._mi, self._dr
-        def opaque(a):
+
+        def opaque(a, kind=mi.Float, dtype=np.float32):
             # Opaque, so that new poses and cameras reuse the compiled kernel; drjit treats
             # one-element arrays as literals, hence the padding.
-            a = np.ascontiguousarray(a, np.float32)
-            x = mi.Float(np.append(a, a[-1:]) if a.size == 1 else a)
+            a = np.ascontiguousarray(a, dtype)
+            x = kind(np.append(a, a[-1:]) if a.size == 1 else a)
             dr.make_opaque(x)
             return x
 
-        cols = {k: ([opaque(c) for c in a] if a.ndim == 2 else opaque(a)) for k, a in per_inst.items()}
-        Kinv = [dr.gather(mi.Float, opaque(Kinv), mi.UInt32(i)) for i in range(9)]
+        def columns(table, kind, dtype):
+            return {k: ([opaque(c, kind, dtype) for c in a] if np.ndim(a) == 2 else opaque(a, kind, dtype))
+                    for k, a in table.items()}
+
+        Kinv32 = opaque(Kinv)
+        u32, v32 = mi.Float(u.astype(np.float32)), mi.Float(v.astype(np.float32))
+        slot = mi.UInt32(inst.astype(np.uint32))
         live, origin, d, maxt, _ = instance_rays(
-            self._ops, mi.Float(u.astype(np.float32)), mi.Float(v.astype(np.float32)),
-            mi.UInt32(inst.astype(np.uint32)), Kinv, cols,
+            self._ops, u32, v32, slot, [dr.gather(mi.Float, Kinv32, mi.UInt32(i)) for i in range(9)],
+            columns(per_inst, mi.Float, np.float32),
         )
         ray = mi.Ray3f(mi.Point3f(*origin), mi.Vector3f(*d))
         ray.maxt = dr.select(live, maxt, 0.0)
         pi = self.scene.ray_intersect_preliminary(ray, coherent=False, active=live)
         valid = live & pi.is_valid()
         dr.eval(valid, pi.prim_index)
-        ok = np.asarray(valid.numpy(), bool)
-        # Fields of missed rays hold garbage (UINT_MAX): read only the hits.
-        return ok, pi.prim_index.numpy()[ok].astype(np.int64)
+        # Fields of missed rays hold garbage (UINT_MAX): carry on with the hits only.
+        hit = dr.compress(valid)
+        if dr.width(hit) == 0:
+            return (np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0),
+                    (np.zeros((0, 6)), np.zeros((0, 3), bool)) if "box_min" in solve else (None, None))
+        slot = dr.gather(mi.UInt32, slot, hit)
+        face = dr.gather(mi.UInt32, opaque(face_start, mi.UInt32, np.uint32), slot) + dr.gather(
+            mi.UInt32, pi.prim_index, hit)
+        Kinv64 = opaque(Kinv, mi.Float64, np.float64)
+        solve_cols = columns(solve, mi.Float64, np.float64)
+        p0, z = surface_points(
+            self._ops, mi.Float64(dr.gather(mi.Float, u32, hit)), mi.Float64(dr.gather(mi.Float, v32, hit)),
+            slot, face, [dr.gather(mi.Float64, Kinv64, mi.UInt32(i)) for i in range(9)],
+            solve_cols, self._planes_dr,
+        )
+        q = ()
+        if "box_min" in solve:
+            q = _hit_q0(self._ops, p0, slot, solve_cols)
+        dr.eval(p0, z, q)
+        return (hit.numpy().astype(np.int64), np.stack([c.numpy() for c in p0], axis=1), z.numpy(),
+                _q0_arrays(q))
 
-    def _intersect_scalar(self, u, v, inst, Kinv, per_inst):
+    def _intersect_scalar(self, u, v, inst, Kinv, per_inst, solve, face_start):
         mi = self._mi
-        live, origin, d, maxt, _ = instance_rays(NUMPY_OPS, u, v, inst, Kinv, per_inst)
-        ok = np.zeros(len(u), bool)
-        prim = []
+        live, origin, d, maxt, _ = instance_rays(NUMPY_OPS, u.astype(float), v.astype(float), inst, Kinv, per_inst)
+        hit, prim = [], []
         for k in np.nonzero(live)[0]:
             ray = mi.Ray3f(mi.Point3f(*(float(o[k]) for o in origin)), mi.Vector3f(*(float(x[k]) for x in d)))
             ray.maxt = float(maxt[k])
             pi = self.scene.ray_intersect_preliminary(ray)
             if pi.is_valid():
-                ok[k] = True
+                hit.append(k)
                 prim.append(int(pi.prim_index))
-        return ok, np.array(prim, np.int64)
+        hit = np.array(hit, np.int64)
+        face = face_start[inst[hit]] + np.array(prim, np.int64)
+        p0, z = surface_points(NUMPY_OPS, u[hit].astype(float), v[hit].astype(float), inst[hit], face, Kinv,
+                               solve, self._planes)
+        q = ()
+        if "box_min" in solve:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                q = _hit_q0(NUMPY_OPS, p0, inst[hit], solve)
+        return hit, np.stack(p0, axis=1).reshape(-1, 3), z, _q0_arrays(q)

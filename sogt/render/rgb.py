@@ -125,6 +125,26 @@ def room_shapes(half: float, height: float, textures: list[np.ndarray], ceiling_
     return shapes
 
 
+# Samples per pixel of the albedo and normal pass that Open Image Denoise takes beside the
+# colour: they are cheap (first hits only), and more than 4 changed PSNR by < 0.1 dB here.
+AUX_SPP = 4
+
+
+def denoise(color: np.ndarray, albedo: np.ndarray, normal: np.ndarray) -> np.ndarray:
+    """(H, W, 3) float32 linear colour, denoised by Intel Open Image Denoise on the CPU (what
+    Blender, and so BlenderProc, use), from (H, W, 3) colour, albedo and shading normals."""
+    import pyoidn
+
+    color, albedo, normal = (np.ascontiguousarray(a, np.float32) for a in (color, albedo, normal))
+    return pyoidn.denoise(color, np.clip(albedo, 0.0, 1.0), np.clip(normal, -1.0, 1.0), hdr=True)
+
+
+def _aux_integrator():
+    import mitsuba as mi
+
+    return mi.load_dict({"type": "aov", "aovs": "albedo:albedo,normal:sh_normal"})
+
+
 def build_scene(layout, objset, cameras, K, width, height, recipe: dict, variant: str | None = None):
     """The Mitsuba scene of a composed layout, with one sensor per camera (R_w2c, t_w2c)."""
     set_variant(variant)
@@ -143,10 +163,15 @@ def build_scene(layout, objset, cameras, K, width, height, recipe: dict, variant
     return mi.load_dict(scene)
 
 
-def render_view(scene, index: int, spp: int, seed: int) -> np.ndarray:
-    """(H, W, 3) uint8 sRGB image of sensor `index` (the scene's sensors sorted by name)."""
+def render_view(scene, index: int, spp: int, seed: int, denoised: bool = False) -> np.ndarray:
+    """(H, W, 3) uint8 sRGB image of sensor `index` (the scene's sensors sorted by name);
+    denoised: also render albedo and normals (AUX_SPP samples) and denoise the colour."""
     import mitsuba as mi
 
-    image = mi.render(scene, sensor=index, spp=int(spp), seed=int(seed))
+    image = np.asarray(mi.render(scene, sensor=index, spp=int(spp), seed=int(seed)), np.float32)
+    if denoised:
+        aux = np.asarray(mi.render(scene, sensor=index, spp=min(int(spp), AUX_SPP), seed=int(seed) + 1,
+                                   integrator=_aux_integrator()), np.float32)
+        image = denoise(image, aux[..., 0:3], aux[..., 3:6])
     bitmap = mi.Bitmap(image).convert(mi.Bitmap.PixelFormat.RGB, mi.Struct.Type.UInt8, srgb_gamma=True)
     return np.array(bitmap, copy=True)

@@ -54,5 +54,7 @@ def _check(recipe: dict, path: Path) -> None:
                 raise SogtError(f"recipe {path} lacks [{section}] {key}")
     if recipe["physics"]["mode"] not in ("drop", "upright"):
         raise SogtError(f"recipe {path}: physics.mode must be 'drop' or 'upright'")
+    if not isinstance(recipe["render"].get("denoise", False), bool):
+        raise SogtError(f"recipe {path}: render.denoise must be true or false")
     if int(recipe["cameras"]["per_scene"]) < 1:
         raise SogtError(f"recipe {path}: cameras.per_scene must be at least 1")
