@@ -1,4 +1,4 @@
-"""Pure numpy ground-truth maths (no I/O): Q0 from P0, first-hit visibility, gt_info, crops."""
+"""Ground-truth maths over arrays (no I/O): Q0 from P0, first-hit visibility, masks, gt_info, crops."""
 
 from .info import bbox_xywh, crop_xyxy, gt_info, gt_infos, in_image
 from .selfocc import Q_AXES, Q_CHANNELS, channel_validity, q0_channels, q0_from_p0
