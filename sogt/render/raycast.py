@@ -308,7 +308,7 @@ class RayCaster:
         margin: int = 0,
         with_q0: bool = False,
     ) -> FrameHits:
-        """Cast every instance of a frame alone, in one ray-cast call.
+        """Cast every instance of a frame alone: one ray-cast call per wave of WAVE_RAYS rays.
 
         K: (3, 3) pixels; poses: per instance (R (3, 3), t (3,) mm), model to camera; obj_ids:
         per instance. margin: how many image widths/heights the canvas extends on each side
@@ -347,7 +347,8 @@ class RayCaster:
         return FrameHits(inst, u, v, p0, z, offsets, q6, valid)
 
     def _intersect(self, u, v, inst, Kinv, per_inst, solve, face_start):
-        """Indices (M,) of the rays that hit, with their P0 (M, 3) and depth (M,) in float64.
+        """Indices (M,) of the rays that hit, their P0 (M, 3) and depth (M,) in float64, and
+        (q6 (M, 6), valid (M, 3)) when solve has the cuboids, else (None, None).
 
         per_inst: instance_rays' columns (float32 on the device); solve: surface_points'
         columns (float64); face_start (n,): each instance's first row in the plane table.
