@@ -24,24 +24,23 @@ def check_intrinsics(K) -> np.ndarray:
 
 def check_pose(R, t) -> tuple[np.ndarray, np.ndarray]:
     """Return (R (3, 3), t (3,)) float64, or raise SogtError if R is not a rotation."""
-    R = np.asarray(R, dtype=np.float64).reshape(3, 3)
-    t = np.asarray(t, dtype=np.float64).reshape(3)
-    if not (np.isfinite(R).all() and np.isfinite(t).all()):
-        raise SogtError("pose has NaN or infinite entries")
-    if np.abs(R @ R.T - np.eye(3)).max() > 1e-4 or np.linalg.det(R) < 0:
-        raise SogtError(f"cam_R_m2c is not a rotation matrix: {R.round(6).tolist()}")
-    return R, t
+    Rs, ts = check_poses(np.asarray(R).reshape(1, 3, 3), np.asarray(t).reshape(1, 3))
+    return Rs[0], ts[0]
 
 
 def check_poses(Rs, ts) -> tuple[np.ndarray, np.ndarray]:
-    """check_pose for many poses at once: (Rs (n, 3, 3), ts (n, 3)) float64, or SogtError."""
+    """Return (Rs (n, 3, 3), ts (n, 3)) float64, or raise SogtError for the first pose whose
+    entries are not finite or whose R is not a rotation."""
     Rs = np.asarray(Rs, dtype=np.float64).reshape(-1, 3, 3)
     ts = np.asarray(ts, dtype=np.float64).reshape(-1, 3)
-    err = np.abs(Rs @ Rs.transpose(0, 2, 1) - np.eye(3)).max(axis=(1, 2), initial=0.0)
-    bad = ~np.isfinite(Rs).all(axis=(1, 2)) | ~np.isfinite(ts).all(axis=1) | ~(err <= 1e-4)
-    bad |= np.linalg.det(Rs) < 0
-    for k in np.flatnonzero(bad)[:1]:
-        check_pose(Rs[k], ts[k])
+    finite = np.isfinite(Rs).all(axis=(1, 2)) & np.isfinite(ts).all(axis=1)
+    with np.errstate(invalid="ignore"):  # NaN poses are reported below
+        err = np.abs(Rs @ Rs.transpose(0, 2, 1) - np.eye(3)).max(axis=(1, 2), initial=0.0)
+        flipped = np.linalg.det(Rs) < 0
+    for k in np.flatnonzero(~finite | ~(err <= 1e-4) | flipped)[:1]:
+        if not finite[k]:
+            raise SogtError("pose has NaN or infinite entries")
+        raise SogtError(f"cam_R_m2c is not a rotation matrix: {Rs[k].round(6).tolist()}")
     return Rs, ts
 
 

@@ -110,13 +110,9 @@ def render_drop(g: int) -> dict:
     process still holds: {"drop", "images", "stages", "rss_mb", "peak_rss_mb"}."""
     result = _render_drop(g)
     gc.collect()
-    if not _worker["config"]["variant_name"].startswith("scalar"):
-        import drjit as dr
-
-        # Each scene compiles its own kernels; drop them, or a long run grows by a few MB a
-        # drop (they reload from drjit's disk cache when needed again).
-        dr.flush_kernel_cache()
-        _release_device_buffers()
+    # Each scene compiles its own kernels: drop them too (they reload from drjit's disk cache),
+    # for a process that renders more drops and for a figure of what the drop leaves behind.
+    _release_device_memory(kernels=True)
     _trim_heap()
     return {**result, "rss_mb": current_rss_mb(), "peak_rss_mb": peak_rss_mb()}
 
@@ -153,7 +149,7 @@ def _render_drop(g: int) -> dict:
                           bool(cfg["recipe"]["render"].get("denoise", False)))
         t1 = time.perf_counter()
         gt = frame_gt(caster, layout, R_w2c, t_w2c, K, W, H)
-        _release_device_buffers()
+        _release_device_memory()
         t2 = time.perf_counter()
         depth_scale = depth_scale_for(float(gt.depth.max()))
         write_frame(scene_dir, im_id, rgb, cfg["rgb_format"], gt.depth, depth_scale, gt.masks_full, gt.masks_visib)
@@ -176,11 +172,14 @@ def _render_drop(g: int) -> dict:
     return {"drop": g, "images": plan.views(g), "stages": stages}
 
 
-def _release_device_buffers() -> None:
-    """Free the buffers drjit caches for reuse: the next frame's sizes differ anyway."""
+def _release_device_memory(kernels: bool = False) -> None:
+    """Free the buffers drjit caches for reuse (the next frame's sizes differ anyway), and
+    with `kernels` its compiled kernels."""
     if not _worker["config"]["variant_name"].startswith("scalar"):
         import drjit as dr
 
+        if kernels:
+            dr.flush_kernel_cache()
         dr.flush_malloc_cache()
 
 

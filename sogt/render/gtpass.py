@@ -50,7 +50,8 @@ def room_depth(K, R_w2c, t_w2c, half: float, height: float, width: int, rows: in
 
 
 def frame_gt(caster, layout, R_w2c, t_w2c, K, width, height) -> FrameGT:
-    """Cast every placement alone (one call), resolve first hits, and derive the target GT."""
+    """Cast every placement alone (`RayCaster.cast_frame`), resolve first hits, and derive the GT
+    of the placements that have it (targets; distractors too with `objects.distractor_gt`)."""
     poses = [(R_w2c @ p.R, R_w2c @ p.t + t_w2c) for p in layout.placements]
     keys = [p.key for p in layout.placements]
     hits = caster.cast_frame(K, poses, keys, width, height, margin=1, with_q0=True)

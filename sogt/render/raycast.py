@@ -384,8 +384,8 @@ class RayCaster:
         # Fields of missed rays hold garbage (UINT_MAX): carry on with the hits only.
         hit = dr.compress(valid)
         if dr.width(hit) == 0:
-            return (np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0),
-                    (np.zeros((0, 6)), np.zeros((0, 3), bool)) if "box_min" in solve else (None, None))
+            none = _no_hits(0, "box_min" in solve)
+            return np.zeros(0, np.int64), none.p0, none.z, (none.q6, none.valid)
         slot = dr.gather(mi.UInt32, slot, hit)
         face = dr.gather(mi.UInt32, opaque(face_start, mi.UInt32, np.uint32), slot) + dr.gather(
             mi.UInt32, pi.prim_index, hit)

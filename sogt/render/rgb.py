@@ -126,7 +126,7 @@ def room_shapes(half: float, height: float, textures: list[np.ndarray], ceiling_
 
 
 # Samples per pixel of the albedo and normal pass that Open Image Denoise takes beside the
-# colour: they are cheap (first hits only), and more than 4 changed PSNR by < 0.1 dB here.
+# colour: they are cheap (first hits only), and 4 -> 16 gained about 0.1 dB PSNR here.
 AUX_SPP = 4
 
 
