@@ -17,3 +17,12 @@ def drjit_ops(dr) -> SimpleNamespace:
     """The same calls over drjit arrays of any type."""
     return SimpleNamespace(sqrt=dr.sqrt, maximum=dr.maximum, select=dr.select,
                            gather=lambda a, i: dr.gather(type(a), a, i))
+
+
+def numpy_pixel_map(fn, constants, width: int, rows: int) -> np.ndarray:
+    """(rows, width) float64 fn(NUMPY_OPS, u, v, constants) at the pixel centres (u, v): u is
+    a (1, width) row and v a (rows, 1) column, so terms in u or v alone cost one row or column."""
+    u = np.arange(width, dtype=np.float64)[None, :]
+    v = np.arange(rows, dtype=np.float64)[:, None]
+    out = np.asarray(fn(NUMPY_OPS, u, v, [float(c) for c in constants]), np.float64)
+    return out if out.shape == (rows, width) else np.broadcast_to(out, (rows, width)).copy()

@@ -70,7 +70,8 @@ def make_bop_dataset(
                 for (R, t), o in zip(poses, obj_ids)
             ]
             scene_cam[str(im_id)] = {"cam_K": K.ravel().tolist(), "depth_scale": depth_scale}
-            full, visib, full_px, visib_px = instance_masks(hits.inst, hits.u, hits.v, inst_ids, list(range(n)), W, H)
+            full, visib, full_px, visib_px = instance_masks(hits.inst, hits.u, hits.v, inst_ids, list(range(n)), W, H,
+                                                            hits.margin)
             if with_masks:
                 for k in range(n):
                     iio.imwrite(_mk(sdir / "mask" / f"{im_id:06d}_{k:06d}.png"), full[k].astype(np.uint8) * 255)

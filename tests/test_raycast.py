@@ -8,7 +8,7 @@ from scipy.spatial.transform import Rotation
 from conftest import LM_K, analytic_set
 from reference import ray_box, ray_triangles
 from sogt.camera import camera_center_in_model, pixel_rays, project, transform
-from sogt.gt import first_hit, q0_channels, q0_from_p0
+from sogt.gt import first_hit, in_image, q0_channels, q0_from_p0
 from sogt.render.raycast import RayCaster
 
 W, H = 640, 480
@@ -124,9 +124,11 @@ def test_canvas_margin_counts_pixels_outside_the_image(caster):
     K3[0, 2] += W
     K3[1, 2] += H
     large = caster.cast_frame(K3, [(np.eye(3), t)], [1], 3 * W, 3 * H, margin=0)
-    assert len(inside.u) < len(whole.u)
-    assert inside.u.min() >= 0 and whole.u.min() < 0
-    assert sorted(zip(whole.u + W, whole.v + H)) == sorted(zip(large.u, large.v))
+    assert np.array_equal(inside.u, whole.u) and np.array_equal(inside.p0, whole.p0)
+    assert len(whole.margin_u) > 0 and whole.margin_u.min() < 0
+    assert not in_image(whole.margin_u, whole.margin_v, W, H).any()
+    canvas = zip(np.r_[whole.u, whole.margin_u] + W, np.r_[whole.v, whole.margin_v] + H)
+    assert sorted(canvas) == sorted(zip(large.u, large.v))
 
 
 def test_behind_camera_gives_no_hits(caster):
@@ -156,7 +158,7 @@ def test_object_straddling_the_camera_plane_casts_a_bounded_window(caster, analy
     box = caster.projected_windows(np.array([caster.slot(3)]), LM_K, R[None], t[None], window)[0]
     assert box is not None and (box[2] - box[0]) * (box[3] - box[1]) < 0.5 * (3 * W) * (3 * H)
     hits = caster.cast_frame(LM_K, [(R, t)], [3], W, H, margin=1)
-    got = set(zip(hits.u.tolist(), hits.v.tolist()))
+    got = set(zip(np.r_[hits.u, hits.margin_u].tolist(), np.r_[hits.v, hits.margin_v].tolist()))
     ref = _box_hits_on_canvas(LM_K, R, t, analytic_objects[3].box_min, analytic_objects[3].box_max, window)
     assert len(ref) > 20000
     assert len(got ^ ref) <= 0.002 * len(ref)  # grazing rays along the box's edges only
@@ -199,9 +201,11 @@ from conftest import LM_K, analytic_set
 from scipy.spatial.transform import Rotation
 from sogt.render.raycast import RayCaster
 caster = RayCaster(analytic_set().objects, {variant!r})
-poses = [(Rotation.random(random_state=k).as_matrix(), np.array([70.0 * k - 70, 0.0, 1800.0])) for k in range(3)]
+# The third object straddles the image's right border, so that the margin has hits too.
+poses = [(Rotation.random(random_state=k).as_matrix(), np.array([500.0 * k, 0.0, 1800.0])) for k in range(3)]
 h = caster.cast_frame(LM_K, poses, [1, 2, 3], 640, 480, margin=1, with_q0=True)
-np.savez({out!r}, inst=h.inst, u=h.u, v=h.v, p0=h.p0, z=h.z, q6=h.q6, valid=h.valid)
+np.savez({out!r}, inst=h.inst, u=h.u, v=h.v, p0=h.p0, z=h.z, q6=h.q6, valid=h.valid,
+         margin_inst=h.margin_inst, margin_u=h.margin_u, margin_v=h.margin_v)
 """
 
 
@@ -217,7 +221,7 @@ def test_scalar_and_llvm_variants_give_the_same_hits(tmp_path):
         subprocess.run([sys.executable, "-c", code], check=True)
         out[variant] = np.load(path)
     scalar, llvm = out["scalar_rgb"], out["llvm_ad_rgb"]
-    assert len(scalar["u"]) > 1000
+    assert len(scalar["u"]) > 1000 and len(scalar["margin_u"]) > 200
     for name in scalar.files:
         assert np.array_equal(scalar[name], llvm[name]), name
 
@@ -225,10 +229,13 @@ def test_scalar_and_llvm_variants_give_the_same_hits(tmp_path):
 def test_waves_of_rays_give_the_same_hits(caster, monkeypatch):
     import sogt.render.raycast as raycast
 
-    poses = [(Rotation.random(random_state=k).as_matrix(), np.array([90.0 * k - 90, 0.0, 500.0])) for k in range(3)]
+    # The third object straddles the image's right border: the margin's hits come in waves too.
+    poses = [(Rotation.random(random_state=k).as_matrix(), np.array([x, 0.0, 500.0])) for k, x in enumerate((-90, 0, 270))]
     whole = caster.cast_frame(LM_K, poses, [1, 2, 3], W, H, margin=1, with_q0=True)
     monkeypatch.setattr(raycast, "WAVE_RAYS", 5000)  # a window's rows split across waves
     waves = caster.cast_frame(LM_K, poses, [1, 2, 3], W, H, margin=1, with_q0=True)
     assert len(whole.u) > 5 * 5000
-    for name in ("inst", "u", "v", "p0", "z", "offsets", "q6", "valid"):
+    assert len(whole.margin_u) > 0
+    for name in ("inst", "u", "v", "p0", "z", "offsets", "q6", "valid", "margin_inst", "margin_u", "margin_v",
+                 "margin_offsets"):
         assert np.array_equal(getattr(whole, name), getattr(waves, name)), name

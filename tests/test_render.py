@@ -239,10 +239,12 @@ def test_distractors_get_gt_only_when_asked(base, tmp_path):
     assert digest(shard / "models") == digest(out / "models")
 
 
-def test_room_depth_matches_a_per_pixel_slab_test():
+def test_room_depth_matches_a_per_pixel_slab_test(analytic_objects):
     from scipy.spatial.transform import Rotation
     from sogt.render.gtpass import room_depth
+    from sogt.render.raycast import RayCaster
 
+    device = RayCaster(analytic_objects.objects)
     half, height = 2000.0, 2500.0
     rng = np.random.default_rng(5)
     for skew in (0.0, 3.0):
@@ -251,6 +253,9 @@ def test_room_depth_matches_a_per_pixel_slab_test():
         position = np.array([rng.uniform(-1500, 1500), rng.uniform(-1500, 1500), rng.uniform(100, 2400)])
         t_w2c = -R_w2c @ position
         depth = room_depth(K, R_w2c, t_w2c, half, height, 64, 48)
+        # The same expression in one device kernel: equal to rounding.
+        on_device = room_depth(K, R_w2c, t_w2c, half, height, 64, 48, device)
+        assert device.variant != "scalar_rgb" and np.allclose(on_device, depth, rtol=1e-14, atol=0)
         Kinv = np.linalg.inv(K)
         for v, u in zip(rng.integers(0, 48, 40), rng.integers(0, 64, 40)):
             d = R_w2c.T @ (Kinv @ [u, v, 1.0])

@@ -42,6 +42,12 @@ def test_instance_masks_and_infos_equal_the_per_instance_loop():
             assert np.array_equal(visib[row], ref_visib)
             vv, uu = np.nonzero(ref_visib)
             assert infos[row] == gt_info(u[mine], v[mine], uu, vv, W, H, depth_valid)
+        # The caster's split: hits in the image, and the margin's apart (FrameHits.margin).
+        inside = in_image(u, v, W, H)
+        split = instance_masks(inst[inside], u[inside], v[inside], ids, wanted, W, H,
+                               (inst[~inside], u[~inside], v[~inside]))
+        assert np.array_equal(split[0], full) and np.array_equal(split[1], visib)
+        assert gt_infos(split[2], split[3], len(wanted), W, H, depth_valid) == infos
 
 
 def test_gt_infos_boxes_and_counts_by_hand():
@@ -53,6 +59,15 @@ def test_gt_infos_boxes_and_counts_by_hand():
     assert (a["px_count_all"], a["px_count_valid"], a["px_count_visib"]) == (3, 2, 2)
     assert a["visib_fract"] == 2 / 3
     assert b["bbox_obj"] == b["bbox_visib"] == [-1, -1, -1, -1] and b["px_count_all"] == 1
+
+
+def test_gt_infos_merges_an_instances_runs():
+    # Instance 0's pixels in two runs (the image's, then the margin's), as instance_masks gives.
+    full = (np.array([0, 0, 1, 0]), np.array([3, 4, 5, -2]), np.array([2, 6, 7, 1]))
+    visib = (np.array([0]), np.array([3]), np.array([2]))
+    a, b = gt_infos(full, visib, 2, W, H)
+    assert a["bbox_obj"] == [-2, 1, 6, 5] and a["px_count_all"] == 3
+    assert b["px_count_all"] == 1 and b["bbox_obj"] == [-1, -1, -1, -1]
 
 
 def test_first_hit_with_every_hit_outside_the_image():

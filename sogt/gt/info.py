@@ -50,7 +50,8 @@ def gt_infos(full: tuple, visib: tuple, n: int, width: int, height: int,
 
     full = (inst, u, v): (N,) arrays, every silhouette pixel of instance inst, including the
     part outside the image; visib = (inst, u, v): (M,) visible pixels in the image; both
-    grouped by instance (sorted inst). depth_valid as in `gt_info`.
+    grouped into runs by instance (an instance may have several runs). depth_valid as in
+    `gt_info`.
     """
     full_k, full_u, full_v = (np.asarray(a, np.int64) for a in full)
     visib_k, visib_u, visib_v = (np.asarray(a, np.int64) for a in visib)
@@ -72,13 +73,17 @@ def gt_infos(full: tuple, visib: tuple, n: int, width: int, height: int,
 
 
 def _boxes(inst: np.ndarray, u: np.ndarray, v: np.ndarray, n: int) -> list:
-    """bbox_xywh of each of n instances from pixels grouped by (sorted) instance."""
+    """bbox_xywh of each of n instances from pixels grouped into runs by instance."""
     boxes = [list(NO_BOX) for _ in range(n)]
     if len(inst) == 0:
         return boxes
     starts = np.flatnonzero(np.r_[True, inst[1:] != inst[:-1]])
-    lo_u, hi_u = np.minimum.reduceat(u, starts), np.maximum.reduceat(u, starts)
-    lo_v, hi_v = np.minimum.reduceat(v, starts), np.maximum.reduceat(v, starts)
-    for k, x0, y0, x1, y1 in zip(inst[starts].tolist(), lo_u.tolist(), lo_v.tolist(), hi_u.tolist(), hi_v.tolist()):
-        boxes[k] = [x0, y0, x1 - x0, y1 - y0]
+    lo = np.full((2, n), np.iinfo(np.int64).max)
+    hi = np.full((2, n), np.iinfo(np.int64).min)
+    # A reduction per run, then over the few runs of each instance.
+    for axis, c in enumerate((u, v)):
+        np.minimum.at(lo[axis], inst[starts], np.minimum.reduceat(c, starts))
+        np.maximum.at(hi[axis], inst[starts], np.maximum.reduceat(c, starts))
+    for k in np.unique(inst[starts]).tolist():
+        boxes[k] = [int(lo[0, k]), int(lo[1, k]), int(hi[0, k] - lo[0, k]), int(hi[1, k] - lo[1, k])]
     return boxes

@@ -61,14 +61,21 @@ def instance_targets(
     full[at] = True
     full = full.reshape(h, w)
     visib = visible[y1:y2 + 1, x1:x2 + 1] & full
-    p0_img = np.zeros((h * w, 3))
-    q6_img = np.zeros((h * w, 6))
-    valid_img = np.zeros((h * w, 3), bool)
-    p0_img[at] = p0
-    q6_img[at] = q6
-    valid_img[at] = valid
+    p0_img = _scattered_rows(p0, at, h * w)
+    q6_img = _scattered_rows(q6, at, h * w)
+    valid_img = _scattered_rows(valid, at, h * w)
     return InstanceTargets(gt_id, obj_id, xyxy, p0_img.reshape(h, w, 3), q6_img.reshape(h, w, 6),
                            valid_img.reshape(h, w, 3), full, visib)
+
+
+def _scattered_rows(rows: np.ndarray, at: np.ndarray, size: int) -> np.ndarray:
+    """(size, C) zeros with rows (N, C) placed at indices at (N,): each row moved as one
+    opaque item, which numpy scatters about twice as fast as C separate numbers."""
+    rows = np.ascontiguousarray(rows)
+    out = np.zeros((size, rows.shape[1]), rows.dtype)
+    item = np.dtype((np.void, rows.shape[1] * rows.itemsize))
+    out.view(item).reshape(-1)[at] = rows.view(item).reshape(-1)
+    return out
 
 
 def mask_iou(given: np.ndarray, target: InstanceTargets) -> float:

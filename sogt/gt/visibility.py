@@ -38,23 +38,33 @@ def first_hit(
 
 
 def instance_masks(
-    inst: np.ndarray, u: np.ndarray, v: np.ndarray, ids: np.ndarray, wanted: list[int], width: int, height: int
+    inst: np.ndarray, u: np.ndarray, v: np.ndarray, ids: np.ndarray, wanted: list[int], width: int, height: int,
+    margin: tuple | None = None,
 ) -> tuple[np.ndarray, np.ndarray, tuple, tuple]:
     """Full and visible masks of the instances `wanted` (ascending), from every instance's hits.
 
-    inst, u, v: (N,) hits grouped by instance, as for `first_hit`, canvas margin included;
-    ids (H, W) its first-hit map. Returns full, visib (len(wanted), H, W) bool in the order
-    of `wanted`, and for `gt_infos` the silhouette pixels (row, u, v), margin included, and
-    the visible pixels (row, u, v), each grouped by row.
+    inst, u, v: (N,) hits grouped by instance, as for `first_hit` (any outside the image count
+    towards the silhouette only); ids (H, W) its first-hit map. margin: optional (inst, u, v)
+    of further hits outside the image (`FrameHits.margin`). Returns full, visib
+    (len(wanted), H, W) bool in the order of `wanted`, and for `gt_infos` the silhouette
+    pixels (row, u, v), margin included, and the visible pixels (row, u, v), each grouped
+    into runs by row.
     """
-    size = max(int(inst.max(initial=-1)), max(wanted, default=-1)) + 1
+    margin_inst = np.zeros(0, np.int64) if margin is None else margin[0]
+    size = max(int(inst.max(initial=-1)), int(margin_inst.max(initial=-1)), max(wanted, default=-1)) + 1
     row = np.full(size, -1, np.int64)
     row[wanted] = np.arange(len(wanted))
     r = row[inst]
     mine = r >= 0
-    r, u, v = r[mine], u[mine], v[mine]
+    if not mine.all():
+        r, u, v = r[mine], u[mine], v[mine]
     inside = in_image(u, v, width, height)
-    ri, ui, vi = r[inside], u[inside], v[inside]
+    ri, ui, vi = (r, u, v) if inside.all() else (r[inside], u[inside], v[inside])
+    silhouette = (r, u, v)
+    if len(margin_inst):
+        rm = row[margin_inst]
+        keep = rm >= 0
+        silhouette = tuple(np.concatenate([a, b[keep]]) for a, b in zip(silhouette, (rm,) + tuple(margin[1:])))
     pixel = vi.astype(np.int64) * width + ui
     # Flat indices: numpy scatters into a raveled array much faster than by index tuples.
     at = ri * (height * width) + pixel
@@ -62,6 +72,6 @@ def instance_masks(
     full.reshape(-1)[at] = True
     # The visible pixels are an instance's own hits that won the z-buffer.
     won = ids.reshape(-1)[pixel] == np.asarray(wanted, np.int64)[ri]
-    visib = np.zeros_like(full)
+    visib = np.zeros(full.shape, bool)
     visib.reshape(-1)[at[won]] = True
-    return full, visib, (r, u, v), (ri[won], ui[won], vi[won])
+    return full, visib, silhouette, (ri[won], ui[won], vi[won])

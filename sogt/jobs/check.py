@@ -12,7 +12,6 @@ from ..bop.targets_exr import read_target_exr, target_exr_path
 from ..camera import camera_center_in_model
 from ..catalog.objectset import available_obj_ids, load_models_dir
 from ..errors import SogtError
-from ..gt.info import in_image
 from ..progress import progress
 
 GT_INFO_KEYS = ("bbox_obj", "bbox_visib", "px_count_all", "px_count_valid", "px_count_visib", "visib_fract")
@@ -138,9 +137,8 @@ def _check_image(report, scene, im_id, caster, objset, W, H, iou_min):
         here = f"{where} gt {ins.gt_id} (obj {ins.obj_id})"
         sl = hits.of(slot)
         u, v = hits.u[sl], hits.v[sl]
-        inside = in_image(u, v, W, H)
         cast = np.zeros((H, W), bool)
-        cast[v[inside], u[inside]] = True
+        cast[v, u] = True
         visib = None
         if scene.has_masks("mask"):
             mask = scene.mask(im_id, ins.gt_id, "mask")
@@ -169,8 +167,9 @@ def _check_image(report, scene, im_id, caster, objset, W, H, iou_min):
                     report.errors.append(f"{here}: visib_fract {entry['visib_fract']} != px_count_visib/px_count_all {fract:.6f}")
                 if visib is not None and abs(np.count_nonzero(visib) - vis) > max(2, 0.01 * vis):
                     report.errors.append(f"{here}: px_count_visib {vis} but mask_visib has {np.count_nonzero(visib)} pixels")
-                if all_ > 0 and abs(len(u) - all_) > max(10, 0.05 * all_):
-                    report.warnings.append(f"{here}: px_count_all {all_} but the cast silhouette has {len(u)} pixels")
+                cast_all = len(u) + (hits.margin_of(slot).stop - hits.margin_of(slot).start)
+                if all_ > 0 and abs(cast_all - all_) > max(10, 0.05 * all_):
+                    report.warnings.append(f"{here}: px_count_all {all_} but the cast silhouette has {cast_all} pixels")
         path = target_exr_path(scene.path, im_id, ins.gt_id)
         if path.exists():
             report.targets += 1

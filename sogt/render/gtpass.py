@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..arrays import numpy_pixel_map
 from ..gt import first_hit, gt_infos, instance_masks
 from ..gt.targets import instance_targets
 
@@ -26,27 +27,37 @@ class FrameGT:
     targets: list
 
 
-def room_depth(K, R_w2c, t_w2c, half: float, height: float, width: int, rows: int) -> np.ndarray:
-    """(rows, width) camera-frame depth (mm) where each pixel ray leaves the room box
-    [-half, half]² × [0, height] (the camera is inside it): exact, no ray casting needed."""
+def room_exit_rates(K, R_w2c, t_w2c, half: float, height: float) -> np.ndarray:
+    """(6, 3) per wall of the room box [-half, half]² × [0, height] (mm; the camera is inside
+    it): (alpha, beta, gamma) such that pixel (u, v)'s ray meets that wall's plane, ahead or
+    behind, at 1 / (alpha u + beta v + gamma) along its camera-z = 1 direction."""
     origin = -R_w2c.T @ t_w2c
-    # Pixel (u, v)'s ray Rᵀ K⁻¹ [u, v, 1]ᵀ (camera z = 1) moves along world axis a at the rate
-    # d_a = alpha u + beta v + gamma, and meets that axis' wall ahead at t = gap / d_a, where
-    # gap is hi - o or lo - o, whichever has d_a's sign. So 1 / t is the larger of d_a / gap
-    # over both walls (the wrong one is negative, and d_a = 0 gives 0), and the exit is
-    # 1 / max over the six walls: six sums of a row and a column vector, no division per wall.
+    # The ray Rᵀ K⁻¹ [u, v, 1]ᵀ moves along world axis a at a rate linear in (u, v); dividing
+    # by the gap to a wall gives the inverse distance to it, negative for the wall behind.
     M = R_w2c.T @ np.linalg.inv(K)
-    u, v = np.arange(width, dtype=np.float64), np.arange(rows, dtype=np.float64)
-    walls = [(axis, gap) for axis, (lo, hi) in enumerate(((-half, half), (-half, half), (0.0, height)))
-             for gap in (hi - origin[axis], lo - origin[axis])]
-    inv_t, rate = np.empty((rows, width)), np.empty((rows, width))
-    for k, (axis, gap) in enumerate(walls):
-        np.add((M[axis, 1] / gap * v)[:, None], ((M[axis, 0] * u + M[axis, 2]) / gap)[None, :],
-               out=inv_t if k == 0 else rate)
-        if k:
-            np.maximum(inv_t, rate, out=inv_t)
-    # The rays have camera z = 1, so the ray parameter is the camera-frame depth.
-    return np.divide(1.0, inv_t, out=inv_t)
+    return np.array([M[axis] / gap
+                     for axis, (lo, hi) in enumerate(((-half, half), (-half, half), (0.0, height)))
+                     for gap in (hi - origin[axis], lo - origin[axis])])
+
+
+def room_depth_of_pixel(xp, u, v, rates):
+    """Camera-frame depth (mm) where pixel (u, v)'s ray leaves the room: the nearest wall
+    ahead is the one with the largest inverse distance (the walls behind give negatives)."""
+    inverse = None
+    for wall in range(6):
+        alpha, beta, gamma = rates[3 * wall:3 * wall + 3]
+        rate = (alpha * u + gamma) + beta * v
+        inverse = rate if inverse is None else xp.maximum(inverse, rate)
+    return 1.0 / inverse
+
+
+def room_depth(K, R_w2c, t_w2c, half: float, height: float, width: int, rows: int, caster=None) -> np.ndarray:
+    """(rows, width) camera-frame depth (mm) of the room box behind every pixel: exact, no ray
+    casting needed. caster: a RayCaster to evaluate it on its device (None: numpy)."""
+    rates = room_exit_rates(K, R_w2c, t_w2c, half, height).ravel()
+    if caster is None:
+        return numpy_pixel_map(room_depth_of_pixel, rates, width, rows)
+    return caster.pixel_map(room_depth_of_pixel, rates, width, rows)
 
 
 def frame_gt(caster, layout, R_w2c, t_w2c, K, width, height) -> FrameGT:
@@ -56,10 +67,11 @@ def frame_gt(caster, layout, R_w2c, t_w2c, K, width, height) -> FrameGT:
     keys = [p.key for p in layout.placements]
     hits = caster.cast_frame(K, poses, keys, width, height, margin=1, with_q0=True)
     ids, zmap = first_hit(hits.inst, hits.u, hits.v, hits.z, width, height)
-    depth = room_depth(K, R_w2c, t_w2c, layout.room_half, layout.room_height, width, height)
-    depth[ids >= 0] = zmap[ids >= 0]
+    room = room_depth(K, R_w2c, t_w2c, layout.room_half, layout.room_height, width, height, caster)
+    depth = np.where(ids >= 0, zmap, room)
     gt_slots = [slot for slot, p in enumerate(layout.placements) if layout.has_gt(p)]
-    full, visib, full_px, visib_px = instance_masks(hits.inst, hits.u, hits.v, ids, gt_slots, width, height)
+    full, visib, full_px, visib_px = instance_masks(hits.inst, hits.u, hits.v, ids, gt_slots, width, height,
+                                                    hits.margin)
     targets = []
     for gt_id, slot in enumerate(gt_slots):
         sl = hits.of(slot)

@@ -9,13 +9,14 @@ object. The frame's first-hit map is then the nearest of these per-instance hits
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..arrays import NUMPY_OPS, drjit_ops
+from ..arrays import NUMPY_OPS, drjit_ops, numpy_pixel_map
 from ..camera import check_intrinsics, check_poses
 from ..catalog.mesh import ObjectModel
+from ..gt.info import in_image
 from ..gt.selfocc import q0_columns
 from .variant import mesh_buffer as _buffer
 from .variant import set_variant
@@ -25,11 +26,14 @@ from .variant import set_variant
 class FrameHits:
     """Amodal hits of every instance of a frame, sorted by instance.
 
-    inst (N,) int32 instance index; u, v (N,) int32 pixel (may lie outside the image when a
-    canvas margin is used); p0 (N, 3) float64 model-frame surface point, mm; z (N,) float64
-    camera-frame depth, mm. offsets (n + 1,): instance k owns rows offsets[k]:offsets[k+1].
-    With `with_q0`: q6 (N, 6) float64 SO-Pose channels, mm, and valid (N, 3) bool per plane,
-    as `sogt.gt.q0_from_p0` gives them for the object's cuboid Ω.
+    In the image: inst (N,) int32 instance index; u, v (N,) int32 pixel; p0 (N, 3) float64
+    model-frame surface point, mm; z (N,) float64 camera-frame depth, mm. offsets (n + 1,):
+    instance k owns rows offsets[k]:offsets[k+1]. With `with_q0`: q6 (N, 6) float64 SO-Pose
+    channels, mm, and valid (N, 3) bool per plane, as `sogt.gt.q0_from_p0` gives them for the
+    object's cuboid Ω.
+    In the canvas margin outside the image, where only the silhouette counts (BOP's
+    px_count_all and bbox_obj): margin_inst, margin_u, margin_v (M,) int32, sorted by
+    instance, and margin_offsets (n + 1,).
     """
 
     inst: np.ndarray
@@ -40,9 +44,23 @@ class FrameHits:
     offsets: np.ndarray
     q6: np.ndarray | None = None
     valid: np.ndarray | None = None
+    margin_inst: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int32))
+    margin_u: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int32))
+    margin_v: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int32))
+    margin_offsets: np.ndarray | None = None
 
     def of(self, k: int) -> slice:
         return slice(int(self.offsets[k]), int(self.offsets[k + 1]))
+
+    def margin_of(self, k: int) -> slice:
+        if self.margin_offsets is None:
+            return slice(0, 0)
+        return slice(int(self.margin_offsets[k]), int(self.margin_offsets[k + 1]))
+
+    @property
+    def margin(self) -> tuple:
+        """(inst, u, v) of the hits in the canvas margin."""
+        return self.margin_inst, self.margin_u, self.margin_v
 
 
 def _model_direction(xp, u, v, slot, Kinv, R_columns):
@@ -170,10 +188,18 @@ def _wave(pieces: list) -> tuple:
     return np.concatenate(u), np.concatenate(v), np.concatenate(k)
 
 
+def _joined(parts: list) -> tuple:
+    """Per field, the waves' arrays end to end (None stays None)."""
+    if len(parts) == 1:
+        return parts[0]
+    return tuple(None if part[0] is None else np.concatenate(part) for part in zip(*parts))
+
+
 def _no_hits(n_inst: int, with_q0: bool) -> FrameHits:
     empty = np.zeros(0, np.int32)
     q = (np.zeros((0, 6)), np.zeros((0, 3), bool)) if with_q0 else (None, None)
-    return FrameHits(empty, empty, empty, np.zeros((0, 3)), np.zeros(0), np.zeros(n_inst + 1, np.int64), *q)
+    none = np.zeros(n_inst + 1, np.int64)
+    return FrameHits(empty, empty, empty, np.zeros((0, 3)), np.zeros(0), none, *q, empty, empty, empty, none)
 
 
 def _longest_ray(K: np.ndarray, window: tuple) -> float:
@@ -337,43 +363,38 @@ class RayCaster:
             solve["box_max"] = np.array([hi for _, hi in cuboids]).T
         face_start = self._face_start[slots]
         Kinv = np.linalg.inv(K).ravel()
-        parts = []
+        parts, margin_parts = [], []
         for u, v, inst in ray_waves(windows, WAVE_RAYS):
-            hit, p0, z, q = self._intersect(u, v, inst, Kinv, per_inst, solve, face_start)
+            hit, p0, z, q, outside = self._intersect(u, v, inst, Kinv, per_inst, solve, face_start, (width, height))
             parts.append((inst[hit], u[hit], v[hit], p0, z) + q)
-        inst, u, v, p0, z, q6, valid = (
-            None if part[0] is None else np.concatenate(part) for part in zip(*parts))
+            margin_parts.append((inst[outside], u[outside], v[outside]))
+        inst, u, v, p0, z, q6, valid = _joined(parts)
+        margin = _joined(margin_parts)
         offsets = np.searchsorted(inst, np.arange(n_inst + 1)).astype(np.int64)
-        return FrameHits(inst, u, v, p0, z, offsets, q6, valid)
+        margin_offsets = np.searchsorted(margin[0], np.arange(n_inst + 1)).astype(np.int64)
+        return FrameHits(inst, u, v, p0, z, offsets, q6, valid, *margin, margin_offsets)
 
-    def _intersect(self, u, v, inst, Kinv, per_inst, solve, face_start):
-        """Indices (M,) of the rays that hit, their P0 (M, 3) and depth (M,) in float64, and
-        (q6 (M, 6), valid (M, 3)) when solve has the cuboids, else (None, None).
+    def _intersect(self, u, v, inst, Kinv, per_inst, solve, face_start, image):
+        """The rays that hit: indices (M,) of those in the image, their P0 (M, 3) and depth
+        (M,) in float64 and (q6 (M, 6), valid (M, 3)) when solve has the cuboids, else (None,
+        None); and indices of those outside the image = (width, height), which need no P0.
 
         per_inst: instance_rays' columns (float32 on the device); solve: surface_points'
         columns (float64); face_start (n,): each instance's first row in the plane table.
         """
         if self._ops is NUMPY_OPS:
-            return self._intersect_scalar(u, v, inst, Kinv, per_inst, solve, face_start)
+            return self._intersect_scalar(u, v, inst, Kinv, per_inst, solve, face_start, image)
         mi, dr = self._mi, self._dr
-
-        def opaque(a, kind=mi.Float, dtype=np.float32):
-            # Opaque, so that new poses and cameras reuse the compiled kernel; drjit treats
-            # one-element arrays as literals, hence the padding.
-            a = np.ascontiguousarray(a, dtype)
-            x = kind(np.append(a, a[-1:]) if a.size == 1 else a)
-            dr.make_opaque(x)
-            return x
+        opaque = self._opaque
 
         def columns(table, kind, dtype):
             return {k: ([opaque(c, kind, dtype) for c in a] if np.ndim(a) == 2 else opaque(a, kind, dtype))
                     for k, a in table.items()}
 
-        Kinv32 = opaque(Kinv)
         u32, v32 = mi.Float(u.astype(np.float32)), mi.Float(v.astype(np.float32))
         slot = mi.UInt32(inst.astype(np.uint32))
         live, origin, d, maxt, _ = instance_rays(
-            self._ops, u32, v32, slot, [dr.gather(mi.Float, Kinv32, mi.UInt32(i)) for i in range(9)],
+            self._ops, u32, v32, slot, self._constants(Kinv, mi.Float, np.float32),
             columns(per_inst, mi.Float, np.float32),
         )
         ray = mi.Ray3f(mi.Point3f(*origin), mi.Vector3f(*d))
@@ -381,29 +402,55 @@ class RayCaster:
         pi = self.scene.ray_intersect_preliminary(ray, coherent=False, active=live)
         valid = live & pi.is_valid()
         dr.eval(valid, pi.prim_index)
+        inside = (u32 >= 0) & (u32 < image[0]) & (v32 >= 0) & (v32 < image[1])
+        outside = dr.compress(valid & ~inside).numpy().astype(np.int64)
         # Fields of missed rays hold garbage (UINT_MAX): carry on with the hits only.
-        hit = dr.compress(valid)
+        hit = dr.compress(valid & inside)
         if dr.width(hit) == 0:
             none = _no_hits(0, "box_min" in solve)
-            return np.zeros(0, np.int64), none.p0, none.z, (none.q6, none.valid)
+            return np.zeros(0, np.int64), none.p0, none.z, (none.q6, none.valid), outside
         slot = dr.gather(mi.UInt32, slot, hit)
         face = dr.gather(mi.UInt32, opaque(face_start, mi.UInt32, np.uint32), slot) + dr.gather(
             mi.UInt32, pi.prim_index, hit)
-        Kinv64 = opaque(Kinv, mi.Float64, np.float64)
         solve_cols = columns(solve, mi.Float64, np.float64)
         p0, z = surface_points(
             self._ops, mi.Float64(dr.gather(mi.Float, u32, hit)), mi.Float64(dr.gather(mi.Float, v32, hit)),
-            slot, face, [dr.gather(mi.Float64, Kinv64, mi.UInt32(i)) for i in range(9)],
-            solve_cols, self._planes_dr,
+            slot, face, self._constants(Kinv, mi.Float64, np.float64), solve_cols, self._planes_dr,
         )
         q = ()
         if "box_min" in solve:
             q = _hit_q0(self._ops, p0, slot, solve_cols)
         dr.eval(p0, z, q)
         return (hit.numpy().astype(np.int64), np.stack([c.numpy() for c in p0], axis=1), z.numpy(),
-                _q0_arrays(q))
+                _q0_arrays(q), outside)
 
-    def _intersect_scalar(self, u, v, inst, Kinv, per_inst, solve, face_start):
+    def _opaque(self, a, kind, dtype):
+        """A device array of a's values. Opaque, so that new poses and cameras reuse the
+        compiled kernel; drjit treats one-element arrays as literals, hence the padding."""
+        a = np.ascontiguousarray(a, dtype).ravel()
+        x = kind(np.append(a, a[-1:]) if a.size == 1 else a)
+        self._dr.make_opaque(x)
+        return x
+
+    def _constants(self, values, kind, dtype) -> list:
+        """Per-call floats as kernel inputs rather than literals compiled into the kernel."""
+        buffer = self._opaque(values, kind, dtype)
+        return [self._dr.gather(kind, buffer, self._mi.UInt32(i)) for i in range(len(values))]
+
+    def pixel_map(self, fn, constants, width: int, rows: int) -> np.ndarray:
+        """(rows, width) float64 fn(xp, u, v, constants) at every pixel centre (u, v), in one
+        device kernel (`numpy_pixel_map` on the scalar variant). constants: floats that change
+        from call to call, passed so that the kernel compiles once."""
+        if self._ops is NUMPY_OPS:
+            return numpy_pixel_map(fn, constants, width, rows)
+        mi, dr = self._mi, self._dr
+        lane = dr.arange(mi.UInt32, width * rows)
+        out = fn(self._ops, mi.Float64(lane % width), mi.Float64(lane // width),
+                 self._constants(np.asarray(constants, np.float64).ravel(), mi.Float64, np.float64))
+        dr.eval(out)
+        return out.numpy().reshape(rows, width)
+
+    def _intersect_scalar(self, u, v, inst, Kinv, per_inst, solve, face_start, image):
         mi = self._mi
         live, origin, d, maxt, _ = instance_rays(NUMPY_OPS, u.astype(float), v.astype(float), inst, Kinv, per_inst)
         hit, prim = [], []
@@ -414,12 +461,14 @@ class RayCaster:
             if pi.is_valid():
                 hit.append(k)
                 prim.append(int(pi.prim_index))
-        hit = np.array(hit, np.int64)
-        face = face_start[inst[hit]] + np.array(prim, np.int64)
+        hit, prim = np.array(hit, np.int64), np.array(prim, np.int64)
+        inside = in_image(u[hit], v[hit], *image)
+        hit, prim, outside = hit[inside], prim[inside], hit[~inside]
+        face = face_start[inst[hit]] + prim
         p0, z = surface_points(NUMPY_OPS, u[hit].astype(float), v[hit].astype(float), inst[hit], face, Kinv,
                                solve, self._planes)
         q = ()
         if "box_min" in solve:
             with np.errstate(divide="ignore", invalid="ignore"):
                 q = _hit_q0(NUMPY_OPS, p0, inst[hit], solve)
-        return hit, np.stack(p0, axis=1).reshape(-1, 3), z, _q0_arrays(q)
+        return hit, np.stack(p0, axis=1).reshape(-1, 3), z, _q0_arrays(q), outside
