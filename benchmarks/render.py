@@ -124,7 +124,7 @@ def long_run_rss(n: int, out: Path) -> list:
 
     report = run_render(out, n=n, seed=2, spp=1, show_progress=False,
                         recipe_overrides={"physics.max_seconds": 1.5})
-    return report.rss_mb, report.peak_rss_mb
+    return report.rss_mb, report.peak_rss_mb, report.parent_rss_mb
 
 
 def main():
@@ -160,10 +160,14 @@ def main():
             print(f"[variant] RGB 8 spp: llvm {llvm[0]:.2f} s, scalar {scalar[0]:.2f} s -> llvm {scalar[0] / llvm[0]:.1f}x faster")
             print(f"[variant] GT pass, 10 objects: llvm {llvm[1] * 1e3:.0f} ms, scalar {scalar[1] * 1e3:.0f} ms "
                   f"-> llvm {scalar[1] / llvm[1]:.0f}x faster")
-        resident, peak = long_run_rss(args.long, tmp / "long")
+        resident, peak, parent = long_run_rss(args.long, tmp / "long")
         print(f"[memory] resident RSS after each drop (MB): {[round(r) for _, r in resident]}")
         print(f"[memory] peak RSS of its process after each drop (MB): {[round(r) for _, r in peak]}")
+        print(f"[memory] the run's own process, after each drop (MB): {[round(r) for _, r in parent]}")
         at = lambda rss, k: next((r for i, r in rss if i >= k), rss[-1][1])  # noqa: E731
+        first, last = at(parent, 50), parent[-1][1]
+        print(f"[memory] the run's own process (alive throughout): {first:.0f} MB after 50 images, {last:.0f} MB "
+              f"after {parent[-1][0]} -> growth {100 * (last - first) / first:+.1f}%; goal <= 5%")
         for name, rss in (("resident", resident), ("peak", peak)):
             first, last = at(rss, 50), rss[-1][1]
             print(f"[memory] {name} RSS after 50 images {first:.0f} MB, after {rss[-1][0]} images {last:.0f} MB "

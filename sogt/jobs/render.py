@@ -81,7 +81,9 @@ class RenderReport:
     seconds: float = 0.0
     stage_seconds: dict = field(default_factory=lambda: {"physics": 0.0, "rgb": 0.0, "gt": 0.0, "write": 0.0})
     rss_mb: list = field(default_factory=list)  # (images so far, resident MB after the drop)
-    peak_rss_mb: list = field(default_factory=list)
+    peak_rss_mb: list = field(default_factory=list)  # (images so far, peak MB of the drop's process)
+    # (images so far, resident MB of this process, which lives through the whole run)
+    parent_rss_mb: list = field(default_factory=list)
 
     @property
     def images_per_s(self) -> float:
@@ -359,6 +361,7 @@ def run_render(
                 report.stage_seconds[key] += value
             report.rss_mb.append((report.images, res["rss_mb"]))
             report.peak_rss_mb.append((report.images, res["peak_rss_mb"]))
+            report.parent_rss_mb.append((report.images, current_rss_mb()))
             bar.update(res["images"])
             s = plan.scene_of(res["drop"])[0]
             pending[s].remove(res["drop"])
