@@ -176,13 +176,17 @@ def main():
         # (+-10%); a trend over the whole run and the first and last 100 images' medians
         # separate growth from that spread.
         images = np.array([i for i, _ in resident], float)
+        if images[-1] < 300:
+            print("[memory] (too short a run for a trend: use --only-memory)")
+            return
         for name, rss in (("resident", resident), ("peak", peak)):
             values = np.array([r for _, r in rss])
             slope, base = np.polyfit(images, values, 1)
             early = np.median(values[images <= 100])
             late = np.median(values[images > images[-1] - 100])
-            print(f"[memory] {name} RSS: least-squares trend {100 * slope * 450 / (base + 50 * slope):+.1f}% from 50 "
-                  f"to 500 images; median over the first 100 images {early:.0f} MB, over the last 100 {late:.0f} MB "
+            rise = 100 * slope * (images[-1] - 50) / (base + 50 * slope)
+            print(f"[memory] {name} RSS: least-squares trend {rise:+.1f}% from 50 to {images[-1]:.0f} images; "
+                  f"median over the first 100 images {early:.0f} MB, over the last 100 {late:.0f} MB "
                   f"-> {100 * (late - early) / early:+.1f}%; spread over drops {values.min():.0f}-{values.max():.0f} MB "
                   f"(a fresh process every {DROPS_PER_PROCESS} drop(s))")
 
