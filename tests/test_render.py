@@ -31,6 +31,8 @@ def base(rendered):
 def test_rendered_gt_passes_check(base):
     report = run_check(base, "train_pbr", show_progress=False)
     assert report.ok, report.summary()
+    # No warning either: px_count_all equals the cast silhouette, margin included.
+    assert not report.warnings, report.warnings[:3]
     assert report.targets > 5 and min(report.iou) == 1.0
 
 

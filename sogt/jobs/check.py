@@ -167,7 +167,8 @@ def _check_image(report, scene, im_id, caster, objset, W, H, iou_min):
                     report.errors.append(f"{here}: visib_fract {entry['visib_fract']} != px_count_visib/px_count_all {fract:.6f}")
                 if visib is not None and abs(np.count_nonzero(visib) - vis) > max(2, 0.01 * vis):
                     report.errors.append(f"{here}: px_count_visib {vis} but mask_visib has {np.count_nonzero(visib)} pixels")
-                cast_all = len(u) + (hits.margin_of(slot).stop - hits.margin_of(slot).start)
+                margin = hits.margin_of(slot)
+                cast_all = len(u) + margin.stop - margin.start
                 if all_ > 0 and abs(cast_all - all_) > max(10, 0.05 * all_):
                     report.warnings.append(f"{here}: px_count_all {all_} but the cast silhouette has {cast_all} pixels")
         path = target_exr_path(scene.path, im_id, ins.gt_id)
