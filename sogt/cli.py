@@ -153,9 +153,12 @@ def _scene_ids(text: str | None) -> list[int] | None:
     try:
         for part in text.replace(" ", "").split(","):
             lo, _, hi = part.partition("-")
-            out += list(range(int(lo), int(hi or lo) + 1))
+            ids = range(int(lo), int(hi or lo) + 1)
+            if not ids:
+                raise ValueError
+            out += list(ids)
     except ValueError:
-        raise SogtError(f"--scenes takes ids and ranges like 0-3,7, got '{text}'") from None
+        raise SogtError(f"--scenes takes ids and ascending ranges like 0-3,7, got '{text}'") from None
     return out
 
 

@@ -150,6 +150,57 @@ def test_read_only_output_dir(capsys, dataset):
         _undo_read_only(scene)
 
 
+def test_bad_render_settings(capsys, tmp_path):
+    out = tmp_path / "out"
+    for args, pattern in ((["--spp", "0"], "--spp must be at least 1"), (["--spp", "-3"], "--spp must be at least 1"),
+                          (["--workers", "0"], "--workers must be at least 1")):
+        code, err = run_cli(capsys, "render", "--out", str(out), "--n", "1", *args)
+        assert code == 2 and len(err.splitlines()) == 1 and pattern in err, err
+        assert not out.exists()
+
+
+def test_recipe_render_settings_are_checked(tmp_path):
+    from sogt.errors import SogtError
+    from sogt.scene.recipe import load_recipe
+
+    bad = (("render.spp", 0), ("render.spp", 2.5), ("render.spp", True), ("render.max_depth", 0),
+           ("objects.targets", [0, 0]), ("objects.targets", [5, 2]), ("objects.targets", [1.5, 3]),
+           ("objects.distractors", [-1, 2]), ("objects.roughness", [0.2, 1.5]), ("objects.specular", "high"),
+           ("room.half_size", -100), ("room.height", 0), ("cameras.radius", [-1, 5]), ("cameras.radius", "far"),
+           ("cameras.per_scene", 0), ("lights.point_elevation", [0, 120]), ("physics.max_seconds", float("nan")))
+    for key, value in bad:
+        with pytest.raises(SogtError, match=key.split(".")[1]):
+            load_recipe("bop", {key: value})
+    ok = load_recipe("bop", {"render.max_depth": -1, "objects.targets": [1, 1], "objects.distractors": [0, 0],
+                             "cameras.radius": [400, 900]})
+    assert ok["render"]["max_depth"] == -1 and ok["cameras"]["radius"] == [400, 900]
+
+
+def test_bad_train_settings(capsys, dataset, tmp_path):
+    pytest.importorskip("torch")
+    out = tmp_path / "run"
+    for args, pattern in ((["--batch", "0"], "--batch must be at least 1"), (["--steps", "0"], "--steps must be"),
+                          (["--lr", "-1"], "--lr must be a positive"), (["--lr", "nan"], "--lr must be a positive"),
+                          (["--workers", "-1"], "--workers must be at least 0"),
+                          (["--scenes", "5-2"], "ascending ranges")):
+        code, err = run_cli(capsys, "train", "--data", str(dataset), "--out", str(out), *args)
+        assert code == 2 and len(err.splitlines()) == 1 and pattern in err, err
+        assert not out.exists()
+
+
+def test_targets_needs_a_worker_and_an_image(capsys, dataset):
+    expect_error(capsys, dataset, ["--workers", "0"], "--workers must be at least 1")
+    expect_error(capsys, dataset, ["--max-images", "0"], "--max-images must be at least 1")
+
+
+def test_show_and_check_need_an_image(capsys, dataset):
+    before = listing(dataset)
+    for cmd in (["show", str(dataset), "--n", "0"], ["check", str(dataset), "--max-images", "0"]):
+        code, err = run_cli(capsys, *cmd)
+        assert code == 2 and len(err.splitlines()) == 1 and "must be at least 1" in err, err
+    assert listing(dataset) == before
+
+
 def test_every_command_has_help(capsys):
     for cmd in ([], ["info"], ["targets"], ["check"]):
         code, _ = run_cli(capsys, *cmd, "--help")

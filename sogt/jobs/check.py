@@ -87,6 +87,9 @@ def run_check(
     """Check fields, files, masks against poses, gt_info and any sogt targets of a split."""
     from ..render.raycast import RayCaster
 
+    if max_images is not None and max_images < 1:
+        raise SogtError(f"--max-images must be at least 1, not {max_images}")
+
     dataset_dir = Path(dataset_dir)
     split_path = split_dir(dataset_dir, split)
     models_dir = Path(models_dir) if models_dir else dataset_dir / "models"

@@ -278,6 +278,10 @@ def run_render(
 
     if n < 1:
         raise SogtError("--n must be at least 1")
+    if spp is not None and spp < 1:
+        raise SogtError(f"--spp must be at least 1, not {spp}")
+    if workers < 1:
+        raise SogtError(f"--workers must be at least 1, not {workers}")
     if executor not in ("local", "ray"):
         raise SogtError(f"unknown executor '{executor}' (local or ray)")
     if fmt not in FORMATS:

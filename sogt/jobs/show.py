@@ -101,6 +101,8 @@ def sheet(scene: SceneReader, im_id: int, objset) -> Image.Image:
 def run_show(dataset_dir: str | Path, split: str = "train_pbr", n: int = 4, out: str | Path | None = None,
              models_dir: str | Path | None = None) -> list[Path]:
     """Write contact sheets of the first n images of the split; returns their paths."""
+    if n < 1:
+        raise SogtError(f"--n must be at least 1, not {n}")
     dataset_dir = Path(dataset_dir)
     split_path = split_dir(dataset_dir, split)
     out = Path(out) if out else dataset_dir / "sheets"

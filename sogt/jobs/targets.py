@@ -187,6 +187,10 @@ def run_targets(
     """
     if silhouette_every < 0:
         raise SogtError(f"silhouette_every must be >= 0, not {silhouette_every}")
+    if workers < 1:
+        raise SogtError(f"--workers must be at least 1, not {workers}")
+    if max_images is not None and max_images < 1:
+        raise SogtError(f"--max-images must be at least 1, not {max_images}")
     if layout not in LAYOUTS:
         raise SogtError(f"unknown layout '{layout}' (choose from {', '.join(LAYOUTS)})")
     dataset_dir = Path(dataset_dir)

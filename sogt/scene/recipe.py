@@ -39,6 +39,61 @@ def load_recipe(name_or_path: str = "bop", overrides: dict | None = None) -> dic
     return recipe
 
 
+# Ranges [a, b] (a <= b) and numbers a recipe may hold: (section, key, least, most, whole).
+# `least` is inclusive except where the name says positive (then 0 is refused too).
+_RANGES = (
+    ("objects", "targets", 1, None, True), ("objects", "distractors", 0, None, True),
+    ("objects", "distractor_diameter", "positive", None, False),
+    ("objects", "roughness", 0.0, 1.0, False), ("objects", "specular", 0.0, 1.0, False),
+    ("physics", "drop_area", None, None, False), ("physics", "drop_height", 0.0, None, False),
+    ("lights", "ceiling_strength", 0.0, None, False), ("lights", "ceiling_color", 0.0, None, False),
+    ("lights", "point_strength", 0.0, None, False), ("lights", "point_shell", "positive", None, False),
+    ("lights", "point_elevation", -90.0, 90.0, False),
+    ("cameras", "elevation", -90.0, 90.0, False), ("cameras", "inplane", None, None, False),
+)
+_NUMBERS = (
+    ("physics", "max_seconds", "positive", False), ("physics", "settle_speed", "positive", False),
+    ("room", "half_size", "positive", False), ("room", "height", "positive", False),
+    ("cameras", "per_scene", 1, True), ("cameras", "poi_objects", 1, True),
+    ("cameras", "min_obstacle_distance", 0.0, False), ("cameras", "min_visible_targets", 0, True),
+)
+
+
+def _number(value, whole: bool) -> bool:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return False
+    return isinstance(value, int) if whole else value == value  # no NaN
+
+
+def _at_least(value, least) -> bool:
+    return least is None or (value > 0 if least == "positive" else value >= least)
+
+
+def _check_ranges(recipe: dict, path: Path) -> None:
+    for section, key, least, most, whole in _RANGES:
+        value = recipe.get(section, {}).get(key)
+        if value is None:
+            continue
+        if not (isinstance(value, list) and len(value) == 2 and all(_number(v, whole) for v in value)
+                and value[0] <= value[1] and _at_least(value[0], least) and (most is None or value[1] <= most)):
+            bounds = {None: "", "positive": ", above 0"}.get(least, f", from {least}")
+            bounds += f" to {most}" if most is not None else ""
+            kind = "whole numbers" if whole else "numbers"
+            raise SogtError(f"recipe {path}: {section}.{key} must be a range [a, b] of {kind} with a <= b{bounds}, "
+                            f"not {value!r}")
+    radius = recipe["cameras"]["radius"]
+    if radius != "preset" and not (isinstance(radius, list) and len(radius) == 2
+                                   and all(_number(r, False) and r > 0 for r in radius) and radius[0] <= radius[1]):
+        raise SogtError(f"recipe {path}: cameras.radius must be \"preset\" or a range [a, b] of mm with 0 < a <= b, "
+                        f"not {radius!r}")
+    for section, key, least, whole in _NUMBERS:
+        value = recipe.get(section, {}).get(key)
+        if value is not None and not (_number(value, whole) and _at_least(value, least)):
+            kind = "a whole number" if whole else "a number"
+            raise SogtError(f"recipe {path}: {section}.{key} must be {kind} {'> 0' if least == 'positive' else f'>= {least}'}, "
+                            f"not {value!r}")
+
+
 def _check(recipe: dict, path: Path) -> None:
     need = {
         "objects": ("targets", "distractors", "roughness", "specular"),
@@ -54,7 +109,12 @@ def _check(recipe: dict, path: Path) -> None:
                 raise SogtError(f"recipe {path} lacks [{section}] {key}")
     if recipe["physics"]["mode"] not in ("drop", "upright"):
         raise SogtError(f"recipe {path}: physics.mode must be 'drop' or 'upright'")
+    whole = lambda x: isinstance(x, int) and not isinstance(x, bool)  # noqa: E731
+    spp, depth = recipe["render"]["spp"], recipe["render"]["max_depth"]
+    if not whole(spp) or spp < 1:
+        raise SogtError(f"recipe {path}: render.spp must be a whole number >= 1, not {spp!r}")
+    if not whole(depth) or (depth < 1 and depth != -1):
+        raise SogtError(f"recipe {path}: render.max_depth must be a whole number >= 1 (or -1: unbounded), not {depth!r}")
     if not isinstance(recipe["render"].get("denoise", False), bool):
         raise SogtError(f"recipe {path}: render.denoise must be true or false")
-    if int(recipe["cameras"]["per_scene"]) < 1:
-        raise SogtError(f"recipe {path}: cameras.per_scene must be at least 1")
+    _check_ranges(recipe, path)

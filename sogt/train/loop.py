@@ -49,6 +49,15 @@ class TrainConfig:
     device: str | None = None
     net: dict = field(default_factory=dict)
 
+    def check(self) -> None:
+        """Refuse settings no run can use, before anything is written."""
+        for name, value, least in (("batch", self.batch, 1), ("steps", self.steps, 1),
+                                   ("workers", self.workers, 0), ("checkpoint-every", self.checkpoint_every, 1)):
+            if value < least:
+                raise SogtError(f"--{name} must be at least {least}, not {value}")
+        if not (math.isfinite(self.lr) and self.lr > 0):
+            raise SogtError(f"--lr must be a positive number, not {self.lr}")
+
 
 def lr_factor(step: int, total: int) -> float:
     """1 until COSINE_FROM of training, then a cosine down to 0."""
@@ -170,6 +179,7 @@ def save_checkpoint(path: Path, **state) -> None:
 def train(cfg: TrainConfig, resume: bool = False, show_progress: bool = True, log_every: int = 10) -> dict:
     """Train; returns {"steps", "seconds", "last": {term: value}, "checkpoint"}. A run folder
     that holds a checkpoint is continued only with resume=True."""
+    cfg.check()
     rank, world, local_rank = _distributed()
     device = _device(cfg, local_rank)
     out = Path(cfg.out)
