@@ -201,6 +201,14 @@ def test_show_and_check_need_an_image(capsys, dataset):
     assert listing(dataset) == before
 
 
+def test_usage_errors_are_one_line(capsys, tmp_path):
+    for args in (["render", "--image-format", "gif"], ["render", "--no-such-option"], ["nosuchcommand"],
+                 ["render", "--spp", "many"]):
+        code, err = run_cli(capsys, *args, "--out", str(tmp_path / "o"))
+        assert code == 2 and len(err.splitlines()) == 1 and err.startswith("error: "), err
+    assert not (tmp_path / "o").exists()
+
+
 def test_every_command_has_help(capsys):
     for cmd in ([], ["info"], ["targets"], ["check"]):
         code, _ = run_cli(capsys, *cmd, "--help")
