@@ -60,6 +60,7 @@ _NUMBERS = (
 
 
 def _number(value, whole: bool) -> bool:
+    """Whether value is a number (an int with `whole`): TOML's bools and NaN are not."""
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         return False
     return isinstance(value, int) if whole else value == value  # no NaN
@@ -109,11 +110,10 @@ def _check(recipe: dict, path: Path) -> None:
                 raise SogtError(f"recipe {path} lacks [{section}] {key}")
     if recipe["physics"]["mode"] not in ("drop", "upright"):
         raise SogtError(f"recipe {path}: physics.mode must be 'drop' or 'upright'")
-    whole = lambda x: isinstance(x, int) and not isinstance(x, bool)  # noqa: E731
     spp, depth = recipe["render"]["spp"], recipe["render"]["max_depth"]
-    if not whole(spp) or spp < 1:
+    if not (_number(spp, True) and spp >= 1):
         raise SogtError(f"recipe {path}: render.spp must be a whole number >= 1, not {spp!r}")
-    if not whole(depth) or (depth < 1 and depth != -1):
+    if not (_number(depth, True) and (depth >= 1 or depth == -1)):
         raise SogtError(f"recipe {path}: render.max_depth must be a whole number >= 1 (or -1: unbounded), not {depth!r}")
     if not isinstance(recipe["render"].get("denoise", False), bool):
         raise SogtError(f"recipe {path}: render.denoise must be true or false")
