@@ -153,7 +153,9 @@ def test_read_only_output_dir(capsys, dataset):
 def test_bad_render_settings(capsys, tmp_path):
     out = tmp_path / "out"
     for args, pattern in ((["--spp", "0"], "--spp must be at least 1"), (["--spp", "-3"], "--spp must be at least 1"),
-                          (["--workers", "0"], "--workers must be at least 1")):
+                          (["--workers", "0"], "--workers must be at least 1"),
+                          (["--scale", "0"], "--scale must be a positive number"), (["--seed", "-1"], "--seed"),
+                          (["--images-per-scene", "0"], "--images-per-scene"), (["--obj-ids", "x"], "--obj-ids takes")):
         code, err = run_cli(capsys, "render", "--out", str(out), "--n", "1", *args)
         assert code == 2 and len(err.splitlines()) == 1 and pattern in err, err
         assert not out.exists()
@@ -188,9 +190,10 @@ def test_bad_train_settings(capsys, dataset, tmp_path):
         assert not out.exists()
 
 
-def test_targets_needs_a_worker_and_an_image(capsys, dataset):
+def test_bad_targets_settings(capsys, dataset):
     expect_error(capsys, dataset, ["--workers", "0"], "--workers must be at least 1")
     expect_error(capsys, dataset, ["--max-images", "0"], "--max-images must be at least 1")
+    expect_error(capsys, dataset, ["--scale", "-1"], "--scale must be a positive number")
 
 
 def test_show_and_check_need_an_image(capsys, dataset):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -89,6 +90,11 @@ def _check_info(obj_id: int, info: dict, path: Path) -> dict:
     return info
 
 
+def _check_scale(scale: float) -> None:
+    if not (isinstance(scale, (int, float)) and math.isfinite(scale) and scale > 0):
+        raise SogtError(f"--scale must be a positive number, not {scale}")
+
+
 def load_models_dir(
     models_dir: str | Path,
     obj_ids: list[int] | None = None,
@@ -100,6 +106,7 @@ def load_models_dir(
     obj_ids selects objects (default: all); `scale` multiplies mesh positions (1000 for metres).
     models_info.json is read when present and computed exactly otherwise.
     """
+    _check_scale(scale)
     models_dir = Path(models_dir)
     if not models_dir.is_dir():
         raise SogtError(f"models folder not found: {models_dir}")
@@ -157,6 +164,7 @@ def load_object_set(
     Presets look for BOP_ROOT/<dataset>/models, with BOP_ROOT from `bop_root` or the
     SOGT_BOP_ROOT environment variable; when absent the error says what to download.
     """
+    _check_scale(scale)
     if spec == "demo":
         from .demo import demo_object_set
 

@@ -282,6 +282,10 @@ def run_render(
         raise SogtError(f"--spp must be at least 1, not {spp}")
     if workers < 1:
         raise SogtError(f"--workers must be at least 1, not {workers}")
+    if seed < 0:
+        raise SogtError(f"--seed must be at least 0, not {seed}")
+    if images_per_scene < 1:
+        raise SogtError(f"--images-per-scene must be at least 1, not {images_per_scene}")
     if executor not in ("local", "ray"):
         raise SogtError(f"unknown executor '{executor}' (local or ray)")
     if fmt not in FORMATS:
