@@ -94,7 +94,7 @@ def check(dataset_dir, split, models_dir, scale, max_images, iou_min, variant):
               help="demo (embedded), lm, lmo, ycbv (need --bop-root) or a BOP models folder.")
 @click.option("--n", "n", type=int, default=25, show_default=True, help="Number of images.")
 @click.option("--out", type=click.Path(), required=True, help="Output dataset folder.")
-@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--recipe", default="bop", show_default=True, help="A preset in scenes/ (bop, lm_upright) or a .toml file.")
 @click.option("--spp", type=int, default=None, help="Samples per pixel (default: the recipe's, 64).")
 @click.option("--format", "fmt", type=click.Choice(["bop", "wds", "both"]), default="bop", show_default=True,
@@ -109,7 +109,7 @@ def check(dataset_dir, split, models_dir, scale, max_images, iou_min, variant):
 @click.option("--scale", type=float, default=1.0, show_default=True, help="Mesh scale (1000 for metres).")
 @click.option("--variant", default=None, help="Force a Mitsuba variant (llvm_ad_rgb, cuda_ad_rgb, scalar_rgb).")
 @click.option("--image-format", type=click.Choice(["jpg", "png"]), default="jpg", show_default=True)
-@click.option("--images-per-scene", type=click.IntRange(min=1), default=1000, show_default=True, help="Images per scene folder.")
+@click.option("--images-per-scene", type=int, default=1000, show_default=True, help="Images per scene folder.")
 @click.option("--executor", type=click.Choice(["local", "ray"]), default="local", show_default=True,
               help="local processes (--workers), or Ray tasks on a cluster (pip install 'sogt[ray]').")
 @click.option("--address", default=None, help="Ray cluster address (default: start a local Ray instance).")
@@ -184,7 +184,7 @@ def _torch_or_exit():
 @click.option("--lr", type=float, default=1e-4, show_default=True)
 @click.option("--steps", type=int, default=10000, show_default=True, help="Optimiser steps in all.")
 @click.option("--workers", type=int, default=2, show_default=True, help="DataLoader worker processes.")
-@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--no-q", "no_q", is_flag=True, help="No self-occlusion layer: the single-layer GDR-Net-style baseline.")
 @click.option("--no-cl", "no_cl", is_flag=True, help="No cross-layer consistency losses (Ours(S) in Table 1).")
 @click.option("--backbone-weights", type=click.Path(exists=True, dir_okay=False), default=None,

@@ -183,7 +183,7 @@ def test_bad_train_settings(capsys, dataset, tmp_path):
     out = tmp_path / "run"
     for args, pattern in ((["--batch", "0"], "--batch must be at least 1"), (["--steps", "0"], "--steps must be"),
                           (["--lr", "-1"], "--lr must be a positive"), (["--lr", "nan"], "--lr must be a positive"),
-                          (["--workers", "-1"], "--workers must be at least 0"),
+                          (["--workers", "-1"], "--workers must be at least 0"), (["--seed", "-1"], "--seed must be"),
                           (["--scenes", "5-2"], "ascending ranges")):
         code, err = run_cli(capsys, "train", "--data", str(dataset), "--out", str(out), *args)
         assert code == 2 and len(err.splitlines()) == 1 and pattern in err, err

@@ -50,21 +50,22 @@ def instance_masks(
     pixels (row, u, v), margin included, and the visible pixels (row, u, v), each grouped
     into runs by row.
     """
-    margin_inst = np.zeros(0, np.int64) if margin is None else margin[0]
-    size = max(int(inst.max(initial=-1)), int(margin_inst.max(initial=-1)), max(wanted, default=-1)) + 1
+    parts = [(inst, u, v)] + ([margin] if margin is not None else [])
+    size = max([int(p[0].max(initial=-1)) for p in parts] + [max(wanted, default=-1)]) + 1
     row = np.full(size, -1, np.int64)
     row[wanted] = np.arange(len(wanted))
-    r = row[inst]
-    mine = r >= 0
-    if not mine.all():
-        r, u, v = r[mine], u[mine], v[mine]
+
+    def rows_of_wanted(inst, u, v):  # (row, u, v) of the hits of wanted instances
+        r = row[inst]
+        mine = r >= 0
+        return (r, u, v) if mine.all() else (r[mine], u[mine], v[mine])
+
+    r, u, v = rows_of_wanted(inst, u, v)
     inside = in_image(u, v, width, height)
     ri, ui, vi = (r, u, v) if inside.all() else (r[inside], u[inside], v[inside])
     silhouette = (r, u, v)
-    if len(margin_inst):
-        rm = row[margin_inst]
-        keep = rm >= 0
-        silhouette = tuple(np.concatenate([a, b[keep]]) for a, b in zip(silhouette, (rm,) + tuple(margin[1:])))
+    if margin is not None and len(margin[0]):
+        silhouette = tuple(np.concatenate(c) for c in zip(silhouette, rows_of_wanted(*margin)))
     pixel = vi.astype(np.int64) * width + ui
     # Flat indices: numpy scatters into a raveled array much faster than by index tuples.
     at = ri * (height * width) + pixel

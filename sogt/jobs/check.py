@@ -11,7 +11,7 @@ from ..bop.scenewise import SceneReader, image_size, list_scene_dirs, split_dir
 from ..bop.targets_exr import read_target_exr, target_exr_path
 from ..camera import camera_center_in_model
 from ..catalog.objectset import available_obj_ids, load_models_dir
-from ..errors import SogtError
+from ..errors import SogtError, check_at_least
 from ..progress import progress
 
 GT_INFO_KEYS = ("bbox_obj", "bbox_visib", "px_count_all", "px_count_valid", "px_count_visib", "visib_fract")
@@ -87,8 +87,7 @@ def run_check(
     """Check fields, files, masks against poses, gt_info and any sogt targets of a split."""
     from ..render.raycast import RayCaster
 
-    if max_images is not None and max_images < 1:
-        raise SogtError(f"--max-images must be at least 1, not {max_images}")
+    check_at_least(max_images=(max_images, 1))
 
     dataset_dir = Path(dataset_dir)
     split_path = split_dir(dataset_dir, split)

@@ -24,7 +24,7 @@ from ..bop.writer import (IMAGES_PER_SCENE, coco_entries, depth_scale_for, fragm
                           write_fragment, write_frame, write_models)
 from ..catalog.objectset import load_object_set
 from ..catalog.presets import PRESETS
-from ..errors import SogtError
+from ..errors import SogtError, check_at_least
 from ..fileio import ensure_writable_dir, remove_stale_temporaries, write_json
 from ..progress import progress
 from .pool import ordered_map, ray_map
@@ -276,16 +276,8 @@ def run_render(
     from ..scene.layout import distractors_have_gt, run_distractors
     from ..scene.recipe import load_recipe
 
-    if n < 1:
-        raise SogtError("--n must be at least 1")
-    if spp is not None and spp < 1:
-        raise SogtError(f"--spp must be at least 1, not {spp}")
-    if workers < 1:
-        raise SogtError(f"--workers must be at least 1, not {workers}")
-    if seed < 0:
-        raise SogtError(f"--seed must be at least 0, not {seed}")
-    if images_per_scene < 1:
-        raise SogtError(f"--images-per-scene must be at least 1, not {images_per_scene}")
+    check_at_least(n=(n, 1), spp=(spp, 1), workers=(workers, 1), seed=(seed, 0),
+                   images_per_scene=(images_per_scene, 1))
     if executor not in ("local", "ray"):
         raise SogtError(f"unknown executor '{executor}' (local or ray)")
     if fmt not in FORMATS:

@@ -16,7 +16,7 @@ from ..bop.scenewise import SceneReader, list_scene_dirs, split_dir
 from ..bop.targets_exr import read_target_exr, target_exr_path
 from ..camera import project, transform
 from ..catalog.objectset import load_models_dir
-from ..errors import SogtError
+from ..errors import SogtError, check_at_least
 from ..fileio import write_bytes
 
 _EDGES = [(0, 1), (0, 2), (0, 4), (1, 3), (1, 5), (2, 3), (2, 6), (3, 7), (4, 5), (4, 6), (5, 7), (6, 7)]
@@ -101,8 +101,7 @@ def sheet(scene: SceneReader, im_id: int, objset) -> Image.Image:
 def run_show(dataset_dir: str | Path, split: str = "train_pbr", n: int = 4, out: str | Path | None = None,
              models_dir: str | Path | None = None) -> list[Path]:
     """Write contact sheets of the first n images of the split; returns their paths."""
-    if n < 1:
-        raise SogtError(f"--n must be at least 1, not {n}")
+    check_at_least(n=(n, 1))
     dataset_dir = Path(dataset_dir)
     split_path = split_dir(dataset_dir, split)
     out = Path(out) if out else dataset_dir / "sheets"

@@ -15,7 +15,7 @@ from pathlib import Path
 from ..bop.scenewise import SceneReader, image_size, list_scene_dirs, split_dir
 from ..bop.targets_out import LAYOUTS, target_paths, write_targets
 from ..catalog.objectset import available_obj_ids, load_models_dir
-from ..errors import SogtError
+from ..errors import SogtError, check_at_least
 from ..fileio import ensure_writable_dir, remove_stale_temporaries, write_json
 from ..gt import first_hit
 from ..gt.targets import instance_targets, mask_iou
@@ -187,10 +187,7 @@ def run_targets(
     """
     if silhouette_every < 0:
         raise SogtError(f"silhouette_every must be >= 0, not {silhouette_every}")
-    if workers < 1:
-        raise SogtError(f"--workers must be at least 1, not {workers}")
-    if max_images is not None and max_images < 1:
-        raise SogtError(f"--max-images must be at least 1, not {max_images}")
+    check_at_least(workers=(workers, 1), max_images=(max_images, 1))
     if layout not in LAYOUTS:
         raise SogtError(f"unknown layout '{layout}' (choose from {', '.join(LAYOUTS)})")
     dataset_dir = Path(dataset_dir)

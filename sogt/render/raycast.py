@@ -9,7 +9,7 @@ object. The frame's first-hit map is then the nearest of these per-instance hits
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -42,19 +42,17 @@ class FrameHits:
     p0: np.ndarray
     z: np.ndarray
     offsets: np.ndarray
+    margin_inst: np.ndarray
+    margin_u: np.ndarray
+    margin_v: np.ndarray
+    margin_offsets: np.ndarray
     q6: np.ndarray | None = None
     valid: np.ndarray | None = None
-    margin_inst: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int32))
-    margin_u: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int32))
-    margin_v: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int32))
-    margin_offsets: np.ndarray | None = None
 
     def of(self, k: int) -> slice:
         return slice(int(self.offsets[k]), int(self.offsets[k + 1]))
 
     def margin_of(self, k: int) -> slice:
-        if self.margin_offsets is None:
-            return slice(0, 0)
         return slice(int(self.margin_offsets[k]), int(self.margin_offsets[k + 1]))
 
     @property
@@ -199,7 +197,7 @@ def _no_hits(n_inst: int, with_q0: bool) -> FrameHits:
     empty = np.zeros(0, np.int32)
     q = (np.zeros((0, 6)), np.zeros((0, 3), bool)) if with_q0 else (None, None)
     none = np.zeros(n_inst + 1, np.int64)
-    return FrameHits(empty, empty, empty, np.zeros((0, 3)), np.zeros(0), none, *q, empty, empty, empty, none)
+    return FrameHits(empty, empty, empty, np.zeros((0, 3)), np.zeros(0), none, empty, empty, empty, none, *q)
 
 
 def _longest_ray(K: np.ndarray, window: tuple) -> float:
@@ -372,7 +370,7 @@ class RayCaster:
         margin = _joined(margin_parts)
         offsets = np.searchsorted(inst, np.arange(n_inst + 1)).astype(np.int64)
         margin_offsets = np.searchsorted(margin[0], np.arange(n_inst + 1)).astype(np.int64)
-        return FrameHits(inst, u, v, p0, z, offsets, q6, valid, *margin, margin_offsets)
+        return FrameHits(inst, u, v, p0, z, offsets, *margin, margin_offsets, q6, valid)
 
     def _intersect(self, u, v, inst, Kinv, per_inst, solve, face_start, image):
         """The rays that hit: indices (M,) of those in the image, their P0 (M, 3) and depth
@@ -402,7 +400,7 @@ class RayCaster:
         pi = self.scene.ray_intersect_preliminary(ray, coherent=False, active=live)
         valid = live & pi.is_valid()
         dr.eval(valid, pi.prim_index)
-        inside = (u32 >= 0) & (u32 < image[0]) & (v32 >= 0) & (v32 < image[1])
+        inside = in_image(u32, v32, *image)
         outside = dr.compress(valid & ~inside).numpy().astype(np.int64)
         # Fields of missed rays hold garbage (UINT_MAX): carry on with the hits only.
         hit = dr.compress(valid & inside)
@@ -446,7 +444,7 @@ class RayCaster:
         mi, dr = self._mi, self._dr
         lane = dr.arange(mi.UInt32, width * rows)
         out = fn(self._ops, mi.Float64(lane % width), mi.Float64(lane // width),
-                 self._constants(np.asarray(constants, np.float64).ravel(), mi.Float64, np.float64))
+                 self._constants(constants, mi.Float64, np.float64))
         dr.eval(out)
         return out.numpy().reshape(rows, width)
 

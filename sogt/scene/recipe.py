@@ -56,6 +56,7 @@ _NUMBERS = (
     ("room", "half_size", "positive", False), ("room", "height", "positive", False),
     ("cameras", "per_scene", 1, True), ("cameras", "poi_objects", 1, True),
     ("cameras", "min_obstacle_distance", 0.0, False), ("cameras", "min_visible_targets", 0, True),
+    ("render", "spp", 1, True),
 )
 
 
@@ -110,9 +111,7 @@ def _check(recipe: dict, path: Path) -> None:
                 raise SogtError(f"recipe {path} lacks [{section}] {key}")
     if recipe["physics"]["mode"] not in ("drop", "upright"):
         raise SogtError(f"recipe {path}: physics.mode must be 'drop' or 'upright'")
-    spp, depth = recipe["render"]["spp"], recipe["render"]["max_depth"]
-    if not (_number(spp, True) and spp >= 1):
-        raise SogtError(f"recipe {path}: render.spp must be a whole number >= 1, not {spp!r}")
+    depth = recipe["render"]["max_depth"]
     if not (_number(depth, True) and (depth >= 1 or depth == -1)):
         raise SogtError(f"recipe {path}: render.max_depth must be a whole number >= 1 (or -1: unbounded), not {depth!r}")
     if not isinstance(recipe["render"].get("denoise", False), bool):

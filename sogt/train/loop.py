@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..errors import SogtError
+from ..errors import SogtError, check_at_least
 from ..fileio import atomic_path, ensure_writable_dir, write_json
 from ..progress import progress
 from .augment import augment_batch
@@ -51,10 +51,8 @@ class TrainConfig:
 
     def check(self) -> None:
         """Refuse settings no run can use, before anything is written."""
-        for name, value, least in (("batch", self.batch, 1), ("steps", self.steps, 1),
-                                   ("workers", self.workers, 0), ("checkpoint-every", self.checkpoint_every, 1)):
-            if value < least:
-                raise SogtError(f"--{name} must be at least {least}, not {value}")
+        check_at_least(batch=(self.batch, 1), steps=(self.steps, 1), workers=(self.workers, 0),
+                       checkpoint_every=(self.checkpoint_every, 1), seed=(self.seed, 0))
         if not (math.isfinite(self.lr) and self.lr > 0):
             raise SogtError(f"--lr must be a positive number, not {self.lr}")
 
