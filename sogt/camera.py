@@ -8,6 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from .errors import SogtError
+from .linalg import matmul, matvec
 
 
 def check_intrinsics(K) -> np.ndarray:
@@ -47,20 +48,26 @@ def check_poses(Rs, ts) -> tuple[np.ndarray, np.ndarray]:
 def pixel_rays(K: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     """(N, 3) camera-frame ray directions K⁻¹ [u, v, 1]ᵀ (z = 1) for pixel centres (N,), (N,)."""
     uv1 = np.stack([np.asarray(u, np.float64), np.asarray(v, np.float64), np.ones(np.shape(u))], axis=-1)
-    return uv1 @ np.linalg.inv(K).T
+    return matvec(np.linalg.inv(K), uv1)
 
 
 def camera_center_in_model(R: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """(3,) camera centre o0 = -Rᵀ t in the model frame (mm), for a model-to-camera pose."""
-    return -np.asarray(R).T @ np.asarray(t)
+    """(..., 3) camera centre o0 = -Rᵀ t in the model frame (mm), for model-to-camera poses
+    R (..., 3, 3), t (..., 3)."""
+    return -matvec(np.swapaxes(R, -1, -2), t)
 
 
 def transform(R: np.ndarray, t: np.ndarray, points: np.ndarray) -> np.ndarray:
     """(N, 3) points R p + t, for (N, 3) points."""
-    return np.asarray(points) @ np.asarray(R).T + np.asarray(t)
+    return matvec(R, points) + np.asarray(t)
+
+
+def compose(R_a: np.ndarray, t_a: np.ndarray, R_b: np.ndarray, t_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(R, t) of the rigid motion (R_a, t_a) applied after (R_b, t_b): R_a R_b, R_a t_b + t_a."""
+    return matmul(R_a, R_b), matvec(R_a, t_b) + np.asarray(t_a)
 
 
 def project(K: np.ndarray, points_cam: np.ndarray) -> np.ndarray:
     """(N, 2) pixel coordinates of (N, 3) camera-frame points (z > 0)."""
-    p = np.asarray(points_cam) @ np.asarray(K).T
+    p = matvec(K, points_cam)
     return p[:, :2] / p[:, 2:3]

@@ -7,8 +7,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..arrays import numpy_pixel_map
+from ..camera import camera_center_in_model, compose
 from ..gt import first_hit, gt_infos, instance_masks
 from ..gt.targets import instance_targets
+from ..linalg import matmul
 
 
 @dataclass
@@ -31,10 +33,10 @@ def room_exit_rates(K, R_w2c, t_w2c, half: float, height: float) -> np.ndarray:
     """(6, 3) per wall of the room box [-half, half]² × [0, height] (mm; the camera is inside
     it): (alpha, beta, gamma) such that pixel (u, v)'s ray meets that wall's plane, ahead or
     behind, at 1 / (alpha u + beta v + gamma) along its camera-z = 1 direction."""
-    origin = -R_w2c.T @ t_w2c
+    origin = camera_center_in_model(R_w2c, t_w2c)
     # The ray Rᵀ K⁻¹ [u, v, 1]ᵀ moves along world axis a at a rate linear in (u, v); dividing
     # by the gap to a wall gives the inverse distance to it, negative for the wall behind.
-    M = R_w2c.T @ np.linalg.inv(K)
+    M = matmul(R_w2c.T, np.linalg.inv(K))
     return np.array([M[axis] / gap
                      for axis, (lo, hi) in enumerate(((-half, half), (-half, half), (0.0, height)))
                      for gap in (hi - origin[axis], lo - origin[axis])])
@@ -63,7 +65,7 @@ def room_depth(K, R_w2c, t_w2c, half: float, height: float, width: int, rows: in
 def frame_gt(caster, layout, R_w2c, t_w2c, K, width, height) -> FrameGT:
     """Cast every placement alone (`RayCaster.cast_frame`), resolve first hits, and derive the GT
     of the placements that have it (targets; distractors too with `objects.distractor_gt`)."""
-    poses = [(R_w2c @ p.R, R_w2c @ p.t + t_w2c) for p in layout.placements]
+    poses = [compose(R_w2c, t_w2c, p.R, p.t) for p in layout.placements]
     keys = [p.key for p in layout.placements]
     hits = caster.cast_frame(K, poses, keys, width, height, margin=1, with_q0=True)
     ids, zmap = first_hit(hits.inst, hits.u, hits.v, hits.z, width, height)

@@ -14,10 +14,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..arrays import NUMPY_OPS, drjit_ops, numpy_pixel_map
-from ..camera import check_intrinsics, check_poses
+from ..camera import camera_center_in_model, check_intrinsics, check_poses
 from ..catalog.mesh import ObjectModel
 from ..gt.info import in_image
 from ..gt.selfocc import q0_columns
+from ..linalg import matvec
 from .variant import mesh_buffer as _buffer
 from .variant import set_variant
 
@@ -291,7 +292,7 @@ class RayCaster:
         slots (n,) caster slots; Rs (n, 3, 3), ts (n, 3) mm: model-to-camera poses.
         """
         n = len(slots)
-        centre = np.einsum("kij,kj->ki", Rs, self.center[slots]) + ts
+        centre = matvec(Rs, self.center[slots]) + ts
         rho = np.linalg.norm(centre, axis=1) - self.radius[slots]
         # A point of the window's frustum at distance >= rho from the camera has depth
         # z >= rho / longest_ray, so the part of a hull below that depth projects outside.
@@ -349,7 +350,7 @@ class RayCaster:
         windows = self.projected_windows(slots, K, Rs, ts, window)
         if all(box is None for box in windows):
             return _no_hits(n_inst, with_q0)
-        o0 = -np.einsum("kji,kj->ki", Rs, ts)
+        o0 = camera_center_in_model(Rs, ts)
         per_inst = {
             "R": Rs.reshape(n_inst, 9).T, "o0": o0.T, "c": self.center[slots].T,
             "r": self.radius[slots], "off": self.offset[slots].T,

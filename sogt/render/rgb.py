@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..camera import camera_center_in_model, transform
 from ..catalog.mesh import ObjectModel
 from .variant import mesh_buffer as _buffer
 from .variant import set_variant
@@ -25,7 +26,7 @@ def camera_to_world_mitsuba(R_w2c: np.ndarray, t_w2c: np.ndarray) -> np.ndarray:
     Mitsuba's camera looks along +z with x left and y up; OpenCV's has x right and y down.
     """
     R_c2w = R_w2c.T
-    position = -R_c2w @ t_w2c * M
+    position = camera_center_in_model(R_w2c, t_w2c) * M
     T = np.eye(4)
     T[:3, 0] = -R_c2w[:, 0]
     T[:3, 1] = -R_c2w[:, 1]
@@ -61,7 +62,7 @@ def object_mesh(name: str, obj: ObjectModel, R: np.ndarray, t: np.ndarray, rough
     import mitsuba as mi
     import trimesh
 
-    vertices = (obj.vertices @ R.T + t) * M
+    vertices = transform(R, t, obj.vertices) * M
     tm = trimesh.Trimesh(vertices, obj.faces, process=False)
     # Recomputed normals: stored ones can point inwards (the LINEMOD ape's do).
     normals = np.asarray(tm.vertex_normals, dtype=np.float32)

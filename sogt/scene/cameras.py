@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..camera import project
+from ..camera import project, transform
 from ..gt.info import in_image
+from ..linalg import matvec, norm
 from .layout import SceneLayout
 
 
@@ -13,11 +14,11 @@ def look_at(position: np.ndarray, target: np.ndarray, inplane: float) -> np.ndar
     """(3, 3) camera-to-world rotation of an OpenCV camera (x right, y down, z forward) at
     `position` looking at `target` with world z up, rolled by `inplane` radians."""
     f = target - position
-    f = f / np.linalg.norm(f)
+    f = f / norm(f)
     x = np.cross(f, [0.0, 0.0, 1.0])
-    if np.linalg.norm(x) < 1e-9:  # looking straight down or up
+    if norm(x) < 1e-9:  # looking straight down or up
         x = np.array([1.0, 0.0, 0.0])
-    x = x / np.linalg.norm(x)
+    x = x / norm(x)
     y = np.cross(f, x)
     c, s = np.cos(inplane), np.sin(inplane)
     x, y = c * x + s * y, -s * x + c * y
@@ -62,11 +63,12 @@ def sample_cameras(
         inplane = np.radians(rng.uniform(*cfg["inplane"]))
         if np.abs(position[:2]).max() > layout.room_half - 100 or not 50 < position[2] < layout.room_height - 100:
             continue
-        if (np.linalg.norm(centres - position, axis=1) - radii < min_gap).any():
+        if (norm(centres - position) - radii < min_gap).any():
             continue
         R_c2w = look_at(position, poi, inplane)
-        R_w2c, t_w2c = R_c2w.T, -R_c2w.T @ position
-        cam = target_centres @ R_w2c.T + t_w2c
+        R_w2c = R_c2w.T
+        t_w2c = -matvec(R_w2c, position)
+        cam = transform(R_w2c, t_w2c, target_centres)
         front = cam[:, 2] > 0
         uv = project(K, cam[front]) if front.any() else np.zeros((0, 2))
         seen = np.count_nonzero(in_image(uv[:, 0], uv[:, 1], width, height))

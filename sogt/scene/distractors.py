@@ -7,6 +7,7 @@ import trimesh
 
 from ..catalog.demo import pybullet_data_path
 from ..catalog.mesh import ObjectModel, load_mesh, object_from_mesh
+from ..linalg import norm
 
 # Distractor ids live far above any BOP obj_id, so they never collide with targets.
 DISTRACTOR_ID_BASE = 100000
@@ -22,7 +23,7 @@ def load_distractor(index: int, diameter: float, color: np.ndarray) -> ObjectMod
     mesh = load_mesh(folder / f"{index:03d}.obj")
     v = np.asarray(mesh.vertices, dtype=np.float64)
     v = v - (v.min(axis=0) + v.max(axis=0)) / 2
-    extent = np.linalg.norm(np.ptp(v, axis=0))
+    extent = norm(np.ptp(v, axis=0))
     mesh = trimesh.Trimesh(v * (diameter / extent), np.asarray(mesh.faces), process=False)
     # uint8: trimesh reads float colours as 0-1 and would saturate these.
     rgba = np.round(np.append(np.asarray(color) * 255, 255)).astype(np.uint8)

@@ -12,6 +12,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from ..catalog.mesh import ObjectModel
+from ..linalg import norm
 
 MM = 1e-3
 
@@ -102,7 +103,7 @@ def simulate_drop(hulls, seed, area, height, room_half, max_seconds, settle_spee
         for step in range(1, steps + 1):
             sim.stepSimulation()
             if step % 24 == 0 and step > 120:
-                speed = max(np.linalg.norm(sim.getBaseVelocity(b)[0]) for b in bodies)
+                speed = max(norm(sim.getBaseVelocity(b)[0]) for b in bodies)
                 if speed < settle_speed:
                     done = step
                     break
@@ -122,10 +123,10 @@ def upright(
     at random x/y in `area` (mm) without footprints overlapping where it can be avoided."""
     placed, poses = [], []
     for obj in objects:
-        radius = float(np.linalg.norm(obj.vertices[:, :2], axis=1).max())
+        radius = float(norm(obj.vertices[:, :2]).max())
         for _ in range(tries):
             xy = rng.uniform(*area, size=2)
-            if all(np.linalg.norm(xy - q) > radius + r for q, r in placed):
+            if all(norm(xy - q) > radius + r for q, r in placed):
                 break
         placed.append((xy, radius))
         R = Rotation.from_euler("z", rng.uniform(0, 2 * np.pi)).as_matrix()
