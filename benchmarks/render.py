@@ -127,6 +127,17 @@ def long_run_rss(n: int, out: Path) -> list:
     return report.rss_mb, report.peak_rss_mb, report.parent_rss_mb
 
 
+def first_drop_again(out: Path) -> tuple[float, float]:
+    """(resident, peak) MB of the long run's first drop rendered once more after it, by the
+    same long-lived process: growth without the spread between scenes. Two drops, because a
+    run of one drop renders it in the calling process instead of a worker."""
+    from sogt.jobs.render import run_render
+
+    report = run_render(out, n=50, seed=2, spp=1, show_progress=False,
+                        recipe_overrides={"physics.max_seconds": 1.5})
+    return report.rss_mb[0][1], report.peak_rss_mb[0][1]
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--views", type=int, default=5, help="images per timed drop")
@@ -172,6 +183,10 @@ def main():
             first, last = at(rss, 50), rss[-1][1]
             print(f"[memory] {name} RSS after 50 images {first:.0f} MB, after {rss[-1][0]} images {last:.0f} MB "
                   f"-> growth {100 * (last - first) / first:+.1f}%; goal <= 5%")
+        again = first_drop_again(tmp / "again")
+        for name, rss, value in (("resident", resident, again[0]), ("peak", peak, again[1])):
+            print(f"[memory] {name} RSS of the first drop: {rss[0][1]:.0f} MB at the start, {value:.0f} MB rendered again "
+                  f"after {rss[-1][0]} images -> growth {100 * (value - rss[0][1]) / rss[0][1]:+.1f}%; goal <= 5%")
         # Each drop runs in a fresh process, so what a drop leaves depends on its scene alone
         # (+-10%); a trend over the whole run and the first and last 100 images' medians
         # separate growth from that spread.

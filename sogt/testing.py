@@ -8,21 +8,24 @@ import imageio.v3 as iio
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from .camera import pixel_rays
 from .catalog.objectset import ObjectSet
 from .bop.writer import write_models
 from .fileio import write_json
 from .gt import first_hit, gt_infos, instance_masks
 
 
-def random_poses(rng, n: int, K: np.ndarray, width: int, height: int, z_range=(500.0, 1000.0)):
-    """n (R, t) poses whose origins project inside the image, at depths z_range (mm)."""
+def random_poses(rng, n: int, K: np.ndarray, width: int, height: int, z_range=(500.0, 1000.0),
+                 centres=(0.15, 0.85)):
+    """n (R, t) poses at depths z_range (mm) whose origins project at (u, v) drawn from
+    centres = (lo, hi), fractions of the image's width and height (beyond [0, 1]: off it)."""
     poses = []
-    Kinv = np.linalg.inv(K)
+    lo, hi = centres
     for _ in range(n):
         R = Rotation.random(random_state=rng.integers(2**31)).as_matrix()
         z = rng.uniform(*z_range)
-        u, v = rng.uniform(0.15 * width, 0.85 * width), rng.uniform(0.15 * height, 0.85 * height)
-        poses.append((R, Kinv @ np.array([u, v, 1.0]) * z))
+        u, v = rng.uniform(lo * width, hi * width), rng.uniform(lo * height, hi * height)
+        poses.append((R, pixel_rays(K, [u], [v])[0] * z))
     return poses
 
 
@@ -37,10 +40,12 @@ def make_bop_dataset(
     with_masks: bool = True,
     depth_scale: float = 0.1,
     z_range=(500.0, 1000.0),
+    centres=(0.15, 0.85),
 ) -> Path:
     """Write a BOP scene-wise dataset of random poses of `objset`'s objects, with exact
     masks, depth and gt_info from sogt's own ray caster. per_image: instances per image, or
-    an inclusive (low, high) range. Returns the dataset folder."""
+    an inclusive (low, high) range; z_range, centres: as for `random_poses`. Returns the
+    dataset folder."""
     from .render.raycast import RayCaster
 
     root = Path(root)
@@ -58,7 +63,7 @@ def make_bop_dataset(
         for im_id in range(n_images):
             n = per_image if isinstance(per_image, int) else int(rng.integers(per_image[0], per_image[1] + 1))
             obj_ids = [int(rng.choice(ids)) for _ in range(n)]
-            poses = random_poses(rng, n, K, W, H, z_range)
+            poses = random_poses(rng, n, K, W, H, z_range, centres)
             hits = caster.cast_frame(K, poses, obj_ids, W, H, margin=1)
             inst_ids, zmap = first_hit(hits.inst, hits.u, hits.v, hits.z, W, H)
             depth = np.round(zmap / depth_scale).astype(np.uint16)

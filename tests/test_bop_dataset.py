@@ -54,3 +54,30 @@ def test_depth_equals_camera_z_within_half_a_depth_step(dataset):
     depth = scene.depth(0)
     assert np.abs(depth[ids >= 0] - z[ids >= 0]).max() <= frame.depth_scale / 2 + 1e-9
     assert (depth[ids < 0] == 0).all()
+
+
+def test_check_counts_the_silhouette_beyond_the_image(tmp_path):
+    """px_count_all counts the silhouette on BOP's 3x canvas: for objects cut by the image
+    border it exceeds the full mask, and `sogt check` compares it with the cast silhouette
+    there, margin included."""
+    from sogt.fileio import write_json
+    from sogt.jobs.check import run_check
+
+    root = make_bop_dataset(tmp_path / "ds", load_object_set("demo"), n_images=3, per_image=4, seed=5,
+                            centres=(-0.05, 1.05))
+    report = run_check(root, "train_pbr", show_progress=False)
+    assert report.ok and not report.warnings, report.summary()
+    # What a tool that counts only the image's pixels would write is caught.
+    scene = SceneReader(list_scene_dirs(split_dir(root, "train_pbr"))[0])
+    infos, cut = scene.scene_gt_info, 0
+    for im_id in scene.im_ids:
+        for ins, info in zip(scene.frame(im_id).instances, infos[str(im_id)]):
+            inside = int(scene.mask(im_id, ins.gt_id, "mask").sum())
+            if inside < 0.9 * info["px_count_all"]:
+                cut += 1
+                info["px_count_all"] = inside
+                info["visib_fract"] = info["px_count_visib"] / inside if inside else 0.0
+    assert cut >= 2, "the dataset must hold objects cut by the image border"
+    write_json(scene.path / "scene_gt_info.json", infos)
+    report = run_check(root, "train_pbr", show_progress=False)
+    assert sum("px_count_all" in w for w in report.warnings) == cut, report.summary()
