@@ -40,7 +40,8 @@ def timed_drop(spp: int, views: int, out: Path) -> dict:
     return per
 
 
-def gt_pass_ms(n_objects: int = 20, frames: int = 20) -> float:
+def gt_pass_ms(n_objects: int = 20, frames: int = 20, passes: int = 3) -> list[float]:
+    """Milliseconds per frame of each of `passes` passes over the same `frames` views."""
     from sogt.render.gtpass import frame_gt
     from sogt.render.raycast import RayCaster
     from sogt.scene.cameras import sample_cameras
@@ -53,10 +54,13 @@ def gt_pass_ms(n_objects: int = 20, frames: int = 20) -> float:
     cams = sample_cameras(layout, objset, recipe, (350.0, 1500.0), objset.K, 640, 480, frames, rng)
     caster = RayCaster(objset.objects)
     frame_gt(caster, layout, *cams[0], objset.K, 640, 480)
-    start = time.perf_counter()
-    for R, t in cams:
-        frame_gt(caster, layout, R, t, objset.K, 640, 480)
-    return (time.perf_counter() - start) / frames * 1e3
+    times = []
+    for _ in range(passes):
+        start = time.perf_counter()
+        for R, t in cams:
+            frame_gt(caster, layout, R, t, objset.K, 640, 480)
+        times.append((time.perf_counter() - start) / frames * 1e3)
+    return times
 
 
 VARIANT_PROBE = """
@@ -157,7 +161,9 @@ def main():
             parts = ", ".join(f"{k} {v:.2f}" for k, v in per.items() if k != "total")
             print(f"[image] spp {spp:3d}: {per['total']:.2f} s per image ({parts}); goal <= 1.5 s at spp 64")
         if not (args.only_memory or args.only_denoise):
-            print(f"[gt] GT pass with 20 objects: {gt_pass_ms():.1f} ms per frame; goal <= 30 ms")
+            times = gt_pass_ms()
+            print(f"[gt] GT pass with 20 objects: {np.median(times):.1f} ms per frame, the median of {len(times)} passes "
+                  f"over 20 views ({', '.join(f'{t:.1f}' for t in times)}); goal <= 30 ms")
         if not args.only_memory:
             for spp, plain, denoised, t_plain, t_denoised in denoise_quality():
                 print(f"[denoise] spp {spp:3d}: PSNR against 256 spp {plain:.2f} dB plain ({t_plain:.2f} s), "
