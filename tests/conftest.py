@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import platform
 from pathlib import Path
 
 import numpy as np
@@ -87,3 +88,17 @@ def rendered(tmp_path_factory):
     out = tmp_path_factory.mktemp("render") / "base"
     assert render(out).images == 4
     return out
+
+
+def another_cpu() -> dict:
+    """Environment variables under which numpy and OpenBLAS compute as on an older CPU: the
+    OpenBLAS kernels of another core type, and none of numpy's CPU-specific loops."""
+    core = {"x86_64": "Nehalem", "AMD64": "Nehalem", "aarch64": "ARMV8"}.get(platform.machine())
+    if core is None:
+        pytest.skip(f"no known OpenBLAS core type for {platform.machine()}")
+    try:
+        from numpy._core import _multiarray_umath as umath
+    except ImportError:  # numpy 1.x
+        from numpy.core import _multiarray_umath as umath
+    features = [f for f in umath.__cpu_dispatch__ if umath.__cpu_features__.get(f)]
+    return {"OPENBLAS_CORETYPE": core, "NPY_DISABLE_CPU_FEATURES": " ".join(features)}

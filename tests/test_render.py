@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import FAST, ROOT, render
+from conftest import FAST, ROOT, another_cpu, render
 from sogt.bop.scenewise import SceneReader, list_scene_dirs
 from sogt.jobs.check import run_check
 
@@ -101,28 +101,12 @@ def test_shards_and_workers_give_the_same_bytes(base, tmp_path):
     assert digest(tmp_path / "workers") == digest(base)
 
 
-def _another_cpu() -> dict:
-    """Environment variables under which numpy and OpenBLAS compute as on an older CPU: the
-    OpenBLAS kernels of another core type, and none of numpy's CPU-specific loops."""
-    import platform
-
-    core = {"x86_64": "Nehalem", "AMD64": "Nehalem", "aarch64": "ARMV8"}.get(platform.machine())
-    if core is None:
-        pytest.skip(f"no known OpenBLAS core type for {platform.machine()}")
-    try:
-        from numpy._core import _multiarray_umath as umath
-    except ImportError:  # numpy 1.x
-        from numpy.core import _multiarray_umath as umath
-    features = [f for f in umath.__cpu_dispatch__ if umath.__cpu_features__.get(f)]
-    return {"OPENBLAS_CORETYPE": core, "NPY_DISABLE_CPU_FEATURES": " ".join(features)}
-
-
 def test_another_cpu_gives_the_same_bytes(base, tmp_path):
     """Shards rendered on different machines must merge byte for byte: poses and cameras may
     not depend on which BLAS kernels or SIMD loops the CPU selects (`sogt.linalg`)."""
     out = tmp_path / "other_cpu"
     code = f"import sys; sys.path.insert(0, {str(ROOT / 'tests')!r}); from conftest import render; render(sys.argv[1])"
-    env = dict(os.environ, PYTHONPATH=str(ROOT), **_another_cpu())
+    env = dict(os.environ, PYTHONPATH=str(ROOT), **another_cpu())
     subprocess.run([sys.executable, "-c", code, str(out)], env=env, check=True, capture_output=True)
     assert digest(out) == digest(base)
 

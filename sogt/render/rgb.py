@@ -10,6 +10,8 @@ The GT pass uses K exactly.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from ..camera import camera_center_in_model, transform
@@ -38,8 +40,9 @@ def camera_to_world_mitsuba(R_w2c: np.ndarray, t_w2c: np.ndarray) -> np.ndarray:
 def sensor_dict(R_w2c, t_w2c, K, width, height, spp):
     import mitsuba as mi
 
-    focal = np.sqrt(K[0, 0] * K[1, 1])
-    fov = np.degrees(2 * np.arctan(width / (2 * focal)))
+    focal = math.sqrt(K[0, 0] * K[1, 1])
+    # math.atan, not np.arctan: numpy's AVX-512 arctan rounds differently from other CPUs'.
+    fov = math.degrees(2 * math.atan(width / (2 * focal)))
     return {
         "type": "perspective",
         "fov": float(fov),
