@@ -53,8 +53,8 @@ def gt_infos(full: tuple, visib: tuple, n: int, width: int, height: int,
     grouped into runs by instance (an instance may have several runs). depth_valid as in
     `gt_info`.
     """
-    full_k, full_u, full_v = (np.asarray(a, np.int64) for a in full)
-    visib_k, visib_u, visib_v = (np.asarray(a, np.int64) for a in visib)
+    full_k, full_u, full_v = (np.asarray(a) for a in full)
+    visib_k, visib_u, visib_v = (np.asarray(a) for a in visib)
     inside = in_image(full_u, full_v, width, height)
     if depth_valid is not None:
         inside[inside] = depth_valid[full_v[inside], full_u[inside]]

@@ -21,8 +21,10 @@ def first_hit(
     """
     inst, u, v, depth = (np.asarray(a) for a in (inst, u, v, depth))
     inside = in_image(u, v, width, height)
-    pix = v[inside].astype(np.int64) * width + u[inside]
-    d, k = depth[inside], inst[inside]
+    if not inside.all():  # the caster's hits lie in the image: spare the copies
+        inst, u, v, depth = inst[inside], u[inside], v[inside], depth[inside]
+    pix = v.astype(np.int64) * width + u
+    d, k = depth, inst
     ids = np.full(height * width, -1, dtype=np.int32)
     zmap = np.full(height * width, np.inf)
     # A z-buffer, one instance at a time: each instance hits a pixel at most once, so a
