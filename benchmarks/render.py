@@ -135,11 +135,8 @@ def first_drop_again(out: Path) -> tuple[float, float]:
     """(resident, peak) MB of the long run's first drop rendered once more after it, by the
     same long-lived process: growth without the spread between scenes. Two drops, because a
     run of one drop renders it in the calling process instead of a worker."""
-    from sogt.jobs.render import run_render
-
-    report = run_render(out, n=50, seed=2, spp=1, show_progress=False,
-                        recipe_overrides={"physics.max_seconds": 1.5})
-    return report.rss_mb[0][1], report.peak_rss_mb[0][1]
+    resident, peak, _ = long_run_rss(50, out)
+    return resident[0][1], peak[0][1]
 
 
 def main():

@@ -10,7 +10,7 @@ from conftest import ROOT, another_cpu
 from sogt.linalg import matmul, matvec, norm
 
 PROBE = """
-import hashlib, sys, numpy as np
+import hashlib, numpy as np
 from sogt.linalg import matmul, matvec, norm
 rng = np.random.default_rng(0)
 A, B, x = rng.normal(size=(50, 3, 3)), rng.normal(size=(50, 3, 3)), rng.normal(size=(50, 3)) * 700

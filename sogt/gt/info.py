@@ -24,6 +24,12 @@ def in_image(u: np.ndarray, v: np.ndarray, width: int, height: int) -> np.ndarra
     return (u >= 0) & (u < width) & (v >= 0) & (v < height)
 
 
+def rows_where(keep: np.ndarray, *arrays: np.ndarray) -> tuple:
+    """The rows of each array where keep (N,) is True; the arrays themselves when it is True
+    everywhere, as it mostly is for the caster's hits, sparing the copies."""
+    return arrays if keep.all() else tuple(a[keep] for a in arrays)
+
+
 def gt_info(
     full_u: np.ndarray,
     full_v: np.ndarray,

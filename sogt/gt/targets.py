@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .info import crop_xyxy, in_image
+from .info import crop_xyxy, in_image, rows_where
 
 
 @dataclass
@@ -47,9 +47,7 @@ def instance_targets(
     (H, W) bool, the pixels where this instance is the first hit. The crop is the full
     mask's box; None if it is empty.
     """
-    keep = in_image(u, v, width, height)
-    if not keep.all():  # most instances lie wholly in the image: spare the row gathers
-        u, v, p0, q6, valid = u[keep], v[keep], p0[keep], q6[keep], valid[keep]
+    u, v, p0, q6, valid = rows_where(in_image(u, v, width, height), u, v, p0, q6, valid)
     xyxy = crop_xyxy(u, v)
     if xyxy is None:
         return None

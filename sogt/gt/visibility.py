@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .info import in_image
+from .info import in_image, rows_where
 
 
 def first_hit(
@@ -20,11 +20,8 @@ def first_hit(
     of that hit (0 where none). Ties go to the lower instance index.
     """
     inst, u, v, depth = (np.asarray(a) for a in (inst, u, v, depth))
-    inside = in_image(u, v, width, height)
-    if not inside.all():  # the caster's hits lie in the image: spare the copies
-        inst, u, v, depth = inst[inside], u[inside], v[inside], depth[inside]
+    k, u, v, d = rows_where(in_image(u, v, width, height), inst, u, v, depth)
     pix = v.astype(np.int64) * width + u
-    d, k = depth, inst
     ids = np.full(height * width, -1, dtype=np.int32)
     zmap = np.full(height * width, np.inf)
     # A z-buffer, one instance at a time: each instance hits a pixel at most once, so a
@@ -59,12 +56,10 @@ def instance_masks(
 
     def rows_of_wanted(inst, u, v):  # (row, u, v) of the hits of wanted instances
         r = row[inst]
-        mine = r >= 0
-        return (r, u, v) if mine.all() else (r[mine], u[mine], v[mine])
+        return rows_where(r >= 0, r, u, v)
 
     r, u, v = rows_of_wanted(inst, u, v)
-    inside = in_image(u, v, width, height)
-    ri, ui, vi = (r, u, v) if inside.all() else (r[inside], u[inside], v[inside])
+    ri, ui, vi = rows_where(in_image(u, v, width, height), r, u, v)
     silhouette = (r, u, v)
     if margin is not None and len(margin[0]):
         silhouette = tuple(np.concatenate(c) for c in zip(silhouette, rows_of_wanted(*margin)))
