@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import sys
+import warnings
 
 import click
 
 from . import __version__
-from .errors import SogtError
+from .errors import SogtError, SogtWarning
 
 
 def _ids(text: str | None, option: str = "--objects") -> list[int] | None:
@@ -68,6 +69,12 @@ def targets(dataset_dir, split, objects, layout, workers, resume, models_dir, sc
     if report.low_iou:
         click.echo(f"warning: {len(report.low_iou)} instances whose cast silhouette disagrees with the "
                    f"dataset's mask (IoU < 0.9): wrong poses, models or units? See targets_report.json", err=True)
+    if report.errors:
+        e = report.errors[0]
+        click.echo(f"error: {len(report.errors)} instances got no target because their pose contradicts the "
+                   f"dataset's mask_visib (first: scene {e['scene_id']} image {e['im_id']} gt {e['gt_id']}: "
+                   f"{e['problem']}); see targets_report.json", err=True)
+        sys.exit(1)
 
 
 @cli.command()
@@ -226,11 +233,16 @@ def evaluate(data, split, checkpoint, detections, results, csv_out, objects, sce
     from pathlib import Path
 
     from .eval.results import read_results, write_results
-    from .eval.score import format_table, score_results
-    from .fileio import write_json
+    from .eval.score import format_table, json_scores, score_results
+    from .fileio import ensure_writable_dir, write_json
 
     if (checkpoint is None) == (results is None):
         raise SogtError("give exactly one of --checkpoint and --results")
+    for target in (out, csv_out):  # refuse an unwritable output before the long part
+        if target:
+            ensure_writable_dir(Path(target).parent)
+            if Path(target).is_dir():
+                raise SogtError(f"{target} is a folder; name a file")
     if checkpoint is not None:
         _torch_or_exit()
         from .eval.predict import predict
@@ -244,11 +256,22 @@ def evaluate(data, split, checkpoint, detections, results, csv_out, objects, sce
     scores = score_results(estimates, data, split, _ids(objects), use_vsd=not no_vsd, scenes=_scene_ids(scenes))
     click.echo(format_table(scores))
     if out:
-        write_json(out, scores)
+        write_json(out, json_scores(scores))
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None):
+    if issubclass(category, SogtWarning):
+        click.echo(f"warning: {message}", err=True)
+    else:
+        _default_show_warning(message, category, filename, lineno, file, line)
+
+
+_default_show_warning = warnings.showwarning
 
 
 def main(argv=None):
-    """Entry point: user errors print one line and exit 2."""
+    """Entry point: user errors print one line and exit 2; sogt's warnings print one line."""
+    warnings.showwarning = _show_warning
     try:
         cli.main(args=argv, prog_name="sogt", standalone_mode=False)
     except SogtError as exc:

@@ -5,6 +5,10 @@ class SogtError(Exception):
     """A user-facing error; its message is one line, shown without a traceback."""
 
 
+class SogtWarning(UserWarning):
+    """Something a user should know that does not stop the job; the CLI shows it as one line."""
+
+
 def check_at_least(**settings) -> None:
     """Raise SogtError for the first setting below its least value: name=(value, least), the
     name as its command-line option without the dashes (underscores for hyphens); a value of

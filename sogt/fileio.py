@@ -49,33 +49,94 @@ def write_bytes(path: str | os.PathLike, data: bytes) -> None:
         tmp.write_bytes(data)
 
 
+def json_bytes(obj: Any, indent: int | None = 2) -> bytes:
+    """Strict JSON (sorted keys, so the bytes are reproducible; NaN and inf are refused, since
+    they are not JSON) with a final newline."""
+    return (json.dumps(obj, indent=indent, sort_keys=True, allow_nan=False) + "\n").encode()
+
+
 def write_json(path: str | os.PathLike, obj: Any, indent: int | None = 2) -> None:
-    """Write `obj` as JSON (sorted keys, so the bytes are reproducible) atomically."""
-    write_bytes(path, (json.dumps(obj, indent=indent, sort_keys=True) + "\n").encode())
+    """Write `obj` as strict JSON (`json_bytes`) atomically."""
+    write_bytes(path, json_bytes(obj, indent))
 
 
-def read_json(path: str | os.PathLike) -> Any:
-    """Read a JSON file; a missing or malformed file raises SogtError naming it."""
+def create_json(path: str | os.PathLike, obj: Any) -> bool:
+    """Write `obj` as JSON at `path` only if nothing is there yet, atomically even against
+    another process doing the same; returns whether this call created it."""
     path = Path(path)
     try:
-        text = path.read_text()
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    except OSError as exc:
+        raise _os_error(path, exc) from None
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(json_bytes(obj))
+        os.chmod(tmp, 0o644)
+        os.link(tmp, path)  # fails if the name exists: the first writer wins
+        return True
+    except FileExistsError:
+        return False
+    except OSError as exc:
+        raise _os_error(path, exc) from None
+    finally:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+
+
+def _refuse_constant(name: str):
+    raise ValueError(f"{name} is not JSON")
+
+
+def read_text(path: str | os.PathLike, what: str = "file") -> str:
+    """A UTF-8 text file's content; a missing, unreadable or non-UTF-8 file raises SogtError."""
+    path = Path(path)
+    try:
+        data = path.read_bytes()
     except FileNotFoundError:
-        raise SogtError(f"missing file: {path}") from None
+        raise SogtError(f"missing {what}: {path}") from None
+    except IsADirectoryError:
+        raise SogtError(f"{path} is a folder, not a {what}") from None
     except OSError as exc:
         raise SogtError(f"cannot read {path}: {exc.strerror or exc}") from None
     try:
-        return json.loads(text)
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise SogtError(f"{path} is not UTF-8 text (byte {exc.start})") from None
+
+
+def read_json(path: str | os.PathLike) -> Any:
+    """Read a strict JSON file (no NaN or Infinity); a missing, non-UTF-8 or malformed file
+    raises SogtError naming it."""
+    path = Path(path)
+    text = read_text(path)
+    try:
+        return json.loads(text, parse_constant=_refuse_constant)
     except json.JSONDecodeError as exc:
         raise SogtError(f"malformed JSON in {path} (line {exc.lineno}: {exc.msg}); is it truncated?") from None
+    except ValueError as exc:
+        raise SogtError(f"malformed JSON in {path}: {exc}") from None
+    except RecursionError:
+        raise SogtError(f"malformed JSON in {path}: nested too deeply") from None
 
 
 def ensure_writable_dir(path: str | os.PathLike) -> Path:
-    """Create `path` if needed and prove that a file can be written in it."""
+    """Create folder `path` if needed and prove that a file can be written in it."""
     path = Path(path)
-    with atomic_path(path / ".sogt-write-probe") as tmp:
-        tmp.write_bytes(b"")
-    with contextlib.suppress(OSError):
-        (path / ".sogt-write-probe").unlink()
+    if path.exists() and not path.is_dir():
+        raise SogtError(f"{path} is a file, not a folder")
+    for parent in path.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise SogtError(f"cannot create {path}: {parent} is a file")
+            break
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=".sogt-write-probe.", suffix=".tmp", dir=path)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise _os_error(path, exc) from None
     return path
 
 

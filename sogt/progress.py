@@ -1,8 +1,11 @@
-"""Progress bars for long jobs: images/s and ETA on stderr."""
+"""Progress bars for long jobs: images/s and ETA on stderr, moved per image even while the
+images are made in other processes."""
 
 from __future__ import annotations
 
+import contextlib
 import sys
+import threading
 
 from tqdm import tqdm
 
@@ -13,3 +16,51 @@ def progress(total: int, desc: str, enabled: bool = True, unit: str = "img"):
         total=total, desc=desc, unit=unit, disable=not enabled, file=sys.stderr,
         dynamic_ncols=True, smoothing=0.1,
     )
+
+
+class SharedCount:
+    """A count that worker processes raise (`add`) and the parent reads; ctx: the workers'
+    multiprocessing context."""
+
+    def __init__(self, ctx=None):
+        if ctx is None:
+            from .jobs.pool import pool_context
+
+            ctx = pool_context()
+        self._value = ctx.Value("q", 0)
+
+    def add(self, n: int = 1) -> None:
+        with self._value.get_lock():
+            self._value.value += n
+
+    @property
+    def value(self) -> int:
+        return self._value.value
+
+
+@contextlib.contextmanager
+def follow(bar, count: SharedCount | None, every: float = 0.25):
+    """Keep `bar` at count.value from a background thread during the block (nothing when
+    count is None)."""
+    if count is None:
+        yield
+        return
+
+    def sync():
+        if count.value > bar.n:
+            bar.update(count.value - bar.n)
+
+    stop = threading.Event()
+
+    def loop():
+        while not stop.wait(every):
+            sync()
+
+    thread = threading.Thread(target=loop, daemon=True)
+    thread.start()
+    try:
+        yield
+    finally:
+        stop.set()
+        thread.join()
+        sync()

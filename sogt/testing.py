@@ -8,9 +8,10 @@ import imageio.v3 as iio
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from .bop import paths
+from .bop.writer import write_models
 from .camera import pixel_rays
 from .catalog.objectset import ObjectSet
-from .bop.writer import write_models
 from .fileio import write_json
 from .gt import first_hit, gt_infos, instance_masks
 
@@ -49,16 +50,16 @@ def make_bop_dataset(
     from .render.raycast import RayCaster
 
     root = Path(root)
-    write_models(root / "models", objset.objects)
+    write_models(root / paths.MODELS, objset.objects)
     K = objset.K
     W, H = objset.width, objset.height
-    write_json(root / "camera.json", {"cx": K[0, 2], "cy": K[1, 2], "fx": K[0, 0], "fy": K[1, 1],
+    write_json(root / paths.CAMERA, {"cx": K[0, 2], "cy": K[1, 2], "fx": K[0, 0], "fy": K[1, 1],
                                       "width": W, "height": H, "depth_scale": depth_scale})
     caster = RayCaster(objset.objects)
     rng = np.random.default_rng(seed)
     ids = objset.obj_ids
     for scene_id in range(n_scenes):
-        sdir = root / split / f"{scene_id:06d}"
+        sdir = paths.scene_dir(root / split, scene_id)
         scene_gt, scene_cam, scene_info = {}, {}, {}
         for im_id in range(n_images):
             n = per_image if isinstance(per_image, int) else int(rng.integers(per_image[0], per_image[1] + 1))
@@ -67,9 +68,9 @@ def make_bop_dataset(
             hits = caster.cast_frame(K, poses, obj_ids, W, H, margin=1)
             inst_ids, zmap = first_hit(hits.inst, hits.u, hits.v, hits.z, W, H)
             depth = np.round(zmap / depth_scale).astype(np.uint16)
-            iio.imwrite(_mk(sdir / "depth" / f"{im_id:06d}.png"), depth)
+            iio.imwrite(_mk(paths.depth_path(sdir, im_id)), depth)
             gray = (40 + 30 * (inst_ids + 1) % 200).astype(np.uint8)
-            iio.imwrite(_mk(sdir / "rgb" / f"{im_id:06d}.png"), np.repeat(gray[..., None], 3, axis=2))
+            iio.imwrite(_mk(paths.rgb_path(sdir, im_id, "png")), np.repeat(gray[..., None], 3, axis=2))
             scene_gt[str(im_id)] = [
                 {"cam_R_m2c": R.ravel().tolist(), "cam_t_m2c": t.tolist(), "obj_id": o}
                 for (R, t), o in zip(poses, obj_ids)
@@ -79,13 +80,13 @@ def make_bop_dataset(
                                                             hits.margin)
             if with_masks:
                 for k in range(n):
-                    iio.imwrite(_mk(sdir / "mask" / f"{im_id:06d}_{k:06d}.png"), full[k].astype(np.uint8) * 255)
-                    iio.imwrite(_mk(sdir / "mask_visib" / f"{im_id:06d}_{k:06d}.png"), visib[k].astype(np.uint8) * 255)
+                    iio.imwrite(_mk(paths.mask_path(sdir, im_id, k, "mask")), full[k].astype(np.uint8) * 255)
+                    iio.imwrite(_mk(paths.mask_path(sdir, im_id, k, "mask_visib")), visib[k].astype(np.uint8) * 255)
             infos = gt_infos(full_px, visib_px, n, W, H, depth > 0)
             scene_info[str(im_id)] = infos
-        write_json(sdir / "scene_gt.json", scene_gt)
-        write_json(sdir / "scene_camera.json", scene_cam)
-        write_json(sdir / "scene_gt_info.json", scene_info)
+        write_json(sdir / paths.SCENE_CAMERA, scene_cam)
+        write_json(sdir / paths.SCENE_GT_INFO, scene_info)
+        write_json(sdir / paths.SCENE_GT, scene_gt)
     return root
 
 

@@ -21,7 +21,7 @@ def test_masks_depth_and_gt_info(dataset):
     for im_id in scene.im_ids:
         frame = scene.frame(im_id)
         depth = scene.depth(im_id)
-        infos = scene.scene_gt_info[str(im_id)]
+        infos = scene.gt_info(im_id)
         union = np.zeros((H, W), int)
         for ins, info in zip(frame.instances, infos):
             full = scene.mask(im_id, ins.gt_id, "mask")
@@ -38,7 +38,7 @@ def test_masks_depth_and_gt_info(dataset):
                 assert xs.min() - 50 <= uv[0] <= xs.max() + 50
         # Masks of different instances never share a pixel (exact first hit).
         assert union.max() <= 1
-        assert depth.max() < 65535 * scene.scene_camera[str(im_id)]["depth_scale"]
+        assert depth.max() < 65535 * scene.frame(im_id).depth_scale
 
 
 def test_depth_equals_camera_z_within_half_a_depth_step(dataset):
@@ -71,7 +71,7 @@ def test_check_counts_the_silhouette_beyond_the_image(tmp_path):
     scene = SceneReader(list_scene_dirs(split_dir(root, "train_pbr"))[0])
     infos, cut = scene.scene_gt_info, 0
     for im_id in scene.im_ids:
-        for ins, info in zip(scene.frame(im_id).instances, infos[str(im_id)]):
+        for ins, info in zip(scene.frame(im_id).instances, infos[im_id]):
             inside = int(scene.mask(im_id, ins.gt_id, "mask").sum())
             if inside < 0.9 * info["px_count_all"]:
                 cut += 1

@@ -59,7 +59,7 @@ def test_visible_pixels_are_first_hits_and_depth_is_exact(base):
                 full = scene.mask(im_id, ins.gt_id, "mask")
                 assert not (visib & ~full).any()
                 union += visib
-                info = scene.scene_gt_info[str(im_id)][k]
+                info = scene.gt_info(im_id)[k]
                 assert info["px_count_visib"] == visib.sum()
                 assert info["visib_fract"] == pytest.approx(visib.sum() / max(info["px_count_all"], 1))
                 sl = hits.of(k)
@@ -228,8 +228,7 @@ def test_ray_executor_gives_the_same_bytes(base, tmp_path):
 
 def test_distractors_get_gt_only_when_asked(base, tmp_path):
     def obj_ids(root):
-        return {gt["obj_id"] for d in list_scene_dirs(root / "train_pbr")
-                for gts in SceneReader(d).scene_gt.values() for gt in gts}
+        return set().union(*(SceneReader(d).obj_ids for d in list_scene_dirs(root / "train_pbr")))
 
     assert max(obj_ids(base)) < 100000  # the default: distractors are occluders only
     overrides = {**FAST, "objects.distractors": [2, 2]}
@@ -314,4 +313,5 @@ def test_denoised_renders_are_deterministic_across_workers(tmp_path):
     denoised, plain = digest(tmp_path / "one"), digest(tmp_path / "plain")
     assert denoised.keys() == plain.keys()
     for name in denoised:
-        assert (denoised[name] != plain[name]) == ("/rgb/" in name), name
+        # The manifest records the setting; the denoised colour is all that differs.
+        assert (denoised[name] != plain[name]) == ("/rgb/" in name or name == "sogt_render.json"), name

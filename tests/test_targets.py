@@ -14,8 +14,9 @@ import pytest
 
 from conftest import ROOT
 from sogt.bop.scenewise import SceneReader
-from sogt.bop.sopose import q0_pkl_path, read_pickle, xyz_pkl_path
-from sogt.bop.targets_exr import read_target_exr, target_exr_path
+from sogt.bop.paths import q0_pkl_path, target_exr_path, xyz_pkl_path
+from sogt.bop.sopose import read_pickle
+from sogt.bop.targets_exr import read_target_exr
 from sogt.catalog import load_object_set
 from sogt.jobs.check import run_check
 from sogt.jobs.targets import run_targets

@@ -4,10 +4,17 @@ xyz_crop/{scene:06d}/{im:06d}_{gt:06d}-xyz.pkl = {"xyz_crop": float16 (h, w, 3),
 Q0/{scene:06d}/{im:06d}_{gt:06d}-Q0.pkl = {"occ_crop": float32 (h, w, 6), "xyxy"}
 Both in metres, xyxy inclusive (the loaders paste into full[y1:y2+1, x1:x2+1]),
 the Q0 crop in the xyz crop's window, Q0 only at visible pixels and 0 where invalid.
+
+The pickles name numpy's classes as numpy 1.x does (`numpy.core.multiarray`), so that the
+loaders' own environments (numpy < 1.24, Python 3.7) read them; numpy 2 reads them too.
+Reading admits numpy arrays and plain containers only: a pickle that names anything else
+is refused before it can run code.
 """
 
 from __future__ import annotations
 
+import importlib
+import io
 import pickle
 from pathlib import Path
 
@@ -17,14 +24,29 @@ from ..errors import SogtError
 from ..fileio import write_bytes
 
 MM_TO_M = 1e-3
+PROTOCOL = 3  # Python >= 3.0; its GLOBAL opcodes name modules as text, rewritten below
+CROP_KEYS = {"xyz": "xyz_crop", "q0": "occ_crop"}
+CROP_CHANNELS = {"xyz": 3, "q0": 6}
 
 
-def xyz_pkl_path(split_path: Path, scene_id: int, im_id: int, gt_id: int) -> Path:
-    return Path(split_path) / "xyz_crop" / f"{scene_id:06d}" / f"{im_id:06d}_{gt_id:06d}-xyz.pkl"
+class _Numpy1Pickler(pickle._Pickler):
+    """pickle's Python pickler, naming numpy 2's `numpy._core` classes as `numpy.core`."""
+
+    def save_global(self, obj, name=None):
+        module = getattr(obj, "__module__", "") or ""
+        if module == "numpy._core" or module.startswith("numpy._core."):
+            name = name or obj.__qualname__
+            self.write(pickle.GLOBAL + f"numpy.core{module[len('numpy._core'):]}\n{name}\n".encode())
+            self.memoize(obj)
+            return
+        super().save_global(obj, name)
 
 
-def q0_pkl_path(split_path: Path, scene_id: int, im_id: int, gt_id: int) -> Path:
-    return Path(split_path) / "Q0" / f"{scene_id:06d}" / f"{im_id:06d}_{gt_id:06d}-Q0.pkl"
+def sopose_pickle(obj: dict) -> bytes:
+    """The bytes of a target pickle, readable by numpy 1.17 through 2.x."""
+    buf = io.BytesIO()
+    _Numpy1Pickler(buf, protocol=PROTOCOL).dump(obj)
+    return buf.getvalue()
 
 
 def write_sopose_pickles(
@@ -33,17 +55,64 @@ def write_sopose_pickles(
     """Write both pickles atomically. p0_mm (h, w, 3) over the full mask, q6_mm (h, w, 6)
     already zero outside the visible, valid pixels; both in mm, converted to metres here."""
     xyxy = [int(a) for a in xyxy]
-    xyz = {"xyz_crop": (p0_mm * MM_TO_M).astype(np.float16), "xyxy": xyxy}
-    occ = {"occ_crop": (q6_mm * MM_TO_M).astype(np.float32), "xyxy": xyxy}
-    write_bytes(xyz_path, pickle.dumps(xyz, protocol=4))
-    write_bytes(q0_path, pickle.dumps(occ, protocol=4))
+    xyz = {CROP_KEYS["xyz"]: (p0_mm * MM_TO_M).astype(np.float16), "xyxy": xyxy}
+    occ = {CROP_KEYS["q0"]: (q6_mm * MM_TO_M).astype(np.float32), "xyxy": xyxy}
+    write_bytes(xyz_path, sopose_pickle(xyz))
+    write_bytes(q0_path, sopose_pickle(occ))
 
 
-def read_pickle(path: Path) -> dict:
+# Everything a target pickle may name: numpy's array and scalar reconstruction, under numpy
+# 1.x's and 2.x's module names, and the latin-1 codec of protocol-2 byte strings.
+_ALLOWED = {
+    ("numpy", "ndarray"), ("numpy", "dtype"), ("_codecs", "encode"),
+    *((m, n) for m in ("numpy.core.multiarray", "numpy._core.multiarray") for n in ("_reconstruct", "scalar")),
+}
+
+
+def _plain_dtype(*args):
+    # Object arrays would unpickle arbitrary objects: only numbers and strings pass.
+    dtype = np.dtype(*args)
+    if dtype.hasobject:
+        raise pickle.UnpicklingError("it holds an object array")
+    return dtype
+
+
+class _ArrayUnpickler(pickle.Unpickler):
+    def find_class(self, module, name):
+        if (module, name) not in _ALLOWED:
+            raise pickle.UnpicklingError(f"it names {module}.{name}, which a target pickle never holds")
+        if (module, name) == ("numpy", "dtype"):
+            return _plain_dtype
+        if module.startswith("numpy.core") and hasattr(np, "_core"):
+            module = "numpy._core" + module[len("numpy.core"):]  # numpy 2's name, without its warning
+        return getattr(importlib.import_module(module), name)
+
+
+def read_pickle(path: Path) -> object:
+    """Unpickle a file that may hold only numpy arrays, numbers, strings and containers."""
     try:
         with open(path, "rb") as f:
-            return pickle.load(f)
+            return _ArrayUnpickler(f).load()
     except FileNotFoundError:
         raise SogtError(f"missing {path}") from None
+    except pickle.UnpicklingError as exc:
+        raise SogtError(f"refused pickle {path}: {exc}") from None
     except Exception:
         raise SogtError(f"cannot read pickle {path}") from None
+
+
+def read_crop(path: Path, kind: str) -> tuple[list[int], np.ndarray]:
+    """(xyxy, crop (h, w, C) in metres) of an xyz (kind 'xyz') or Q0 ('q0') target pickle,
+    with its keys, shape and box checked."""
+    data = read_pickle(path)
+    key = CROP_KEYS[kind]
+    crop = data.get(key) if isinstance(data, dict) else None
+    xyxy = data.get("xyxy") if isinstance(data, dict) else None
+    if not (isinstance(crop, np.ndarray) and crop.ndim == 3 and crop.shape[2] == CROP_CHANNELS[kind]
+            and isinstance(xyxy, (list, tuple)) and len(xyxy) == 4
+            and all(isinstance(a, (int, np.integer)) and not isinstance(a, bool) for a in xyxy)):
+        raise SogtError(f"{path} is not a {kind} target pickle ({{'{key}': (h, w, {CROP_CHANNELS[kind]}), 'xyxy'}})")
+    x1, y1, x2, y2 = (int(a) for a in xyxy)
+    if crop.shape[:2] != (y2 - y1 + 1, x2 - x1 + 1) or not np.isfinite(crop).all():
+        raise SogtError(f"{path}: its crop does not fill its xyxy box or holds NaN/inf")
+    return [x1, y1, x2, y2], crop

@@ -24,10 +24,6 @@ MASK_CHANNELS = ("mask.full", "mask.visib")
 FLOAT_TYPES = {"float32": np.float32, "float16": np.float16}
 
 
-def target_exr_path(scene_dir: Path, im_id: int, gt_id: int) -> Path:
-    return Path(scene_dir) / "targets" / f"{im_id:06d}_{gt_id:06d}.exr"
-
-
 def write_target_exr(
     path: str | Path,
     xyxy: list[int],

@@ -1,7 +1,10 @@
-"""Webdataset shards of BOP scenes: `shard-%06d.tar`, one per scene folder, with members named
-as in BOP-imagewise (KEY.rgb.jpg, KEY.depth.png, KEY.camera.json, KEY.gt.json,
-KEY.gt_info.json, KEY.mask.json, KEY.mask_visib.json) and the targets as extra members
-(KEY.target_GGGGGG.exr, or KEY.xyz_GGGGGG.pkl and KEY.q0_GGGGGG.pkl). KEY = SSSSSS_IIIIII."""
+"""Webdataset shards of BOP scenes: one tar per scene folder, written and read here.
+
+Members are named as in BOP-imagewise (KEY.rgb.jpg, KEY.depth.png, KEY.camera.json,
+KEY.gt.json, KEY.gt_info.json, KEY.mask.json, KEY.mask_visib.json), with the targets as extra
+members (KEY.target_GGGGGG.exr, or KEY.xyz_GGGGGG.pkl and KEY.q0_GGGGGG.pkl); KEY =
+SSSSSS_IIIIII. Every name comes from `paths`.
+"""
 
 from __future__ import annotations
 
@@ -9,24 +12,17 @@ import io
 import json
 import tarfile
 from pathlib import Path
+from typing import Iterator
 
-from ..fileio import atomic_path, read_json, write_json
+from ..errors import SogtError
+from ..fileio import atomic_path, read_json
+from . import paths
 from .rle import binary_mask_to_rle
 from .scenewise import read_mask
-from .sopose import q0_pkl_path, xyz_pkl_path
-from .targets_exr import target_exr_path
-
-
-def shard_name(index: int) -> str:
-    return f"shard-{index:06d}.tar"
-
-
-def image_key(scene_id: int, im_id: int) -> str:
-    return f"{scene_id:06d}_{im_id:06d}"
 
 
 def _json(obj) -> bytes:
-    return json.dumps(obj, sort_keys=True).encode()
+    return json.dumps(obj, sort_keys=True, allow_nan=False).encode()
 
 
 def _add(tar: tarfile.TarFile, name: str, data: bytes) -> None:
@@ -41,38 +37,83 @@ def _add(tar: tarfile.TarFile, name: str, data: bytes) -> None:
 def write_scene_shard(split_path: Path, scene_dir: Path, shard_path: Path, layout: str) -> list[str]:
     """Write one scene folder as a shard, atomically; returns the keys it holds."""
     scene_id = int(scene_dir.name)
-    gt, cam = read_json(scene_dir / "scene_gt.json"), read_json(scene_dir / "scene_camera.json")
-    info = read_json(scene_dir / "scene_gt_info.json")
+    gt, cam = read_json(scene_dir / paths.SCENE_GT), read_json(scene_dir / paths.SCENE_CAMERA)
+    info = read_json(scene_dir / paths.SCENE_GT_INFO)
     keys = []
     with atomic_path(shard_path) as tmp:
         with tarfile.open(tmp, "w", format=tarfile.USTAR_FORMAT) as tar:
             for im in sorted(gt, key=int):
                 im_id = int(im)
-                key = image_key(scene_id, im_id)
+                key = paths.image_key(scene_id, im_id)
                 keys.append(key)
-                rgb = next(p for p in sorted((scene_dir / "rgb").glob(f"{im_id:06d}.*")))
-                _add(tar, f"{key}.rgb{rgb.suffix}", rgb.read_bytes())
-                _add(tar, f"{key}.depth.png", (scene_dir / "depth" / f"{im_id:06d}.png").read_bytes())
-                _add(tar, f"{key}.camera.json", _json(cam[im]))
-                _add(tar, f"{key}.gt.json", _json(gt[im]))
-                _add(tar, f"{key}.gt_info.json", _json(info[im]))
-                for kind in ("mask", "mask_visib"):
-                    rles = {str(g): binary_mask_to_rle(read_mask(scene_dir / kind / f"{im_id:06d}_{g:06d}.png"))
+                rgb = paths.find_rgb(scene_dir, im_id)
+                if rgb is None:
+                    raise SogtError(f"no image {im_id} in {scene_dir} for its shard")
+                _add(tar, paths.member_name(key, f"{paths.RGB_MEMBER}{rgb.suffix}"), rgb.read_bytes())
+                _add(tar, paths.member_name(key, paths.DEPTH_MEMBER), paths.depth_path(scene_dir, im_id).read_bytes())
+                _add(tar, paths.member_name(key, paths.CAMERA_MEMBER), _json(cam[im]))
+                _add(tar, paths.member_name(key, paths.GT_MEMBER), _json(gt[im]))
+                _add(tar, paths.member_name(key, paths.GT_INFO_MEMBER), _json(info[im]))
+                for kind, suffix in paths.MASK_MEMBERS.items():
+                    rles = {str(g): binary_mask_to_rle(read_mask(paths.mask_path(scene_dir, im_id, g, kind)))
                             for g in range(len(gt[im]))}
-                    _add(tar, f"{key}.{kind}.json", _json(rles))
+                    _add(tar, paths.member_name(key, suffix), _json(rles))
                 for g in range(len(gt[im])):
                     extra = []
-                    if layout in ("sogt", "both"):
-                        extra.append((f"target_{g:06d}.exr", target_exr_path(scene_dir, im_id, g)))
-                    if layout in ("sopose", "both"):
-                        extra += [(f"xyz_{g:06d}.pkl", xyz_pkl_path(split_path, scene_id, im_id, g)),
-                                  (f"q0_{g:06d}.pkl", q0_pkl_path(split_path, scene_id, im_id, g))]
+                    if paths.has_exr(layout):
+                        extra.append((paths.target_member(g), paths.target_exr_path(scene_dir, im_id, g)))
+                    if paths.has_pickles(layout):
+                        extra += [(paths.xyz_member(g), paths.xyz_pkl_path(split_path, scene_id, im_id, g)),
+                                  (paths.q0_member(g), paths.q0_pkl_path(split_path, scene_id, im_id, g))]
                     for suffix, path in extra:
                         if path.exists():
-                            _add(tar, f"{key}.{suffix}", path.read_bytes())
+                            _add(tar, paths.member_name(key, suffix), path.read_bytes())
     return keys
 
 
-def write_key_to_shard(path: Path, keys_per_shard: dict[int, list[str]]) -> None:
-    """key_to_shard.json: {KEY: shard index}, the same whichever machine writes it."""
-    write_json(path, {k: s for s, keys in sorted(keys_per_shard.items()) for k in keys})
+def write_key_to_shard(path: Path, scenes: range, keys_of) -> None:
+    """key_to_shard.json: {KEY: shard index} for the scenes (keys_of(scene) lists a scene's
+    keys), streamed so that a plan of millions of images needs no dict of them. The bytes are
+    those of `write_json` with sorted keys (KEYs sort by scene, then image)."""
+    with atomic_path(path) as tmp, open(tmp, "w") as out:
+        sep = "{\n"
+        for scene in scenes:
+            for key in keys_of(scene):
+                out.write(f'{sep}  "{key}": {scene}')
+                sep = ",\n"
+        out.write("{}\n" if sep == "{\n" else "\n}\n")
+
+
+def read_shard(path: str | Path) -> Iterator[tuple[str, dict[str, bytes]]]:
+    """(KEY, {member suffix: bytes}) of each image in a shard, in the shard's order.
+
+    Only plain files named KEY.SUFFIX are accepted: a link, a folder, an absolute name, a
+    name with '..' or one that is no sogt key, and a truncated or corrupt tar raise SogtError.
+    """
+    path = Path(path)
+    key, record = None, {}
+    try:
+        with tarfile.open(path, "r|") as tar:
+            for member in tar:
+                name = member.name
+                if not member.isfile():
+                    raise SogtError(f"{path}: member '{name}' is not a plain file (links and folders are refused)")
+                if name.startswith(("/", "\\")) or ".." in Path(name).parts or "/" in name or "\\" in name:
+                    raise SogtError(f"{path}: member name '{name}' is a path, not KEY.SUFFIX (refused)")
+                member_key, suffix = paths.split_member(name)
+                if paths.parse_key(member_key) is None or not suffix:
+                    raise SogtError(f"{path}: member '{name}' is not named SSSSSS_IIIIII.SUFFIX")
+                if member_key != key:
+                    if key is not None:
+                        yield key, record
+                    key, record = member_key, {}
+                data = tar.extractfile(member).read()
+                if len(data) != member.size:
+                    raise tarfile.ReadError("unexpected end of data")
+                record[suffix] = data
+    except (tarfile.TarError, EOFError, OSError) as exc:
+        if isinstance(exc, FileNotFoundError):
+            raise SogtError(f"shard not found: {path}") from None
+        raise SogtError(f"{path} is truncated or not a tar file ({exc})") from None
+    if key is not None:
+        yield key, record

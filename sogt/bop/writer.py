@@ -1,8 +1,16 @@
 """Writers for BOP scene-wise output: models, images, masks, per-drop fragments and the
-scene JSON files merged from them (scene_gt, scene_camera, scene_gt_info, scene_gt_coco)."""
+scene JSON files merged from them (scene_gt, scene_camera, scene_gt_info, scene_gt_coco).
+
+A scene folder being rendered holds one fragment per finished drop in `.parts/`. It is
+complete once its four JSON files are written (scene_gt.json last) and `.parts/` has been
+retired by one rename, so a kill at any point leaves either a complete scene or one whose
+fragments are all still there to merge again.
+"""
 
 from __future__ import annotations
 
+import contextlib
+import os
 import shutil
 from pathlib import Path
 
@@ -11,12 +19,13 @@ import numpy as np
 import trimesh
 
 from ..errors import SogtError
-from ..fileio import read_json, write_bytes, write_json
+from ..fileio import read_json, remove_stale_temporaries, write_bytes, write_json
+from . import paths
 from .rle import binary_mask_to_rle
 
 IMAGES_PER_SCENE = 1000
 DEPTH_SCALES = (0.1, 0.2, 0.25, 0.5, 1.0, 2.0, 5.0, 10.0)
-PARTS = ".parts"
+RETIRED_PARTS = paths.PARTS + ".merged"
 
 
 def write_models(models_dir: Path, objects: dict) -> None:
@@ -29,8 +38,8 @@ def write_models(models_dir: Path, objects: dict) -> None:
             mesh.visual = trimesh.visual.ColorVisuals(
                 mesh, vertex_colors=np.round(obj.vertex_colors * 255).astype(np.uint8))
         data = mesh.export(file_type="ply", encoding="binary")  # as BOP ships them; 10x faster to load
-        write_bytes(models_dir / f"obj_{obj_id:06d}.ply", data.encode() if isinstance(data, str) else data)
-    write_json(models_dir / "models_info.json", {str(i): objects[i].info for i in sorted(objects)})
+        write_bytes(paths.mesh_path(models_dir, obj_id), data.encode() if isinstance(data, str) else data)
+    write_json(models_dir / paths.MODELS_INFO, {str(i): objects[i].info for i in sorted(objects)})
 
 
 def depth_scale_for(max_depth_mm: float) -> float:
@@ -54,12 +63,12 @@ def encode_rgb(image: np.ndarray, fmt: str) -> bytes:
 def write_frame(scene_dir: Path, im_id: int, rgb: np.ndarray, rgb_format: str, depth_mm: np.ndarray,
                 depth_scale: float, masks_full: list, masks_visib: list) -> None:
     """rgb/, depth/, mask/ and mask_visib/ files of one image, each written atomically."""
-    write_bytes(scene_dir / "rgb" / f"{im_id:06d}.{rgb_format}", encode_rgb(rgb, rgb_format))
+    write_bytes(paths.rgb_path(scene_dir, im_id, rgb_format), encode_rgb(rgb, rgb_format))
     depth = np.round(depth_mm / depth_scale).astype(np.uint16)
-    write_bytes(scene_dir / "depth" / f"{im_id:06d}.png", encode_png(depth))
+    write_bytes(paths.depth_path(scene_dir, im_id), encode_png(depth))
     for gt_id, (full, visib) in enumerate(zip(masks_full, masks_visib)):
-        write_bytes(scene_dir / "mask" / f"{im_id:06d}_{gt_id:06d}.png", encode_png(full.astype(np.uint8) * 255))
-        write_bytes(scene_dir / "mask_visib" / f"{im_id:06d}_{gt_id:06d}.png", encode_png(visib.astype(np.uint8) * 255))
+        write_bytes(paths.mask_path(scene_dir, im_id, gt_id, "mask"), encode_png(full.astype(np.uint8) * 255))
+        write_bytes(paths.mask_path(scene_dir, im_id, gt_id, "mask_visib"), encode_png(visib.astype(np.uint8) * 255))
 
 
 def coco_entries(im_id: int, obj_ids: list, masks_visib: list, infos: list, width: int, height: int,
@@ -80,33 +89,60 @@ def coco_entries(im_id: int, obj_ids: list, masks_visib: list, infos: list, widt
     return image, anns
 
 
-def fragment_path(scene_dir: Path, drop_in_scene: int) -> Path:
-    return Path(scene_dir) / PARTS / f"{drop_in_scene:04d}.json"
-
-
 def write_fragment(scene_dir: Path, drop_in_scene: int, fragment: dict) -> None:
     """One drop's share of the scene JSON files; written last, so it marks the drop done."""
-    write_json(fragment_path(scene_dir, drop_in_scene), fragment, indent=None)
+    write_json(paths.fragment_path(scene_dir, drop_in_scene), fragment, indent=None)
+
+
+def scene_complete(scene_dir: Path) -> bool:
+    """Whether a rendered scene folder holds all of its files (see the module's docstring)."""
+    scene_dir = Path(scene_dir)
+    return all((scene_dir / name).is_file() for name in paths.SCENE_FILES) and not (scene_dir / paths.PARTS).exists()
+
+
+def missing_drops(scene_dir: Path, n_drops: int) -> list[int]:
+    """The drops (indices inside the scene) of an incomplete scene folder with no fragment."""
+    return [d for d in range(n_drops) if not paths.fragment_path(scene_dir, d).is_file()]
+
+
+def clear_killed_writes(scene_dir: Path) -> None:
+    """Remove what a killed run leaves in a scene folder: temporaries and retired fragments."""
+    scene_dir = Path(scene_dir)
+    for folder in paths.scene_subdirs(scene_dir):
+        if folder.is_dir():
+            remove_stale_temporaries(folder)
+    shutil.rmtree(scene_dir / RETIRED_PARTS, ignore_errors=True)
 
 
 def merge_scene(scene_dir: Path, n_drops: int, object_names: dict) -> None:
-    """Merge the drops' fragments into the scene's JSON files, then drop the fragments."""
+    """Write the scene's JSON files from the drops' fragments (scene_gt.json last); the
+    fragments stay until `retire_fragments`."""
     scene_dir = Path(scene_dir)
     merged = {"scene_gt": {}, "scene_camera": {}, "scene_gt_info": {}}
     images, annotations = [], []
     for d in range(n_drops):
-        frag = read_json(fragment_path(scene_dir, d))
+        frag = read_json(paths.fragment_path(scene_dir, d))
         for key in merged:
             merged[key].update(frag[key])
         images += frag["coco_images"]
         annotations += frag["coco_annotations"]
     order = lambda d: {k: d[k] for k in sorted(d, key=int)}  # noqa: E731
-    for key, value in merged.items():
-        write_json(scene_dir / f"{key}.json", order(value))
     coco = {
         "info": {"description": "sogt render", "version": "1.0"}, "licenses": [],
         "categories": [{"id": i, "name": str(name), "supercategory": "object"} for i, name in sorted(object_names.items())],
         "images": images, "annotations": annotations,
     }
-    write_json(scene_dir / "scene_gt_coco.json", coco, indent=None)
-    shutil.rmtree(scene_dir / PARTS, ignore_errors=True)
+    write_json(scene_dir / paths.SCENE_GT_COCO, coco, indent=None)
+    write_json(scene_dir / paths.SCENE_CAMERA, order(merged["scene_camera"]))
+    write_json(scene_dir / paths.SCENE_GT_INFO, order(merged["scene_gt_info"]))
+    write_json(scene_dir / paths.SCENE_GT, order(merged["scene_gt"]))
+
+
+def retire_fragments(scene_dir: Path) -> None:
+    """Mark a merged scene complete: move `.parts/` aside in one rename, then delete it."""
+    scene_dir = Path(scene_dir)
+    retired = scene_dir / RETIRED_PARTS
+    shutil.rmtree(retired, ignore_errors=True)
+    with contextlib.suppress(FileNotFoundError):
+        os.rename(scene_dir / paths.PARTS, retired)
+    shutil.rmtree(retired, ignore_errors=True)

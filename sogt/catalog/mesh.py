@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import hashlib
+import json
 import logging
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -52,6 +54,19 @@ class ObjectModel:
         """(3,) mm, the upper corner of Ω."""
         size = np.array([self.info["size_x"], self.info["size_y"], self.info["size_z"]], float)
         return self.box_min + size
+
+    def digest(self) -> str:
+        """SHA-256 of all a render takes from the object: geometry, colours, texture and info."""
+        sha = hashlib.sha256()
+        for array in (self.vertices, self.faces, self.vertex_colors, self.uv, self.texture):
+            if array is None:
+                sha.update(b"none;")
+            else:
+                array = np.ascontiguousarray(array)
+                sha.update(f"{array.dtype.str}{array.shape};".encode())
+                sha.update(array.tobytes())
+        sha.update(json.dumps(self.info, sort_keys=True).encode())
+        return sha.hexdigest()
 
     @property
     def hull_vertices(self) -> np.ndarray:

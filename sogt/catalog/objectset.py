@@ -9,13 +9,11 @@ from pathlib import Path
 
 import numpy as np
 
+from ..bop import paths
 from ..errors import SogtError
-from ..fileio import read_json
 from .mesh import ObjectModel, load_mesh, object_from_mesh
-from .models_info import INFO_KEYS
+from .models_info import read_models_info
 from .presets import PRESETS
-
-MESH_SUFFIXES = (".ply", ".obj")
 
 
 @dataclass
@@ -57,19 +55,16 @@ def _id_list(ids) -> str:
 
 
 def _find_mesh(models_dir: Path, obj_id: int) -> Path | None:
-    for suffix in MESH_SUFFIXES:
-        path = models_dir / f"obj_{obj_id:06d}{suffix}"
+    for suffix in paths.MESH_SUFFIXES:
+        path = paths.mesh_path(models_dir, obj_id, suffix)
         if path.is_file():
             return path
     return None
 
 
 def _ids_in_dir(models_dir: Path) -> list[int]:
-    ids = []
-    for path in models_dir.glob("obj_*"):
-        if path.suffix.lower() in MESH_SUFFIXES and path.stem[4:].isdigit():
-            ids.append(int(path.stem[4:]))
-    return sorted(set(ids))
+    ids = {paths.mesh_obj_id(p) for p in models_dir.glob("obj_*")}
+    return sorted(i for i in ids if i is not None)
 
 
 def available_obj_ids(models_dir: str | Path) -> list[int]:
@@ -77,17 +72,10 @@ def available_obj_ids(models_dir: str | Path) -> list[int]:
     models_dir = Path(models_dir)
     if not models_dir.is_dir():
         raise SogtError(f"models folder not found: {models_dir}")
-    info_path = models_dir / "models_info.json"
+    info_path = models_dir / paths.MODELS_INFO
     if info_path.exists():
-        return sorted(int(k) for k in read_json(info_path))
+        return sorted(read_models_info(info_path))
     return _ids_in_dir(models_dir)
-
-
-def _check_info(obj_id: int, info: dict, path: Path) -> dict:
-    missing = [k for k in INFO_KEYS if k not in info]
-    if missing:
-        raise SogtError(f"models_info.json entry for obj_id {obj_id} lacks {', '.join(missing)} ({path})")
-    return info
 
 
 def _check_scale(scale: float) -> None:
@@ -110,10 +98,8 @@ def load_models_dir(
     models_dir = Path(models_dir)
     if not models_dir.is_dir():
         raise SogtError(f"models folder not found: {models_dir}")
-    info_path = models_dir / "models_info.json"
-    infos = None
-    if info_path.exists():
-        infos = {int(k): v for k, v in read_json(info_path).items()}
+    info_path = models_dir / paths.MODELS_INFO
+    infos = read_models_info(info_path) if info_path.exists() else None
     available = available_obj_ids(models_dir)
     wanted = available if obj_ids is None else [int(i) for i in obj_ids]
     unknown = [i for i in wanted if i not in available]
@@ -127,7 +113,7 @@ def load_models_dir(
         if path is None:
             raise SogtError(f"no mesh obj_{obj_id:06d}.ply or .obj in {models_dir}")
         mesh = load_mesh(path, scale=scale)
-        info = None if infos is None else _check_info(obj_id, infos[obj_id], info_path)
+        info = None if infos is None else infos[obj_id]
         if info is not None:
             _check_units_against_info(mesh.vertices, info, path)
         objects[obj_id] = object_from_mesh(mesh, obj_id, info=info, source=str(path))

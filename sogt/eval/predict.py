@@ -30,26 +30,33 @@ def _boxes(split_path: Path, scenes: dict, obj_ids: list[int], detections, seed:
     """{(scene_id, im_id): [(obj_id, bbox_xywh, score), ...]}"""
     boxes: dict = {}
     if detections is not None:
-        for d in read_json(detections):
-            try:
-                key = (int(d["scene_id"]), int(d["image_id"]))
-                if int(d["category_id"]) in obj_ids and key[0] in scenes:
-                    boxes.setdefault(key, []).append((int(d["category_id"]), d["bbox"], float(d.get("score", 1.0))))
-            except (KeyError, TypeError, ValueError):
-                raise SogtError(f"{detections}: each detection needs scene_id, image_id, category_id, bbox") from None
+        listed = read_json(detections)
+        if not isinstance(listed, list):
+            raise SogtError(f"{detections} must hold a JSON list of detections")
+        for n, d in enumerate(listed):
+            ok = isinstance(d, dict) and all(type(d.get(k)) is int for k in ("scene_id", "image_id", "category_id"))
+            box, score = (d.get("bbox"), d.get("score", 1.0)) if ok else (None, None)
+            if not (ok and isinstance(box, list) and len(box) == 4
+                    and all(type(x) in (int, float) and np.isfinite(x) for x in box) and box[2] > 0 and box[3] > 0
+                    and type(score) in (int, float) and np.isfinite(score)):
+                raise SogtError(f"{detections}: detection {n} needs integer scene_id, image_id, category_id, "
+                                f"a bbox [x, y, w, h] with w, h > 0 and a finite score")
+            key = (d["scene_id"], d["image_id"])
+            if d["category_id"] in obj_ids and key[0] in scenes:
+                boxes.setdefault(key, []).append((d["category_id"], box, float(score)))
         return boxes
     for scene_id, scene in scenes.items():
         if scene.scene_gt_info is None:
             raise SogtError(f"{scene.path} has no scene_gt_info.json; pass --detections")
         for im_id in scene.im_ids:
-            for gt, info in zip(scene.scene_gt[str(im_id)], scene.scene_gt_info[str(im_id)]):
-                if int(gt["obj_id"]) in obj_ids and info["px_count_visib"] > 0:
+            for ins, info in zip(scene.frame(im_id).instances, scene.gt_info(im_id)):
+                if ins.obj_id in obj_ids and info["px_count_visib"] > 0:
                     x, y, w, h = info["bbox_visib"]
-                    rng = np.random.default_rng([seed, scene_id, im_id, int(gt["obj_id"]), x, y])
+                    rng = np.random.default_rng([seed, scene_id, im_id, ins.obj_id, x, y])
                     s = 1.0 + BOX_NOISE * (2 * rng.random() - 1)
                     dx, dy = BOX_NOISE * (2 * rng.random(2) - 1) * np.array([w, h])
                     box = [x + dx + w * (1 - s) / 2, y + dy + h * (1 - s) / 2, w * s, h * s]
-                    boxes.setdefault((scene_id, im_id), []).append((int(gt["obj_id"]), box, 1.0))
+                    boxes.setdefault((scene_id, im_id), []).append((ins.obj_id, box, 1.0))
     return boxes
 
 

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import SogtError
-from ..fileio import write_bytes
+from ..fileio import read_text, write_bytes
 
 COLUMNS = ["scene_id", "im_id", "obj_id", "score", "R", "t", "time"]
 
@@ -41,11 +41,11 @@ def write_results(path: str | Path, estimates: list[Estimate]) -> None:
 def read_results(path: str | Path) -> list[Estimate]:
     """Read a BOP results CSV; a malformed line raises SogtError naming it."""
     path = Path(path)
+    text = read_text(path, "results file")
     try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise SogtError(f"results file not found: {path}") from None
-    rows = list(csv.reader(io.StringIO(text)))
+        rows = list(csv.reader(io.StringIO(text)))
+    except csv.Error as exc:
+        raise SogtError(f"{path} is not a CSV file ({exc})") from None
     if not rows or [c.strip() for c in rows[0]] != COLUMNS:
         raise SogtError(f"{path} is not a BOP results CSV (header must be {','.join(COLUMNS)})")
     out = []
@@ -55,8 +55,13 @@ def read_results(path: str | Path) -> list[Estimate]:
         try:
             R = np.array(row[4].split(), float).reshape(3, 3)
             t = np.array(row[5].split(), float).reshape(3)
-            out.append(Estimate(int(row[0]), int(row[1]), int(row[2]), float(row[3]), R, t,
-                                float(row[6]) if len(row) > 6 else -1.0))
+            e = Estimate(int(row[0]), int(row[1]), int(row[2]), float(row[3]), R, t,
+                         float(row[6]) if len(row) > 6 else -1.0)
         except (ValueError, IndexError):
             raise SogtError(f"{path}:{n}: malformed results line") from None
+        if not (np.isfinite(R).all() and np.isfinite(t).all() and np.isfinite(e.score) and np.isfinite(e.time)):
+            raise SogtError(f"{path}:{n}: R, t, score and time must be finite numbers")
+        if min(e.scene_id, e.im_id, e.obj_id) < 0:
+            raise SogtError(f"{path}:{n}: scene_id, im_id and obj_id must be >= 0")
+        out.append(e)
     return out

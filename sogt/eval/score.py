@@ -172,7 +172,7 @@ def score_results(estimates: list[Estimate], data_dir, split: str, obj_ids=None,
         for im_id in scene.im_ids:
             frame = scene.frame(im_id)
             cameras[(scene.scene_id, im_id)] = frame.K
-            for ins, info in zip(frame.instances, scene.scene_gt_info[str(im_id)]):
+            for ins, info in zip(frame.instances, scene.gt_info(im_id)):
                 if (obj_ids is None or ins.obj_id in obj_ids) and info["visib_fract"] >= visib_min:
                     gts_by_image[(scene.scene_id, im_id, ins.obj_id)].append(
                         GroundTruth(scene.scene_id, im_id, ins.gt_id, ins.obj_id, ins.R, ins.t))
@@ -208,6 +208,16 @@ def score_results(estimates: list[Estimate], data_dir, split: str, obj_ids=None,
             merged[k] += v
     overall = summarise(merged, sum((aucs[o][0] for o in aucs), []), sum((aucs[o][1] for o in aucs), []), has_vsd)
     return {"overall": overall, "per_object": per_object}
+
+
+def json_scores(scores: dict) -> dict:
+    """The scores with every NaN (a recall with nothing to score, or VSD skipped) as None:
+    strict JSON has no NaN."""
+    if isinstance(scores, dict):
+        return {k: json_scores(v) for k, v in scores.items()}
+    if isinstance(scores, float) and scores != scores:
+        return None
+    return scores
 
 
 def format_table(scores: dict) -> str:

@@ -7,14 +7,13 @@ from pathlib import Path
 
 import numpy as np
 
+from ..bop import paths
 from ..bop.scenewise import SceneReader, image_size, list_scene_dirs, split_dir
-from ..bop.targets_exr import read_target_exr, target_exr_path
+from ..bop.targets_exr import read_target_exr
 from ..camera import camera_center_in_model
 from ..catalog.objectset import available_obj_ids, load_models_dir
 from ..errors import SogtError, check_at_least
 from ..progress import progress
-
-GT_INFO_KEYS = ("bbox_obj", "bbox_visib", "px_count_all", "px_count_valid", "px_count_visib", "visib_fract")
 
 
 @dataclass
@@ -87,17 +86,21 @@ def run_check(
     """Check fields, files, masks against poses, gt_info and any sogt targets of a split."""
     from ..render.raycast import RayCaster
 
-    check_at_least(max_images=(max_images, 1))
+    from ..render.variant import choose_variant
 
+    check_at_least(max_images=(max_images, 1))
+    if not (0.0 <= iou_min <= 1.0):  # also refuses NaN
+        raise SogtError(f"--iou-min must be a number from 0 to 1, not {iou_min}")
+    choose_variant(variant)
     dataset_dir = Path(dataset_dir)
     split_path = split_dir(dataset_dir, split)
-    models_dir = Path(models_dir) if models_dir else dataset_dir / "models"
+    models_dir = Path(models_dir) if models_dir else dataset_dir / paths.MODELS
     report = CheckReport()
     scenes = [SceneReader(p) for p in list_scene_dirs(split_path)]
     if not scenes:
-        raise SogtError(f"split {split_path} holds no scene folders with scene_gt.json")
+        raise SogtError(f"split {split_path} holds no scene folders with {paths.SCENE_GT}")
     available = set(available_obj_ids(models_dir))
-    used = {ins.obj_id for s in scenes for i in s.im_ids for ins in s.frame(i).instances}
+    used = set().union(*(s.obj_ids for s in scenes))
     if used - available:
         report.errors.append(f"scene_gt uses obj_id {sorted(used - available)} with no model")
     objset = load_models_dir(models_dir, sorted(used & available), scale)
@@ -106,6 +109,9 @@ def run_check(
     total = sum(len(s.im_ids) for s in scenes)
     if max_images is not None:
         total = min(total, max_images)
+    for scene in scenes:
+        if scene.gt_info_problem:
+            report.errors.append(scene.gt_info_problem)
     bar = progress(total, f"check {split}", show_progress)
     try:
         for scene in scenes:
@@ -123,14 +129,10 @@ def run_check(
 def _check_image(report, scene, im_id, caster, objset, W, H, iou_min):
     where = f"scene {scene.scene_id} image {im_id}"
     frame = scene.frame(im_id)
-    if not any((scene.path / d).glob(f"{im_id:06d}.*") for d in ("rgb", "gray") if (scene.path / d).is_dir()):
+    if paths.find_rgb(scene.path, im_id) is None:
         report.errors.append(f"{where}: no rgb/gray image")
-    info = None
-    if scene.scene_gt_info is not None:
-        info = scene.scene_gt_info.get(str(im_id))
-        if info is None or len(info) != len(frame.instances):
-            report.errors.append(f"{where}: scene_gt_info does not list one entry per GT instance")
-            info = None
+    # A scene whose gt_info does not match its GT has one error for it (run_check).
+    info = scene.gt_info(im_id) if scene.scene_gt_info is not None and not scene.gt_info_problem else None
     known = [k for k, ins in enumerate(frame.instances) if ins.obj_id in caster.obj_ids]
     inst = [frame.instances[k] for k in known]
     hits = caster.cast_frame(frame.K, [(i.R, i.t) for i in inst], [i.obj_id for i in inst], W, H, margin=1)
@@ -143,40 +145,41 @@ def _check_image(report, scene, im_id, caster, objset, W, H, iou_min):
         cast[v, u] = True
         visib = None
         if scene.has_masks("mask"):
-            mask = scene.mask(im_id, ins.gt_id, "mask")
-            if mask.shape != (H, W):
-                report.errors.append(f"{here}: mask is {mask.shape[::-1]}, image is {(W, H)}")
+            try:
+                mask = scene.mask(im_id, ins.gt_id, "mask", (W, H))
+                visib = scene.mask(im_id, ins.gt_id, "mask_visib", (W, H)) if scene.has_masks("mask_visib") else None
+            except SogtError as exc:  # a missing or broken mask is a finding, not a stop
+                report.errors.append(f"{here}: {exc}")
                 continue
             union = np.count_nonzero(mask | cast)
             iou = np.count_nonzero(mask & cast) / union if union else 1.0
             report.iou.append(iou)
             if iou < iou_min:
                 report.errors.append(f"{here}: mask disagrees with the pose (IoU {iou:.3f}); wrong pose, model or units?")
-            if scene.has_masks("mask_visib"):
-                visib = scene.mask(im_id, ins.gt_id, "mask_visib")
+            if visib is not None:
                 outside = np.count_nonzero(visib & ~mask)
                 if outside:
                     report.errors.append(f"{here}: mask_visib has {outside} pixels outside mask")
         if info is not None:
             entry = info[ins.gt_id]
-            missing = [k for k in GT_INFO_KEYS if k not in entry]
-            if missing:
-                report.errors.append(f"{here}: scene_gt_info lacks {', '.join(missing)}")
-            else:
-                all_, vis = entry["px_count_all"], entry["px_count_visib"]
-                fract = vis / all_ if all_ > 0 else 0.0
-                if abs(entry["visib_fract"] - fract) > 1e-6:
-                    report.errors.append(f"{here}: visib_fract {entry['visib_fract']} != px_count_visib/px_count_all {fract:.6f}")
-                if visib is not None and abs(np.count_nonzero(visib) - vis) > max(2, 0.01 * vis):
-                    report.errors.append(f"{here}: px_count_visib {vis} but mask_visib has {np.count_nonzero(visib)} pixels")
-                margin = hits.margin_of(slot)
-                cast_all = len(u) + margin.stop - margin.start
-                if all_ > 0 and abs(cast_all - all_) > max(10, 0.05 * all_):
-                    report.warnings.append(f"{here}: px_count_all {all_} but the cast silhouette has {cast_all} pixels")
-        path = target_exr_path(scene.path, im_id, ins.gt_id)
+            all_, vis = entry["px_count_all"], entry["px_count_visib"]
+            fract = vis / all_ if all_ > 0 else 0.0
+            if abs(entry["visib_fract"] - fract) > 1e-6:
+                report.errors.append(f"{here}: visib_fract {entry['visib_fract']} != px_count_visib/px_count_all {fract:.6f}")
+            if visib is not None and abs(np.count_nonzero(visib) - vis) > max(2, 0.01 * vis):
+                report.errors.append(f"{here}: px_count_visib {vis} but mask_visib has {np.count_nonzero(visib)} pixels")
+            margin = hits.margin_of(slot)
+            cast_all = len(u) + margin.stop - margin.start
+            if all_ > 0 and abs(cast_all - all_) > max(10, 0.05 * all_):
+                report.warnings.append(f"{here}: px_count_all {all_} but the cast silhouette has {cast_all} pixels")
+        path = paths.target_exr_path(scene.path, im_id, ins.gt_id)
         if path.exists():
             report.targets += 1
-            target = read_target_exr(path)
+            try:
+                target = read_target_exr(path)
+            except SogtError as exc:
+                report.errors.append(f"{here}: {exc}")
+                continue
             obj = objset[ins.obj_id]
             if target["obj_id"] != ins.obj_id:
                 report.errors.append(f"{here}: target EXR is for obj {target['obj_id']}")

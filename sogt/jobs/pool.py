@@ -7,6 +7,14 @@ import sys
 from typing import Callable, Iterator
 
 
+def pool_context():
+    """The multiprocessing context of `ordered_map`'s workers (objects shared with them, such
+    as a progress count, must come from it). Forking is only safe before drjit has started
+    threads in this process."""
+    forkable = "drjit" not in sys.modules and "fork" in mp.get_all_start_methods()
+    return mp.get_context("fork" if forkable else "spawn")
+
+
 def ordered_map(func: Callable, tasks: list, workers: int, init: Callable, initargs: tuple,
                 shared: tuple = (), chunksize: int = 1, tasks_per_process: int | None = None) -> Iterator:
     """func over tasks, in order, in `workers` processes (or here when workers <= 1).
@@ -17,16 +25,14 @@ def ordered_map(func: Callable, tasks: list, workers: int, init: Callable, inita
     tasks_per_process: replace each worker process after this many tasks, so that what native
     libraries keep (caches, heap fragments) cannot pile up over a long run; with it, even one
     worker runs in a child process once there are more tasks than that.
-    Forking is only safe before drjit has started threads in this process.
     """
     recycle = tasks_per_process is not None and len(tasks) > tasks_per_process
     if workers <= 1 and not recycle:
         init(*initargs, *shared)
         yield from map(func, tasks)
         return
-    forkable = "drjit" not in sys.modules and "fork" in mp.get_all_start_methods()
-    ctx = mp.get_context("fork" if forkable else "spawn")
-    passed = shared if forkable else tuple(None for _ in shared)
+    ctx = pool_context()
+    passed = shared if ctx.get_start_method() == "fork" else tuple(None for _ in shared)
     with ctx.Pool(max(workers, 1), initializer=init, initargs=(*initargs, *passed),
                   maxtasksperchild=tasks_per_process) as pool:
         yield from pool.imap(func, tasks, chunksize=chunksize)

@@ -3,8 +3,12 @@
 The unit of work is a drop: one composed scene, settled by physics, seen by the recipe's
 cameras (25). Drop g is seeded by (seed, g) alone and lands in scene folder g // (1000 / 25),
 so the bytes never depend on the worker count, the shard split or the machine. Shard k/N
-renders the scene folders f with f % N == k; every shard writes the same models/, camera.json
-and key_to_shard.json, so shards copied together equal one run.
+renders the scene folders f with f % N == k; every shard writes the same models/, camera.json,
+key_to_shard.json and sogt_render.json, so shards copied together equal one run.
+
+OUT/sogt_render.json records every setting that decides the bytes; a run into an OUT that
+holds another render's settings stops before it writes. A lock per shard keeps a second run
+of the same shard out while the first one lives (docs/reliability.md).
 """
 
 from __future__ import annotations
@@ -13,23 +17,29 @@ import gc
 import math
 import resource
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from ..bop.targets_out import LAYOUTS, write_targets
-from ..bop.wds import image_key, shard_name, write_key_to_shard, write_scene_shard
-from ..bop.writer import (IMAGES_PER_SCENE, coco_entries, depth_scale_for, fragment_path, merge_scene,
-                          write_fragment, write_frame, write_models)
+from .. import __version__, locks, manifest
+from ..bop import paths
+from ..bop.targets_out import write_targets
+from ..bop.wds import write_key_to_shard, write_scene_shard
+from ..bop.writer import (IMAGES_PER_SCENE, clear_killed_writes, coco_entries, depth_scale_for, merge_scene,
+                          missing_drops, retire_fragments, scene_complete, write_fragment, write_frame, write_models)
 from ..catalog.objectset import load_object_set
 from ..catalog.presets import PRESETS
-from ..errors import SogtError, check_at_least
-from ..fileio import ensure_writable_dir, remove_stale_temporaries, write_json
-from ..progress import progress
+from ..errors import SogtError, SogtWarning, check_at_least
+from ..fileio import create_json, ensure_writable_dir, read_json, remove_stale_temporaries, write_json
+from ..progress import SharedCount, follow, progress
 from .pool import ordered_map, ray_map
 
 FORMATS = ("bop", "wds", "both")
+# BOP names scene folders and images with six digits.
+MAX_SCENES = 1_000_000
+MAX_IMAGES_PER_SCENE = 1_000_000
 # Each drop renders in a fresh process, as BlenderProc starts a fresh Blender per scene:
 # a long-lived one kept 1-2 MB a drop, and now and then 30-50 MB more, that no flush or trim
 # returned. Start-up costs about 0.4 s a drop (25 images).
@@ -71,7 +81,16 @@ class RenderPlan:
         return self.scene_of(g)[1] * self.per_drop + view
 
     def keys(self, scene: int) -> list[str]:
-        return [image_key(scene, self.im_id(g, c)) for g in self.drops(scene) for c in range(self.views(g))]
+        return [paths.image_key(scene, self.im_id(g, c)) for g in self.drops(scene) for c in range(self.views(g))]
+
+    def check(self) -> None:
+        """Refuse plans whose scene or image ids do not fit BOP's six digits."""
+        if self.images_per_scene > MAX_IMAGES_PER_SCENE:
+            raise SogtError(f"--images-per-scene {self.images_per_scene}: at most {MAX_IMAGES_PER_SCENE:,} "
+                            f"(BOP's six-digit image ids)")
+        if self.n_scenes > MAX_SCENES:
+            raise SogtError(f"--n {self.n:,} needs {self.n_scenes:,} scene folders of {self.images_per_scene} images; "
+                            f"BOP's six-digit names allow {MAX_SCENES:,} (raise --images-per-scene or lower --n)")
 
 
 @dataclass
@@ -93,7 +112,7 @@ class RenderReport:
 _worker: dict = {}
 
 
-def _init_worker(config: dict, threads=None, objset=None):
+def _init_worker(config: dict, threads=None, ticks: SharedCount | None = None, objset=None):
     from ..render.variant import set_variant
 
     _heap_returns_large_blocks()
@@ -103,6 +122,7 @@ def _init_worker(config: dict, threads=None, objset=None):
 
         dr.set_thread_count(threads)
     _worker["config"] = config
+    _worker["ticks"] = ticks
     _worker["objset"] = objset if objset is not None else load_object_set(
         config["objects"], config["bop_root"], config["obj_ids"], config["scale"])
 
@@ -131,12 +151,12 @@ def _render_drop(g: int) -> dict:
     plan = RenderPlan(cfg["n"], cfg["per_drop"], cfg["images_per_scene"])
     scene_id, drop_in_scene = plan.scene_of(g)
     split_path = Path(cfg["split_path"])
-    scene_dir = split_path / f"{scene_id:06d}"
+    scene_dir = paths.scene_dir(split_path, scene_id)
     K, W, H = objset.K, objset.width, objset.height
     stages = {}
     rng = np.random.default_rng([cfg["seed"], g])
     start = time.perf_counter()
-    layout = compose_scene(cfg["recipe"], objset, rng)
+    layout = compose_scene(cfg["recipe"], objset, rng, cfg["pool"])
     cameras = sample_cameras(layout, objset, cfg["recipe"], cfg["radius"], K, W, H, plan.views(g), rng)
     stages["physics"] = time.perf_counter() - start
     caster = RayCaster({**objset.objects, **layout.distractors}, cfg["variant"])
@@ -155,21 +175,23 @@ def _render_drop(g: int) -> dict:
         t2 = time.perf_counter()
         depth_scale = depth_scale_for(float(gt.depth.max()))
         write_frame(scene_dir, im_id, rgb, cfg["rgb_format"], gt.depth, depth_scale, gt.masks_full, gt.masks_visib)
-        write_targets(split_path, scene_dir, scene_id, im_id, gt.targets, cfg["layout"], (W, H))
+        write_targets(split_path, scene_id, im_id, gt.targets, cfg["layout"], (W, H))
         key = str(im_id)
         frag["scene_gt"][key] = [{"cam_R_m2c": R.ravel().tolist(), "cam_t_m2c": t.tolist(), "obj_id": int(o)}
                                  for (R, t), o in zip(gt.poses, gt.obj_ids)]
         frag["scene_camera"][key] = {"cam_K": K.ravel().tolist(), "depth_scale": depth_scale,
                                      "cam_R_w2c": R_w2c.ravel().tolist(), "cam_t_w2c": t_w2c.tolist()}
         frag["scene_gt_info"][key] = gt.infos
-        image, anns = coco_entries(im_id, gt.obj_ids, gt.masks_visib, gt.infos, W, H,
-                                   f"rgb/{im_id:06d}.{cfg['rgb_format']}", im_id * 1000)
+        rgb_name = paths.rgb_path(scene_dir, im_id, cfg["rgb_format"]).relative_to(scene_dir).as_posix()
+        image, anns = coco_entries(im_id, gt.obj_ids, gt.masks_visib, gt.infos, W, H, rgb_name, im_id * 1000)
         frag["coco_images"].append(image)
         frag["coco_annotations"] += anns
         t3 = time.perf_counter()
         stages["rgb"] += t1 - t0
         stages["gt"] += t2 - t1
         stages["write"] += t3 - t2
+        if _worker.get("ticks") is not None:
+            _worker["ticks"].add(1)
     write_fragment(scene_dir, drop_in_scene, frag)
     return {"drop": g, "images": plan.views(g), "stages": stages}
 
@@ -243,6 +265,121 @@ def parse_shard(text: str | None) -> tuple[int, int]:
     return k, n
 
 
+
+@dataclass
+class RenderJob:
+    """A checked render, not yet started: everything `run_render` needs, with the manifest
+    of the settings that decide its bytes."""
+
+    out: Path
+    split: str
+    plan: RenderPlan
+    shard: tuple[int, int]
+    fmt: str
+    layout: str
+    objset: object
+    models: dict
+    config: dict
+    manifest: dict
+
+    @property
+    def split_path(self) -> Path:
+        return self.out / self.split
+
+    @property
+    def scenes(self) -> range:
+        """This shard's scene folders."""
+        k, n = self.shard
+        return range(k, self.plan.n_scenes, n)
+
+
+def prepare_render(
+    out: str | Path,
+    objects: str = "demo",
+    n: int = 25,
+    seed: int = 0,
+    recipe: str = "bop",
+    spp: int | None = None,
+    fmt: str = "bop",
+    layout: str = "sogt",
+    shard: tuple[int, int] = (0, 1),
+    bop_root: str | None = None,
+    obj_ids: list[int] | None = None,
+    scale: float = 1.0,
+    variant: str | None = None,
+    rgb_format: str = "jpg",
+    split: str = "train_pbr",
+    recipe_overrides: dict | None = None,
+    images_per_scene: int = IMAGES_PER_SCENE,
+    distractor_gt: bool = False,
+    denoise: bool | None = None,
+) -> RenderJob:
+    """Check every setting and input of a render and resolve it into a RenderJob; writes
+    nothing. The arguments are those of `run_render`."""
+    from ..render.variant import choose_variant
+    from ..scene.distractors import distractor_pool
+    from ..scene.layout import distractors_have_gt, run_distractors
+    from ..scene.recipe import load_recipe
+    from ..scene.textures import check_texture_folder
+
+    check_at_least(n=(n, 1), spp=(spp, 1), seed=(seed, 0), images_per_scene=(images_per_scene, 1))
+    if fmt not in FORMATS:
+        raise SogtError(f"unknown format '{fmt}' (choose from {', '.join(FORMATS)})")
+    if layout not in paths.LAYOUTS:
+        raise SogtError(f"unknown layout '{layout}' (choose from {', '.join(paths.LAYOUTS)})")
+    if rgb_format not in paths.RGB_FORMATS:
+        raise SogtError(f"--image-format is {' or '.join(paths.RGB_FORMATS)}, not '{rgb_format}'")
+    if not paths.is_split_name(split):
+        raise SogtError(f"--split '{split}' must be a plain folder name")
+    variant_name = choose_variant(variant)
+    overrides = dict(recipe_overrides or {})
+    if spp is not None:
+        overrides["render.spp"] = int(spp)
+    if distractor_gt:
+        overrides["objects.distractor_gt"] = True
+    if denoise is not None:
+        overrides["render.denoise"] = bool(denoise)
+    rec = load_recipe(recipe, overrides)
+    plan = RenderPlan(int(n), int(rec["cameras"]["per_scene"]), int(images_per_scene))
+    plan.check()
+    if str(rec["room"]["textures"]) != "procedural":
+        check_texture_folder(rec["room"]["textures"])
+    objset = load_object_set(objects, bop_root, obj_ids, scale)
+    if objset.K is None:
+        lm = PRESETS["lm"]
+        objset.K, objset.width, objset.height = lm.K_array, lm.width, lm.height
+    radius = rec["cameras"]["radius"]
+    if radius == "preset":
+        preset = PRESETS.get(objects)
+        radius = preset.camera_radius_mm if preset else PRESETS["lm"].camera_radius_mm
+    pool = distractor_pool() if rec["objects"]["distractors"][1] > 0 else None
+    if pool is not None and pool.warning():
+        warnings.warn(pool.warning(), SogtWarning, stacklevel=2)
+    models = dict(objset.objects)
+    if distractors_have_gt(rec):
+        # Every drop of the run, not only this shard's, so all shards write the same models/.
+        models.update(run_distractors(rec, objset, int(seed), range(plan.n_drops), pool))
+    out = Path(out)
+    config = {
+        "n": plan.n, "per_drop": plan.per_drop, "images_per_scene": plan.images_per_scene, "seed": int(seed),
+        "recipe": rec, "radius": tuple(radius), "split_path": str(out / split), "layout": layout,
+        "rgb_format": rgb_format, "variant": variant, "variant_name": variant_name, "objects": objects,
+        "bop_root": bop_root, "obj_ids": obj_ids, "scale": scale, "pool": pool,
+    }
+    settings = {
+        "sogt_version": __version__, "n": plan.n, "seed": int(seed), "images_per_scene": plan.images_per_scene,
+        "split": split, "format": fmt, "layout": layout, "image_format": rgb_format, "variant": variant_name,
+        "objects": {"set": objects, "obj_ids": objset.obj_ids, "scale": float(scale),
+                    "digest": {str(i): m.digest() for i, m in sorted(models.items())}},
+        "camera": {"K": objset.K.ravel().tolist(), "width": objset.width, "height": objset.height,
+                   "radius_mm": [float(r) for r in radius]},
+        "distractor_pool": pool.digest if pool is not None else None,
+        "recipe": rec,
+    }
+    return RenderJob(out, split, plan, tuple(shard), fmt, layout, objset, models, config,
+                     manifest.normalised(settings))
+
+
 def run_render(
     out: str | Path,
     objects: str = "demo",
@@ -271,114 +408,120 @@ def run_render(
 ) -> RenderReport:
     """Render n images of `objects` (demo, lm, lmo, ycbv or a models folder) into out/.
     distractor_gt: give the distractors GT too (the recipe's `objects.distractor_gt`);
-    denoise: Open Image Denoise on the colour (None: the recipe's `render.denoise`)."""
-    from ..render.variant import choose_variant
-    from ..scene.layout import distractors_have_gt, run_distractors
-    from ..scene.recipe import load_recipe
-
-    check_at_least(n=(n, 1), spp=(spp, 1), workers=(workers, 1), seed=(seed, 0),
-                   images_per_scene=(images_per_scene, 1))
+    denoise: Open Image Denoise on the colour (None: the recipe's `render.denoise`).
+    Everything is checked before the first byte is written (`prepare_render`)."""
+    check_at_least(workers=(workers, 1))
     if executor not in ("local", "ray"):
         raise SogtError(f"unknown executor '{executor}' (local or ray)")
-    if fmt not in FORMATS:
-        raise SogtError(f"unknown format '{fmt}' (choose from {', '.join(FORMATS)})")
-    if layout not in LAYOUTS:
-        raise SogtError(f"unknown layout '{layout}' (choose from {', '.join(LAYOUTS)})")
-    if rgb_format not in ("jpg", "png"):
-        raise SogtError("--image-format is jpg or png")
-    overrides = dict(recipe_overrides or {})
-    if spp is not None:
-        overrides["render.spp"] = int(spp)
-    if distractor_gt:
-        overrides["objects.distractor_gt"] = True
-    if denoise is not None:
-        overrides["render.denoise"] = bool(denoise)
-    rec = load_recipe(recipe, overrides)
-    objset = load_object_set(objects, bop_root, obj_ids, scale)
-    if objset.K is None:
-        lm = PRESETS["lm"]
-        objset.K, objset.width, objset.height = lm.K_array, lm.width, lm.height
-    radius = rec["cameras"]["radius"]
-    if radius == "preset":
-        preset = PRESETS.get(objects)
-        radius = preset.camera_radius_mm if preset else PRESETS["lm"].camera_radius_mm
-    out = Path(out)
-    split_path = out / split
-    plan = RenderPlan(int(n), int(rec["cameras"]["per_scene"]), int(images_per_scene))
-    k, n_shards = shard
-    mine = [s for s in range(plan.n_scenes) if s % n_shards == k]
-    ensure_writable_dir(out)
+    job = prepare_render(out, objects, n, seed, recipe, spp, fmt, layout, shard, bop_root, obj_ids, scale,
+                         variant, rgb_format, split, recipe_overrides, images_per_scene, distractor_gt, denoise)
+    out = ensure_writable_dir(job.out)
+    k, n_shards = job.shard
+    with locks.hold(out / paths.render_lock(k, n_shards),
+                    f"another `sogt render` (pid {{pid}}) is writing shard {k}/{n_shards} of {out}; "
+                    f"wait for it to end, or stop it"):
+        _refuse_overlapping_shards(out, job.shard)
+        _claim(job, resume)
+        return _render(job, workers, executor, address, show_progress)
+
+
+def _refuse_overlapping_shards(out: Path, shard: tuple[int, int]) -> None:
+    """A live run of a shard k2/N2 that shares scene folders with k/N (k ≡ k2 mod gcd(N, N2))
+    would write the same files."""
+    k, n = shard
+    for lock in out.glob(paths.render_lock_glob()):
+        other = paths.parse_render_lock(lock.name)
+        if other is None or other == (k, n) or (k - other[0]) % math.gcd(n, other[1]):
+            continue
+        pid = locks.holder(lock)
+        if pid is not None:
+            raise SogtError(f"shard {other[0]}/{other[1]} of another `sogt render` (pid {pid}) is writing {out}, "
+                            f"and its scene folders overlap those of shard {k}/{n}")
+
+
+def _claim(job: RenderJob, resume: bool) -> None:
+    """Record the run's settings in OUT, or check them against those recorded there."""
+    path = job.out / paths.RENDER_MANIFEST
+    split_path = job.split_path
+    if not path.exists() and split_path.is_dir() and any(paths.is_scene_name(p.name) for p in split_path.iterdir()):
+        raise SogtError(f"{split_path} holds scene folders but {job.out} has no {paths.RENDER_MANIFEST} "
+                        f"(an older sogt's render, or another tool's): render into a new --out")
+    if create_json(path, job.manifest):
+        return
+    found = manifest.differences(read_json(path), job.manifest)
+    if found:
+        raise SogtError(f"{job.out} holds a render with other settings: {manifest.summary(found)}; "
+                        f"use the same settings to continue it, or a new --out")
     if not resume:
-        taken = [s for s in mine if (split_path / f"{s:06d}").exists()]
-        if taken:
-            raise SogtError(f"{split_path / f'{taken[0]:06d}'} exists: pass --resume to continue that run, or a new --out")
-    models = dict(objset.objects)
-    if distractors_have_gt(rec):
-        # Every drop of the run, not only this shard's, so all shards write the same models/.
-        models.update(run_distractors(rec, objset, int(seed), range(plan.n_drops)))
-    write_models(out / "models", models)
-    write_json(out / "camera.json", {"cx": objset.K[0, 2], "cy": objset.K[1, 2], "fx": objset.K[0, 0],
-                                     "fy": objset.K[1, 1], "width": objset.width, "height": objset.height,
-                                     "depth_scale": 0.1})
-    if fmt in ("wds", "both"):
-        write_key_to_shard(out / "wds" / "key_to_shard.json", {s: plan.keys(s) for s in range(plan.n_scenes)})
-    tasks, report = [], RenderReport()
-    for s in mine:
-        scene_dir = split_path / f"{s:06d}"
-        ensure_writable_dir(scene_dir)
-        for sub in ("", "rgb", "depth", "mask", "mask_visib", "targets", ".parts"):
-            if (scene_dir / sub).is_dir():
-                remove_stale_temporaries(scene_dir / sub)
-        merged = (scene_dir / "scene_gt.json").exists()
-        for g in plan.drops(s):
-            if merged or fragment_path(scene_dir, plan.scene_of(g)[1]).exists():
-                report.skipped_drops += 1
-            else:
-                tasks.append(g)
-    config = {
-        "n": plan.n, "per_drop": plan.per_drop, "images_per_scene": plan.images_per_scene, "seed": int(seed), "recipe": rec, "radius": tuple(radius),
-        "split_path": str(split_path), "layout": layout, "rgb_format": rgb_format, "variant": variant,
-        "variant_name": choose_variant(variant), "objects": objects, "bop_root": bop_root, "obj_ids": obj_ids,
-        "scale": scale,
-    }
-    names = {i: m.name for i, m in models.items()}
-    pending = {s: [g for g in plan.drops(s) if g in set(tasks)] for s in mine}
-    total = sum(plan.views(g) for g in tasks)
-    bar = progress(total, "render", show_progress)
+        for s in job.scenes:
+            if paths.scene_dir(split_path, s).exists():
+                raise SogtError(f"{paths.scene_dir(split_path, s)} exists: pass --resume to continue that run, "
+                                f"or a new --out")
+
+
+def _render(job: RenderJob, workers: int, executor: str, address: str | None, show_progress: bool) -> RenderReport:
+    out, plan, split_path = job.out, job.plan, job.split_path
+    for folder in (out, out / paths.MODELS, out / paths.WDS_DIR):
+        if folder.is_dir():
+            remove_stale_temporaries(folder)
+    write_models(out / paths.MODELS, job.models)
+    K = job.objset.K
+    write_json(out / paths.CAMERA, {"cx": K[0, 2], "cy": K[1, 2], "fx": K[0, 0], "fy": K[1, 1],
+                                    "width": job.objset.width, "height": job.objset.height, "depth_scale": 0.1})
+    if job.fmt in ("wds", "both"):
+        write_key_to_shard(out / paths.WDS_DIR / paths.KEY_TO_SHARD, range(plan.n_scenes), plan.keys)
+    report, todo = RenderReport(), []
+    for s in job.scenes:
+        sdir = paths.scene_dir(split_path, s)
+        drops = plan.drops(s)
+        if sdir.is_dir():
+            clear_killed_writes(sdir)
+            if scene_complete(sdir):
+                report.skipped_drops += len(drops)
+                continue
+            drops = [drops[0] + d for d in missing_drops(sdir, len(drops))]
+            report.skipped_drops += len(plan.drops(s)) - len(drops)
+        todo.append((s, drops))
+    tasks = [g for _, drops in todo for g in drops]
+    last_of_scene = {drops[-1]: s for s, drops in todo if drops}
+    names = {i: m.name for i, m in job.models.items()}
+    finish = lambda s: _finish_scene(job, s, names)  # noqa: E731
+    bar = progress(sum(plan.views(g) for g in tasks), "render", show_progress)
+    ticks = SharedCount() if executor == "local" else None
     start = time.perf_counter()
     threads = 1 if workers > 1 else None
     try:
-        for s in [s for s in mine if not pending[s]]:
-            _finish_scene(split_path, s, plan, names, fmt, layout)
+        for s, drops in todo:
+            if not drops:
+                finish(s)
         if executor == "ray":
-            results = ray_map(render_drop, tasks, _init_worker, (config, 1), address, DROPS_PER_PROCESS)
+            results = ray_map(render_drop, tasks, _init_worker, (job.config, 1), address, DROPS_PER_PROCESS)
         else:
-            results = ordered_map(render_drop, tasks, workers, _init_worker, (config, threads), (objset,),
-                                  tasks_per_process=DROPS_PER_PROCESS)
-        for res in results:
-            report.images += res["images"]
-            for key, value in res["stages"].items():
-                report.stage_seconds[key] += value
-            report.rss_mb.append((report.images, res["rss_mb"]))
-            report.peak_rss_mb.append((report.images, res["peak_rss_mb"]))
-            report.parent_rss_mb.append((report.images, current_rss_mb()))
-            bar.update(res["images"])
-            s = plan.scene_of(res["drop"])[0]
-            pending[s].remove(res["drop"])
-            if not pending[s]:
-                _finish_scene(split_path, s, plan, names, fmt, layout)
+            results = ordered_map(render_drop, tasks, workers, _init_worker, (job.config, threads, ticks),
+                                  (job.objset,), tasks_per_process=DROPS_PER_PROCESS)
+        with follow(bar, ticks):
+            for res in results:
+                report.images += res["images"]
+                for key, value in res["stages"].items():
+                    report.stage_seconds[key] += value
+                report.rss_mb.append((report.images, res["rss_mb"]))
+                report.peak_rss_mb.append((report.images, res["peak_rss_mb"]))
+                report.parent_rss_mb.append((report.images, current_rss_mb()))
+                if ticks is None:
+                    bar.update(res["images"])
+                if res["drop"] in last_of_scene:
+                    finish(last_of_scene[res["drop"]])
     finally:
         bar.close()
     report.seconds = time.perf_counter() - start
     return report
 
 
-def _finish_scene(split_path: Path, scene: int, plan: RenderPlan, names: dict, fmt: str, layout: str) -> None:
-    """Merge a completed scene folder's JSON files and write its webdataset shard."""
-    scene_dir = split_path / f"{scene:06d}"
-    if not (scene_dir / "scene_gt.json").exists():
-        merge_scene(scene_dir, len(plan.drops(scene)), names)
-    if fmt in ("wds", "both"):
-        shard = split_path.parent / "wds" / shard_name(scene)
-        if not shard.exists():
-            write_scene_shard(split_path, scene_dir, shard, layout)
+def _finish_scene(job: RenderJob, scene: int, names: dict) -> None:
+    """Merge a scene folder whose drops are all in, write its webdataset shard, and only then
+    mark it complete; any kill before that leaves it to be finished again by --resume."""
+    sdir = paths.scene_dir(job.split_path, scene)
+    merge_scene(sdir, len(job.plan.drops(scene)), names)
+    if job.fmt in ("wds", "both"):
+        write_scene_shard(job.split_path, sdir, job.out / paths.WDS_DIR / paths.shard_name(scene), job.layout)
+    retire_fragments(sdir)

@@ -6,14 +6,16 @@ the depth, P0 as colour (x, y, z normalised to Ω) and Q0 of the x and z planes 
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
 import imageio.v3 as iio
 import numpy as np
 from PIL import Image, ImageDraw
 
+from ..bop import paths
 from ..bop.scenewise import SceneReader, list_scene_dirs, split_dir
-from ..bop.targets_exr import read_target_exr, target_exr_path
+from ..bop.targets_exr import read_target_exr
 from ..camera import project, transform
 from ..catalog.objectset import load_models_dir
 from ..errors import SogtError, check_at_least
@@ -45,10 +47,17 @@ def cuboid_corners(box_min: np.ndarray, box_max: np.ndarray) -> np.ndarray:
 
 def sheet(scene: SceneReader, im_id: int, objset) -> Image.Image:
     """The contact sheet of one image: 3 x 2 panels at the image's size."""
-    rgb_path = next(iter(sorted((scene.path / "rgb").glob(f"{im_id:06d}.*"))), None)
+    rgb_path = paths.find_rgb(scene.path, im_id)
     if rgb_path is None:
         raise SogtError(f"no rgb image {im_id} in {scene.path}")
-    rgb = np.atleast_3d(iio.imread(rgb_path))[..., :3]
+    try:
+        rgb = np.atleast_3d(iio.imread(rgb_path))[..., :3]
+    except Exception:
+        raise SogtError(f"cannot read image {rgb_path}") from None
+    if rgb.dtype != np.uint8:
+        rgb = (rgb.astype(np.float64) * (255.0 / np.iinfo(rgb.dtype).max)).astype(np.uint8)
+    if rgb.shape[2] == 1:
+        rgb = np.repeat(rgb, 3, axis=2)
     H, W = rgb.shape[:2]
     frame = scene.frame(im_id)
     overlay = rgb.astype(np.float32)
@@ -59,16 +68,18 @@ def sheet(scene: SceneReader, im_id: int, objset) -> Image.Image:
     for ins in frame.instances:
         color = _PALETTE[ins.gt_id % len(_PALETTE)]
         if scene.has_masks("mask_visib"):
-            visib = scene.mask(im_id, ins.gt_id, "mask_visib")
+            visib = scene.mask(im_id, ins.gt_id, "mask_visib", (W, H))
             overlay[visib] = 0.45 * overlay[visib] + 0.55 * color
         if ins.obj_id in objset.objects:
             obj = objset[ins.obj_id]
             cam = transform(ins.R, ins.t, cuboid_corners(obj.box_min, obj.box_max))
             if (cam[:, 2] > 0).all():
                 boxes.append((project(frame.K, cam), tuple(int(c) for c in color)))
-        path = target_exr_path(scene.path, im_id, ins.gt_id)
+        path = paths.target_exr_path(scene.path, im_id, ins.gt_id)
         if path.exists() and ins.obj_id in objset.objects:
             tg = read_target_exr(path)
+            if tg["image_size"] != (W, H):
+                raise SogtError(f"target {path} is for {tg['image_size'][0]}x{tg['image_size'][1]} images, not {W}x{H}")
             obj = objset[ins.obj_id]
             x1, y1, x2, y2 = tg["xyxy"]
             size = obj.box_max - obj.box_min
@@ -81,8 +92,10 @@ def sheet(scene: SceneReader, im_id: int, objset) -> Image.Image:
                               (tg["q6"][..., 2 * a + 1] - obj.box_min[c]) / size[c],
                               np.full(vis.shape, 0.35)], axis=-1)
                 img[y1:y2 + 1, x1:x2 + 1][ok] = (np.clip(q[ok], 0, 1) * 255).astype(np.uint8)
-    panels = [rgb, overlay.astype(np.uint8), depth_colors(scene.depth(im_id)) if (scene.path / "depth").is_dir()
-              else np.zeros_like(rgb), p_img, qx_img, qz_img]
+    depth = scene.depth(im_id) if (scene.path / paths.DEPTH_DIR).is_dir() else np.zeros((H, W))
+    if depth.shape != (H, W):
+        raise SogtError(f"depth image {im_id} of {scene.path} is not {W}x{H}")
+    panels = [rgb, overlay.astype(np.uint8), depth_colors(depth), p_img, qx_img, qz_img]
     titles = ["RGB", "mask_visib + cuboids", "depth", "P0 (xyz in the cuboid)", "Q0 plane x (y, z)", "Q0 plane z (x, y)"]
     canvas = Image.new("RGB", (3 * W, 2 * H))
     for k, (panel, title) in enumerate(zip(panels, titles)):
@@ -100,23 +113,24 @@ def sheet(scene: SceneReader, im_id: int, objset) -> Image.Image:
 
 def run_show(dataset_dir: str | Path, split: str = "train_pbr", n: int = 4, out: str | Path | None = None,
              models_dir: str | Path | None = None) -> list[Path]:
-    """Write contact sheets of the first n images of the split; returns their paths."""
+    """Write contact sheets of the first n images of the split; returns their paths. Every
+    sheet is made before the first is written, so bad input writes none."""
     check_at_least(n=(n, 1))
     dataset_dir = Path(dataset_dir)
     split_path = split_dir(dataset_dir, split)
     out = Path(out) if out else dataset_dir / "sheets"
-    objset = load_models_dir(models_dir or dataset_dir / "models")
-    written = []
+    objset = load_models_dir(models_dir or dataset_dir / paths.MODELS)
+    sheets = []
     for scene_dir in list_scene_dirs(split_path):
         scene = SceneReader(scene_dir)
-        for im_id in scene.im_ids:
-            if len(written) >= n:
-                return written
-            path = out / f"{scene.scene_id:06d}_{im_id:06d}.png"
-            import io
-
+        for im_id in scene.im_ids[:n - len(sheets)]:
             buf = io.BytesIO()
             sheet(scene, im_id, objset).save(buf, format="PNG")
-            write_bytes(path, buf.getvalue())
-            written.append(path)
-    return written
+            sheets.append((out / f"{paths.image_key(scene.scene_id, im_id)}.png", buf.getvalue()))
+        if len(sheets) >= n:
+            break
+    if not sheets:
+        raise SogtError(f"no image in {split_path}")
+    for path, data in sheets:
+        write_bytes(path, data)
+    return [path for path, _ in sheets]

@@ -3,20 +3,29 @@
 P0 comes from casting each object alone (GDR-Net's xyz_crop convention). The visible pixels
 come from the dataset's own mask_visib files, since BOP's PBR scenes hold distractors that
 have no GT; without masks, the first hit among the GT instances is used instead.
+
+Every input is checked before the first target is written (the scenes' JSON, the models,
+every mask the run will read), and a pose that contradicts the dataset's masks never passes
+silently: it is an error in SPLIT/targets_report.json and on stderr, and no target is kept
+for it. The report is rewritten as the run goes, so `--resume` keeps what earlier runs found.
 """
 
 from __future__ import annotations
 
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 
-from ..bop.scenewise import SceneReader, image_size, list_scene_dirs, split_dir
-from ..bop.targets_out import LAYOUTS, target_paths, write_targets
+from .. import locks, manifest
+from ..bop import paths
+from ..bop.scenewise import SceneReader, image_size, list_scene_dirs, mask_size, split_dir
+from ..bop.targets_out import remove_targets, write_targets
 from ..catalog.objectset import available_obj_ids, load_models_dir
 from ..errors import SogtError, check_at_least
-from ..fileio import ensure_writable_dir, remove_stale_temporaries, write_json
+from ..fileio import ensure_writable_dir, read_json, remove_stale_temporaries, write_json
 from ..gt import first_hit
 from ..gt.targets import instance_targets, mask_iou
 from ..progress import progress
@@ -28,15 +37,17 @@ SILHOUETTE_IOU_MIN = 0.9
 # Wrong poses, models or units are systematic, so checking every 10th image finds them while
 # sparing 90% of the full-mask PNG decodes (a fifth of the time per image).
 SILHOUETTE_EVERY = 10
+REPORT_EVERY_S = 30.0  # how often the report is rewritten during a run
+ENTRY_KINDS = ("errors", "low_iou", "no_pixels")
 
 
 def frame_targets(caster, frame, obj_ids, width, height, visib_masks=None, full_masks=None):
-    """Targets of every selected instance of one frame.
+    """Targets of every selected instance of one frame, as (Instance, InstanceTargets or None)
+    pairs in gt order; None where the instance casts no pixel in the image.
 
     caster: a RayCaster over the objects; frame: a bop.scenewise.Frame; obj_ids: the objects
     to produce targets for (None: all). visib_masks / full_masks: gt_id -> (H, W) bool from the
     dataset, or None (then visibility is the first hit among the GT instances).
-    Returns a list of InstanceTargets (instances with no pixel in the image are skipped).
     """
     known = set(caster.obj_ids)
     wanted = [k for k, ins in enumerate(frame.instances)
@@ -60,33 +71,37 @@ def frame_targets(caster, frame, obj_ids, width, height, visib_masks=None, full_
         visible = visib_masks[ins.gt_id] if visib_masks is not None else ids == slot
         tg = instance_targets(ins.gt_id, ins.obj_id, hits.u[sl], hits.v[sl], hits.p0[sl], hits.q6[sl],
                               hits.valid[sl], visible, width, height)
-        if tg is None:
-            continue
-        if full_masks is not None and ins.gt_id in full_masks:
+        if tg is not None and full_masks is not None and ins.gt_id in full_masks:
             tg.iou = mask_iou(full_masks[ins.gt_id], tg)
-        out.append(tg)
+        out.append((ins, tg))
     return out
 
 
-def expected_outputs(split_path, scene_dir, frame, layout, obj_ids):
-    paths = []
-    for ins in frame.instances:
-        if obj_ids is None or ins.obj_id in obj_ids:
-            paths += target_paths(split_path, scene_dir, frame.scene_id, frame.im_id, ins.gt_id, layout)
-    return paths
+def judge(instance, target, visib_mask) -> str | None:
+    """Why a target must not be kept (the pose contradicts the dataset's visible mask), or None.
 
-
-def output_dirs(split_path: Path, scene: SceneReader, layout: str) -> list[Path]:
-    dirs = []
-    if layout in ("sogt", "both"):
-        dirs.append(scene.path / "targets")
-    if layout in ("sopose", "both"):
-        dirs += [split_path / "xyz_crop" / f"{scene.scene_id:06d}", split_path / "Q0" / f"{scene.scene_id:06d}"]
-    return dirs
+    target: InstanceTargets or None (no pixel cast in the image); visib_mask: the dataset's
+    (H, W) mask, or None when visibility comes from the first hit.
+    """
+    seen = int(np.count_nonzero(visib_mask)) if visib_mask is not None else 0
+    if not seen:
+        return None
+    if target is None:
+        return f"the pose casts no pixel in the image, but mask_visib has {seen} (behind the camera or out of view?)"
+    if not target.mask_visib.any():
+        return f"the pose's silhouette misses all {seen} pixels of mask_visib"
+    return None
 
 
 @dataclass
 class TargetsReport:
+    """What a run (with what earlier runs of --resume found) produced and found.
+
+    errors, low_iou, no_pixels: entries {"scene_id", "im_id", "gt_id", "obj_id", ...}; errors
+    carry "problem", low_iou "iou". `settings` decide the targets' bytes.
+    """
+
+    settings: dict = field(default_factory=dict)
     images: int = 0
     skipped: int = 0
     instances: int = 0
@@ -94,7 +109,9 @@ class TargetsReport:
     first_image_s: float = 0.0  # start-up: processes, Mitsuba, models, the first frame
     visibility: str = ""
     silhouettes_checked: int = 0
+    errors: list = field(default_factory=list)
     low_iou: list = field(default_factory=list)
+    no_pixels: list = field(default_factory=list)
 
     @property
     def images_per_s(self) -> float:
@@ -108,14 +125,18 @@ class TargetsReport:
 
     def as_dict(self) -> dict:
         return {
-            "images": self.images, "skipped_done": self.skipped, "instances": self.instances,
-            "seconds": round(self.seconds, 3), "images_per_s": round(self.images_per_s, 3),
-            "first_image_s": round(self.first_image_s, 3),
+            "settings": self.settings, "images": self.images, "skipped_done": self.skipped,
+            "instances": self.instances, "seconds": round(self.seconds, 3),
+            "images_per_s": round(self.images_per_s, 3), "first_image_s": round(self.first_image_s, 3),
             "steady_images_per_s": round(self.steady_images_per_s, 3),
             "visibility": self.visibility, "silhouette_iou_min": SILHOUETTE_IOU_MIN,
             "silhouettes_checked": self.silhouettes_checked,
-            "low_iou": self.low_iou,
+            **{kind: sorted(getattr(self, kind), key=_entry_order) for kind in ENTRY_KINDS},
         }
+
+
+def _entry_order(e: dict) -> tuple:
+    return e["scene_id"], e["im_id"], e["gt_id"]
 
 
 # Worker state: one caster per process, built once.
@@ -135,24 +156,39 @@ def _init_worker(models_dir, model_ids, scale, variant, threads=None, objects=No
         dr.set_thread_count(threads)
 
 
-def _process(task):
+def _process(task) -> dict:
     split_path, scene_dir, im_id, obj_ids, layout, image_wh, dtype, use_masks, check_silhouettes = task
     scene = _scene(scene_dir)
     frame = scene.frame(im_id)
-    width, height = image_wh
     visib = full = None
     known = set(_worker["caster"].obj_ids)
     sel = [i for i in frame.instances if i.obj_id in known and (obj_ids is None or i.obj_id in obj_ids)]
     if use_masks:
-        visib = {i.gt_id: scene.mask(im_id, i.gt_id, "mask_visib") for i in sel}
+        visib = {i.gt_id: scene.mask(im_id, i.gt_id, "mask_visib", image_wh) for i in sel}
         if check_silhouettes and scene.has_masks("mask"):
-            full = {i.gt_id: scene.mask(im_id, i.gt_id, "mask") for i in sel}
-    targets = frame_targets(_worker["caster"], frame, obj_ids, width, height, visib, full)
-    write_targets(Path(split_path), Path(scene_dir), frame.scene_id, im_id, targets, layout, image_wh, dtype)
-    return (
-        frame.scene_id, im_id, len(targets), sum(t.iou is not None for t in targets),
-        [(t.gt_id, t.obj_id, t.iou) for t in targets if t.iou is not None and t.iou < SILHOUETTE_IOU_MIN],
-    )
+            full = {i.gt_id: scene.mask(im_id, i.gt_id, "mask", image_wh) for i in sel}
+    result = {"scene_id": frame.scene_id, "im_id": im_id, "written": 0, "checked": 0,
+              **{kind: [] for kind in ENTRY_KINDS}}
+    keep = []
+    for ins, tg in frame_targets(_worker["caster"], frame, obj_ids, *image_wh, visib, full):
+        ids = {"scene_id": frame.scene_id, "im_id": im_id, "gt_id": ins.gt_id, "obj_id": ins.obj_id}
+        problem = judge(ins, tg, visib[ins.gt_id] if visib is not None else None)
+        if tg is not None and tg.iou is not None:
+            result["checked"] += 1
+            if tg.iou < SILHOUETTE_IOU_MIN:
+                result["low_iou"].append({**ids, "iou": round(float(tg.iou), 4)})
+        if problem:
+            result["errors"].append({**ids, "problem": problem})
+        elif tg is None:
+            result["no_pixels"].append(ids)
+        else:
+            keep.append(tg)
+            continue
+        # No target for it: an earlier run's file would be stale.
+        remove_targets(Path(split_path), frame.scene_id, im_id, ins.gt_id, layout)
+    write_targets(Path(split_path), frame.scene_id, im_id, keep, layout, image_wh, dtype)
+    result["written"] = len(keep)
+    return result
 
 
 def _scene(scene_dir) -> SceneReader:
@@ -161,6 +197,60 @@ def _scene(scene_dir) -> SceneReader:
         cache.clear()
         cache[scene_dir] = SceneReader(scene_dir)
     return cache[scene_dir]
+
+
+def _check_masks(scenes, tasks, image_wh, workers: int, show_progress: bool) -> None:
+    """Every mask the tasks will read exists and has the images' size (headers only)."""
+    needed = []
+    listing: dict = {}
+    for scene_dir, im_id, wanted, use_masks, check_silhouettes in tasks:
+        if not use_masks:
+            continue
+        scene = scenes[scene_dir]
+        kinds = ("mask_visib", "mask") if check_silhouettes and scene.has_masks("mask") else ("mask_visib",)
+        for ins in scene.frame(im_id).instances:
+            if wanted is None or ins.obj_id in wanted:
+                for kind in kinds:
+                    folder = scene.path / kind
+                    if folder not in listing:
+                        listing[folder] = {p.name for p in folder.iterdir()} if folder.is_dir() else set()
+                    path = scene.mask_path(im_id, ins.gt_id, kind)
+                    if path.name not in listing[folder]:
+                        raise SogtError(f"missing mask {path}")
+                    needed.append(path)
+    if not needed:
+        return
+    bar = progress(len(needed), "checking masks", show_progress and len(needed) > 20000, unit="mask")
+    try:
+        with ThreadPoolExecutor(max(4, 2 * workers)) as pool:
+            for path, size in zip(needed, pool.map(mask_size, needed, chunksize=256)):
+                if size != tuple(image_wh):
+                    raise SogtError(f"mask {path} is {size[0]}x{size[1]}, the images are {image_wh[0]}x{image_wh[1]}")
+                bar.update(1)
+    finally:
+        bar.close()
+
+
+def _previous_report(path: Path, settings: dict) -> dict:
+    """The entries of an earlier run's report, keyed by (scene_id, im_id), if its settings
+    are this run's; SogtError if they are not."""
+    recorded = read_json(path)
+    if not isinstance(recorded, dict):
+        raise SogtError(f"{path} is not a targets report")
+    found = manifest.differences(recorded.get("settings", {}), settings)
+    if found:
+        raise SogtError(f"{path.parent} holds targets made with other settings: {manifest.summary(found)}; "
+                        f"run without --resume to redo them all")
+    entries: dict = {}
+    for kind in ENTRY_KINDS:
+        listed = recorded.get(kind, [])
+        if not isinstance(listed, list):
+            raise SogtError(f"{path}: '{kind}' is not a list")
+        for e in listed:
+            if not (isinstance(e, dict) and all(type(e.get(k)) is int for k in ("scene_id", "im_id", "gt_id", "obj_id"))):
+                raise SogtError(f"{path}: malformed '{kind}' entry {e!r}"[:200])
+            entries.setdefault((e["scene_id"], e["im_id"]), {k: [] for k in ENTRY_KINDS})[kind].append(e)
+    return entries
 
 
 def run_targets(
@@ -181,30 +271,33 @@ def run_targets(
     """Compute and write P0/Q0 targets for a split; returns a TargetsReport.
 
     layout: 'sogt' (EXR per instance in SCENE/targets/), 'sopose' (xyz_crop/ and Q0/
-    pickles) or 'both'. resume: skip images whose outputs all exist. silhouette_every: compare
-    the cast silhouettes with the dataset's `mask` files on every N-th image of each scene
-    (1: every image, 0: never).
+    pickles) or 'both'. resume: skip images whose outputs all exist (or that an earlier run
+    found to have none), keeping the earlier report's entries for them. silhouette_every:
+    compare the cast silhouettes with the dataset's `mask` files on every N-th image of each
+    scene (1: every image, 0: never).
     """
+    from ..render.variant import choose_variant
+    from ..bop.targets_exr import FLOAT_TYPES
+
     if silhouette_every < 0:
-        raise SogtError(f"silhouette_every must be >= 0, not {silhouette_every}")
+        raise SogtError(f"--silhouette-every must be at least 0, not {silhouette_every}")
     check_at_least(workers=(workers, 1), max_images=(max_images, 1))
-    if layout not in LAYOUTS:
-        raise SogtError(f"unknown layout '{layout}' (choose from {', '.join(LAYOUTS)})")
+    if layout not in paths.LAYOUTS:
+        raise SogtError(f"unknown layout '{layout}' (choose from {', '.join(paths.LAYOUTS)})")
+    if dtype not in FLOAT_TYPES:
+        raise SogtError(f"unknown --dtype '{dtype}' (choose from {', '.join(FLOAT_TYPES)})")
+    choose_variant(variant)
     dataset_dir = Path(dataset_dir)
     split_path = split_dir(dataset_dir, split)
     scene_dirs = list_scene_dirs(split_path)
     if not scene_dirs:
-        raise SogtError(f"split {split_path} holds no scene folders with scene_gt.json")
-    models_dir = Path(models_dir) if models_dir else dataset_dir / "models"
+        raise SogtError(f"split {split_path} holds no scene folders with {paths.SCENE_GT}")
+    models_dir = Path(models_dir) if models_dir else dataset_dir / paths.MODELS
     wanted = None if obj_ids is None else {int(i) for i in obj_ids}
 
     # Read and check every scene's JSON up front: bad input fails before anything is written.
-    scenes = [SceneReader(p) for p in scene_dirs]
-    used = set()
-    for scene in scenes:
-        for im_id in scene.im_ids:
-            frame = scene.frame(im_id)
-            used.update(i.obj_id for i in frame.instances)
+    scenes = {str(p): SceneReader(p) for p in scene_dirs}
+    used = set().union(*(s.obj_ids for s in scenes.values()))
     available = set(available_obj_ids(models_dir))
     if wanted is not None:
         unknown = sorted(wanted - available)
@@ -214,59 +307,81 @@ def run_targets(
     missing = sorted((used if wanted is None else used & wanted) - available)
     if missing:
         raise SogtError(f"scene_gt references obj_id {', '.join(map(str, missing))} with no model in {models_dir}")
-    use_masks = all(s.has_masks("mask_visib") for s in scenes)
+    use_masks = all(s.has_masks("mask_visib") for s in scenes.values())
     # Without masks all GT objects occlude, so all their models are needed.
     model_ids = sorted(used & available) if not use_masks or wanted is None else sorted(used & wanted)
     if not model_ids:
         raise SogtError("no instance of the selected objects in this split")
     # Checking the models here (units, corrupt files) keeps errors out of the workers.
     objects = load_models_dir(models_dir, model_ids, scale).objects
-    image_wh = image_size(dataset_dir, scenes[0])
+    image_wh = image_size(dataset_dir, next(iter(scenes.values())))
+    visibility = "mask_visib files" if use_masks else "first hit among the GT instances (the split has no mask_visib)"
+    settings = manifest.normalised({
+        "scale": float(scale), "visibility": "mask_visib" if use_masks else "first_hit",
+        "models": {str(i): objects[i].digest() for i in model_ids},
+        **({"exr_dtype": dtype} if paths.has_exr(layout) else {}),
+    })
+    report_path = split_path / paths.TARGETS_REPORT
+    earlier = _previous_report(report_path, settings) if resume and report_path.exists() else {}
 
-    for scene in scenes:
-        for out_dir in output_dirs(split_path, scene, layout):
-            ensure_writable_dir(out_dir)
-            remove_stale_temporaries(out_dir)
-
-    report = TargetsReport(visibility="mask_visib files" if use_masks else
-                           "first hit among the GT instances (the split has no mask_visib)")
+    report = TargetsReport(settings=settings, visibility=visibility)
     tasks = []
-    for scene in scenes:
+    for scene in scenes.values():
         for index, im_id in enumerate(scene.im_ids):
             if max_images is not None and len(tasks) + report.skipped >= max_images:
                 break
-            if resume:
-                frame = scene.frame(im_id)
-                outs = expected_outputs(split_path, scene.path, frame, layout, wanted)
-                if outs and all(p.exists() for p in outs):
-                    report.skipped += 1
-                    continue
+            if resume and _done(split_path, scene, im_id, layout, wanted, earlier.get((scene.scene_id, im_id))):
+                report.skipped += 1
+                for kind, entries in earlier.get((scene.scene_id, im_id), {}).items():
+                    getattr(report, kind).extend(entries)
+                continue
             check = silhouette_every > 0 and index % silhouette_every == 0
             tasks.append((str(split_path), str(scene.path), im_id, wanted, layout, image_wh, dtype, use_masks, check))
+    _check_masks(scenes, [(t[1], t[2], t[3], t[7], t[8]) for t in tasks], image_wh, workers, show_progress)
+    ensure_writable_dir(split_path)
 
-    start = time.perf_counter()
-    bar = progress(len(tasks), f"targets {split}", show_progress)
-    # One process per core: drjit's own thread pool in each worker would oversubscribe.
-    threads = 1 if workers > 1 else None
-    try:
-        for res in ordered_map(_process, tasks, workers, _init_worker,
-                               (str(models_dir), model_ids, scale, variant, threads), (objects,), chunksize=8):
-            _collect(report, res, start)
-            bar.update(1)
-    finally:
-        bar.close()
-    report.seconds = time.perf_counter() - start
-    write_json(split_path / "targets_report.json", report.as_dict())
+    with locks.hold(split_path / paths.TARGETS_LOCK,
+                    f"another `sogt targets` (pid {{pid}}) is writing targets in {split_path}; wait for it to end"):
+        for scene in scenes.values():
+            for out_dir in paths.target_dirs(split_path, scene.scene_id, layout):
+                ensure_writable_dir(out_dir)
+                remove_stale_temporaries(out_dir)
+        start = last_write = time.perf_counter()
+        bar = progress(len(tasks), f"targets {split}", show_progress)
+        # One process per core: drjit's own thread pool in each worker would oversubscribe.
+        threads = 1 if workers > 1 else None
+        try:
+            for res in ordered_map(_process, tasks, workers, _init_worker,
+                                   (str(models_dir), model_ids, scale, variant, threads), (objects,), chunksize=8):
+                _collect(report, res, start)
+                bar.update(1)
+                if time.perf_counter() - last_write > REPORT_EVERY_S:
+                    report.seconds = time.perf_counter() - start
+                    write_json(report_path, report.as_dict())
+                    last_write = time.perf_counter()
+        finally:
+            bar.close()
+        report.seconds = time.perf_counter() - start
+        write_json(report_path, report.as_dict())
     return report
 
 
-def _collect(report: TargetsReport, res, start: float) -> None:
-    scene_id, im_id, n, checked, low = res
+def _done(split_path, scene, im_id, layout, wanted, earlier: dict | None) -> bool:
+    """Whether an image needs no work: each selected instance has all its target files, or an
+    earlier run found it has no pixel in the image. Instances with errors are done again."""
+    settled = {e["gt_id"] for e in (earlier or {}).get("no_pixels", [])}
+    for ins in scene.frame(im_id).instances:
+        if (wanted is None or ins.obj_id in wanted) and ins.gt_id not in settled:
+            if not all(p.exists() for p in paths.target_paths(split_path, scene.scene_id, im_id, ins.gt_id, layout)):
+                return False
+    return True
+
+
+def _collect(report: TargetsReport, res: dict, start: float) -> None:
     if report.images == 0:
         report.first_image_s = time.perf_counter() - start
     report.images += 1
-    report.instances += n
-    report.silhouettes_checked += checked
-    for gt_id, obj_id, iou in low:
-        report.low_iou.append({"scene_id": scene_id, "im_id": im_id, "gt_id": gt_id, "obj_id": obj_id,
-                               "iou": round(float(iou), 4)})
+    report.instances += res["written"]
+    report.silhouettes_checked += res["checked"]
+    for kind in ENTRY_KINDS:
+        getattr(report, kind).extend(res[kind])

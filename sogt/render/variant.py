@@ -14,6 +14,8 @@ import subprocess
 import warnings
 from pathlib import Path
 
+from ..errors import SogtError, SogtWarning
+
 MIN_LLVM = 16
 VARIANTS = ("cuda_ad_rgb", "llvm_ad_rgb", "scalar_rgb")
 _LLVM_GLOBS = (
@@ -60,8 +62,6 @@ def choose_variant(prefer: str | None = None) -> str:
     """The variant to use: `prefer` if given, else cuda, llvm, scalar in that order."""
     if prefer:
         if prefer not in VARIANTS:
-            from ..errors import SogtError
-
             raise SogtError(f"unknown variant '{prefer}' (choose from {', '.join(VARIANTS)})")
         return prefer
     if gpu_present():
@@ -101,12 +101,10 @@ def set_variant(prefer: str | None = None) -> str:
         if variant != wanted or (variant == "scalar_rgb" and not explicit):
             warnings.warn(
                 f"Mitsuba runs the slow '{variant}' variant; install libLLVM >= {MIN_LLVM} "
-                "(apt-get install libllvm19) for the fast CPU backend", RuntimeWarning, stacklevel=2,
+                "(apt-get install libllvm19) for the fast CPU backend", SogtWarning, stacklevel=2,
             )
         _active = variant
         return variant
-    from ..errors import SogtError
-
     raise SogtError("no Mitsuba variant could be started")
 
 

@@ -1,26 +1,121 @@
-"""Distractor objects: pybullet_data's 1000 procedural random_urdfs shapes, without GT."""
+"""Distractor objects: pybullet_data's 1000 procedural random_urdfs shapes, without GT.
+
+Some shapes of that pool are broken (random_urdfs/168 has only NaN vertices), so the pool is
+checked once before a run draws from it. Validity is a function of the files alone, so every
+machine and shard excludes the same ones; the check is cached under the pool's content digest.
+"""
 
 from __future__ import annotations
+
+import functools
+import hashlib
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import trimesh
 
 from ..catalog.demo import pybullet_data_path
 from ..catalog.mesh import ObjectModel, load_mesh, object_from_mesh
+from ..errors import SogtError
+from ..fileio import read_json, write_json
 from ..linalg import norm
 
 # Distractor ids live far above any BOP obj_id, so they never collide with targets.
 DISTRACTOR_ID_BASE = 100000
+POOL_FOLDER = "random_urdfs"
+CHECK_VERSION = 1  # bump when _problem changes, so that cached checks are redone
 
 
-def distractor_count() -> int:
-    return len(list((pybullet_data_path() / "random_urdfs").glob("[0-9][0-9][0-9]")))
+@dataclass(frozen=True)
+class DistractorPool:
+    """The random_urdfs shapes in `folder` a scene may draw: `size` indices, of which
+    `broken` (index -> why) are never drawn; digest: SHA-256 of the pool's mesh files."""
+
+    folder: str
+    size: int
+    broken: dict = field(default_factory=dict)
+    digest: str = ""
+
+    def draw(self, rng: np.random.Generator) -> int:
+        """A usable index, uniform over the pool: broken draws are drawn again, so the draws
+        of a seed that never meets a broken shape are those of an unchecked pool."""
+        while True:
+            index = int(rng.integers(self.size))
+            if index not in self.broken:
+                return index
+
+    def warning(self) -> str | None:
+        """One line naming the excluded shapes, or None."""
+        if not self.broken:
+            return None
+        names = ", ".join(f"{i:03d} ({why})" for i, why in sorted(self.broken.items()))
+        return f"{len(self.broken)} broken distractor mesh(es) in {self.folder} never drawn: {names}"
+
+    def load(self, index: int, diameter: float, color: np.ndarray) -> ObjectModel:
+        """Shape `index` as an ObjectModel of the given diameter (mm) and flat RGB colour."""
+        return load_distractor(index, diameter, color, self.folder)
 
 
-def load_distractor(index: int, diameter: float, color: np.ndarray) -> ObjectModel:
-    """random_urdfs/NNN as an ObjectModel of the given diameter (mm) and flat colour."""
-    folder = pybullet_data_path() / "random_urdfs" / f"{index:03d}"
-    mesh = load_mesh(folder / f"{index:03d}.obj")
+def _mesh_file(root: Path, index: int) -> Path:
+    return root / f"{index:03d}" / f"{index:03d}.obj"
+
+
+def _problem(path: Path) -> str | None:
+    """Why a pool mesh cannot be used (None if it can): unreadable, empty, non-finite, flat."""
+    try:
+        mesh = load_mesh(path)
+    except SogtError as exc:
+        text = str(exc)
+        return text.split(f"{path} ", 1)[-1] if str(path) in text else text
+    if not (np.ptp(np.asarray(mesh.vertices), axis=0) > 0).all():
+        return "flat in some axis"
+    return None
+
+
+def _cache_path(digest: str) -> Path:
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base) / "sogt" / f"distractor-pool-{digest[:20]}.json"
+
+
+@functools.lru_cache(maxsize=4)
+def distractor_pool(root: str | None = None) -> DistractorPool:
+    """The checked pool under `root` (default: pybullet_data/random_urdfs)."""
+    folder = Path(root) if root else pybullet_data_path() / POOL_FOLDER
+    indices = sorted(int(p.name) for p in folder.glob("[0-9][0-9][0-9]") if p.is_dir())
+    if indices != list(range(len(indices))):
+        raise SogtError(f"the distractor pool {folder} is not numbered 000, 001, ... without gaps")
+    sha = hashlib.sha256()
+    for index in indices:
+        path = _mesh_file(folder, index)
+        sha.update(f"{index}:".encode())
+        sha.update(path.read_bytes() if path.is_file() else b"(missing)")
+    sha.update(f"check {CHECK_VERSION}".encode())
+    digest = sha.hexdigest()
+    cache = _cache_path(digest)
+    try:
+        broken = {int(k): str(v) for k, v in read_json(cache)["broken"].items()}
+    except (SogtError, KeyError, AttributeError, TypeError, ValueError):
+        broken = {}
+        for index in indices:
+            problem = _problem(_mesh_file(folder, index))
+            if problem:
+                broken[index] = problem
+        try:
+            write_json(cache, {"pool": str(folder), "digest": digest, "broken": {str(k): v for k, v in broken.items()}})
+        except SogtError:
+            pass  # no writable cache: check again next time
+    if len(broken) == len(indices):
+        raise SogtError(f"no usable distractor mesh in {folder}")
+    return DistractorPool(str(folder), len(indices), broken, digest)
+
+
+def load_distractor(index: int, diameter: float, color: np.ndarray, folder: str | None = None) -> ObjectModel:
+    """random_urdfs/NNN (in `folder`, default pybullet_data's) as an ObjectModel of the given
+    diameter (mm) and flat colour."""
+    folder = Path(folder) if folder else pybullet_data_path() / POOL_FOLDER
+    mesh = load_mesh(_mesh_file(folder, index))
     v = np.asarray(mesh.vertices, dtype=np.float64)
     v = v - (v.min(axis=0) + v.max(axis=0)) / 2
     extent = norm(np.ptp(v, axis=0))
@@ -29,4 +124,4 @@ def load_distractor(index: int, diameter: float, color: np.ndarray) -> ObjectMod
     rgba = np.round(np.append(np.asarray(color) * 255, 255)).astype(np.uint8)
     mesh.visual = trimesh.visual.ColorVisuals(mesh, vertex_colors=np.tile(rgba, (len(mesh.vertices), 1)))
     return object_from_mesh(mesh, DISTRACTOR_ID_BASE + index, name=f"random_urdf_{index:03d}",
-                            source=f"pybullet_data/random_urdfs/{index:03d}")
+                            source=f"pybullet_data/{POOL_FOLDER}/{index:03d}")

@@ -12,7 +12,7 @@ import numpy as np
 
 from ..catalog.mesh import ObjectModel
 from ..catalog.objectset import ObjectSet
-from .distractors import DISTRACTOR_ID_BASE, distractor_count, load_distractor
+from .distractors import DISTRACTOR_ID_BASE, DistractorPool, distractor_pool
 from .physics import drop, upright
 from .textures import folder_textures, pick_texture
 
@@ -68,9 +68,11 @@ def distractors_have_gt(recipe: dict) -> bool:
     return bool(recipe["objects"].get("distractor_gt", False))
 
 
-def draw_objects(recipe: dict, objset: ObjectSet, rng: np.random.Generator) -> tuple[list[int], list[tuple]]:
+def draw_objects(recipe: dict, objset: ObjectSet, rng: np.random.Generator,
+                 pool: DistractorPool | None = None) -> tuple[list[int], list[tuple]]:
     """The first draws of a drop: its target obj_ids and its distractors as (random_urdfs
-    index, diameter mm, RGB colour), in draw order.
+    index, diameter mm, RGB colour), in draw order. pool: the checked distractor pool
+    (default: pybullet_data's, checked when first needed).
 
     With `objects.distractor_gt`, a distractor's size and colour follow from its index alone
     (the same draws are still taken), so that each distractor obj_id names one mesh in models/.
@@ -80,10 +82,11 @@ def draw_objects(recipe: dict, objset: ObjectSet, rng: np.random.Generator) -> t
     keys = [int(k) for k in rng.choice(objset.obj_ids, size=n_targets, replace=True)]
     n_distractors = int(rng.integers(int(obj_cfg["distractors"][0]), int(obj_cfg["distractors"][1]) + 1))
     sizes = obj_cfg.get("distractor_diameter", (60, 200))
-    total = distractor_count() if n_distractors else 0
+    if n_distractors and pool is None:
+        pool = distractor_pool()
     specs = []
     for _ in range(n_distractors):
-        index, diameter, colour = int(rng.integers(total)), _range(rng, sizes), rng.uniform(0.1, 0.9, 3)
+        index, diameter, colour = pool.draw(rng), _range(rng, sizes), rng.uniform(0.1, 0.9, 3)
         if distractors_have_gt(recipe):
             own = np.random.default_rng([DISTRACTOR_ID_BASE, index])
             diameter, colour = _range(own, sizes), own.uniform(0.1, 0.9, 3)
@@ -91,24 +94,28 @@ def draw_objects(recipe: dict, objset: ObjectSet, rng: np.random.Generator) -> t
     return keys, specs
 
 
-def run_distractors(recipe: dict, objset: ObjectSet, seed: int, drops: range) -> dict[int, ObjectModel]:
+def run_distractors(recipe: dict, objset: ObjectSet, seed: int, drops, pool: DistractorPool | None = None
+                    ) -> dict[int, ObjectModel]:
     """Every distractor that drops (seeded by (seed, g)) place, by obj_id: the models a run
     with `objects.distractor_gt` lists in models/."""
+    pool = pool or distractor_pool()
     found: dict[int, tuple] = {}
     for g in drops:
-        for spec in draw_objects(recipe, objset, np.random.default_rng([seed, g]))[1]:
+        for spec in draw_objects(recipe, objset, np.random.default_rng([seed, g]), pool)[1]:
             found.setdefault(spec[0], spec)
-    return {DISTRACTOR_ID_BASE + i: load_distractor(*found[i]) for i in sorted(found)}
+    return {DISTRACTOR_ID_BASE + i: pool.load(*found[i]) for i in sorted(found)}
 
 
-def compose_scene(recipe: dict, objset: ObjectSet, rng: np.random.Generator) -> SceneLayout:
+def compose_scene(recipe: dict, objset: ObjectSet, rng: np.random.Generator,
+                  pool: DistractorPool | None = None) -> SceneLayout:
     """Draw a scene from the recipe: targets, distractors, resting poses, room and lights.
-    Distractors get GT (they count as targets) only with `objects.distractor_gt`."""
+    Distractors get GT (they count as targets) only with `objects.distractor_gt`.
+    pool: as for `draw_objects`."""
     obj_cfg, phys, room, lights = recipe["objects"], recipe["physics"], recipe["room"], recipe["lights"]
-    keys, specs = draw_objects(recipe, objset, rng)
+    keys, specs = draw_objects(recipe, objset, rng, pool)
     distractors = {}
     for spec in specs:
-        model = load_distractor(*spec)
+        model = (pool or distractor_pool()).load(*spec)
         distractors[model.obj_id] = model
         keys.append(model.obj_id)
     models = [distractors[k] if k in distractors else objset[k] for k in keys]

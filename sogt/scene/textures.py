@@ -48,6 +48,21 @@ def folder_textures(folder: str | Path) -> list[Path]:
     return files
 
 
+def check_texture_folder(folder: str | Path) -> list[Path]:
+    """`folder_textures`, with every file's image header read, so that a run refuses a broken
+    texture before it starts instead of in the drop that draws it."""
+    from PIL import Image
+
+    files = folder_textures(folder)
+    for path in files:
+        try:
+            with Image.open(path) as im:
+                im.verify()
+        except Exception:
+            raise SogtError(f"cannot read texture {path}") from None
+    return files
+
+
 def pick_texture(rng: np.random.Generator, source: str, files: list[Path] | None = None) -> np.ndarray:
     """A room texture: procedural when source == 'procedural', else a random image of `files`."""
     if source == "procedural":

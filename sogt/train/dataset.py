@@ -19,9 +19,11 @@ import numpy as np
 import torch
 from PIL import Image
 
+from ..bop import paths
 from ..bop.scenewise import SceneReader, list_scene_dirs, split_dir
-from ..bop.sopose import MM_TO_M, q0_pkl_path, read_pickle, xyz_pkl_path
-from ..bop.targets_exr import read_target_exr, target_exr_path
+from ..bop.sopose import MM_TO_M, read_crop
+from ..bop.targets_exr import read_target_exr
+from ..bop.wds import read_shard
 from ..camera import check_intrinsics, check_pose
 from ..catalog.objectset import load_models_dir
 from ..errors import SogtError
@@ -89,18 +91,20 @@ class ObjectTable:
 
 
 def rgb_path(scene_dir: Path, im_id: int) -> Path:
-    for ext in (".jpg", ".png"):
-        path = scene_dir / "rgb" / f"{im_id:06d}{ext}"
-        if path.exists():
-            return path
-    raise SogtError(f"no RGB image for image {im_id} in {scene_dir / 'rgb'}")
+    path = paths.find_rgb(scene_dir, im_id)
+    if path is None:
+        raise SogtError(f"no RGB image for image {im_id} in {Path(scene_dir) / 'rgb'}")
+    return path
 
 
-def read_rgb(path_or_bytes) -> np.ndarray:
-    """(H, W, 3) uint8 RGB image from a JPEG/PNG path or its bytes."""
+def read_rgb(path_or_bytes, name: str = "") -> np.ndarray:
+    """(H, W, 3) uint8 RGB image from a JPEG/PNG path or its bytes (named `name` in errors)."""
     src = io.BytesIO(path_or_bytes) if isinstance(path_or_bytes, bytes) else path_or_bytes
-    with Image.open(src) as im:
-        return np.array(im if im.mode == "RGB" else im.convert("RGB"))
+    try:
+        with Image.open(src) as im:
+            return np.array(im if im.mode == "RGB" else im.convert("RGB"))
+    except Exception:
+        raise SogtError(f"cannot read image {name or path_or_bytes}") from None
 
 
 def exr_target(path: Path, with_q: bool = False) -> InstanceTarget:
@@ -113,14 +117,17 @@ def exr_target(path: Path, with_q: bool = False) -> InstanceTarget:
 
 def sopose_target(split_path: Path, scene: SceneReader, im_id: int, gt_id: int) -> InstanceTarget:
     """Targets from SO-Pose/GDR-Net pickles; the visible mask from the dataset's mask_visib."""
-    xyz = read_pickle(xyz_pkl_path(split_path, scene.scene_id, im_id, gt_id))
-    occ = read_pickle(q0_pkl_path(split_path, scene.scene_id, im_id, gt_id))
-    x1, y1, x2, y2 = xyz["xyxy"]
-    p0 = np.asarray(xyz["xyz_crop"], np.float64) / MM_TO_M
+    xyxy, xyz = read_crop(paths.xyz_pkl_path(split_path, scene.scene_id, im_id, gt_id), "xyz")
+    q0_path = paths.q0_pkl_path(split_path, scene.scene_id, im_id, gt_id)
+    q0_xyxy, occ = read_crop(q0_path, "q0")
+    if q0_xyxy != xyxy:
+        raise SogtError(f"{q0_path}: its box {q0_xyxy} is not the xyz crop's {xyxy}")
+    x1, y1, x2, y2 = xyxy
+    p0 = np.asarray(xyz, np.float64) / MM_TO_M
     full = np.any(p0 != 0, axis=-1)
     visib = scene.mask(im_id, gt_id, "mask_visib")[y1:y2 + 1, x1:x2 + 1] & full
-    q6 = np.asarray(occ["occ_crop"], np.float64) / MM_TO_M
-    return InstanceTarget([x1, y1, x2, y2], p0, full, visib, q6, (q6 != 0).reshape(q6.shape[:2] + (3, 2)).any(-1))
+    q6 = np.asarray(occ, np.float64) / MM_TO_M
+    return InstanceTarget(xyxy, p0, full, visib, q6, (q6 != 0).reshape(q6.shape[:2] + (3, 2)).any(-1))
 
 
 class SceneDataset(torch.utils.data.Dataset):
@@ -142,12 +149,10 @@ class SceneDataset(torch.utils.data.Dataset):
             if scenes is not None and int(scene_dir.name) not in scenes:
                 continue
             scene = SceneReader(scene_dir)
-            if scene.scene_gt_info is None:
-                raise SogtError(f"{scene_dir} has no scene_gt_info.json (run `sogt check` or re-render)")
             for im_id in scene.im_ids:
-                chosen = [(gt_id, int(gt["obj_id"]), info["bbox_visib"])
-                          for gt_id, (gt, info) in enumerate(zip(scene.scene_gt[str(im_id)], scene.scene_gt_info[str(im_id)]))
-                          if int(gt["obj_id"]) in table.obj_ids and info["visib_fract"] >= visib_min]
+                chosen = [(ins.gt_id, ins.obj_id, info["bbox_visib"])
+                          for ins, info in zip(scene.frame(im_id).instances, scene.gt_info(im_id))
+                          if ins.obj_id in table.obj_ids and info["visib_fract"] >= visib_min]
                 if chosen:
                     self.images.append((str(scene_dir), im_id, chosen))
         if not self.images:
@@ -172,7 +177,7 @@ class SceneDataset(torch.utils.data.Dataset):
     def target(self, scene_dir: str, im_id: int, gt_id: int) -> InstanceTarget:
         if self.layout == "sopose":
             return sopose_target(self.split_path, self._scene(scene_dir), im_id, gt_id)
-        path = target_exr_path(Path(scene_dir), im_id, gt_id)
+        path = paths.target_exr_path(scene_dir, im_id, gt_id)
         try:
             return exr_target(path, self.cfg.stored_q)
         except SogtError:
@@ -194,8 +199,10 @@ class ShardDataset(torch.utils.data.IterableDataset):
     """Images from sogt's webdataset shards (`shard-%06d.tar`, sogt target layout); each item
     is the list of samples of one image's instances, as in SceneDataset.
 
-    Shards are split across DDP ranks and DataLoader workers by webdataset; within a shard
-    the order is the shard's, so a run is reproducible for a given world size and worker count.
+    Shards are dealt out to DDP ranks, then to DataLoader workers, as webdataset's
+    split_by_node and split_by_worker do; within a shard the order is the shard's, so a run is
+    reproducible for a given world size and worker count. Shards are read by `bop.wds`, which
+    refuses members that are links or paths.
     """
 
     def __init__(self, shards: list[str], table: ObjectTable, cfg: SampleConfig = SampleConfig(),
@@ -209,36 +216,54 @@ class ShardDataset(torch.utils.data.IterableDataset):
     def set_epoch(self, epoch: int) -> None:
         self.epoch = int(epoch)
 
+    def mine(self) -> list[str]:
+        """This rank's and this worker's shards."""
+        rank, world = 0, 1
+        if torch.distributed.is_available() and torch.distributed.is_initialized():
+            rank, world = torch.distributed.get_rank(), torch.distributed.get_world_size()
+        info = torch.utils.data.get_worker_info()
+        worker, workers = (info.id, info.num_workers) if info is not None else (0, 1)
+        return self.shards[rank::world][worker::workers]
+
     def __iter__(self):
-        import webdataset as wds
-
-        pipeline = wds.WebDataset(self.shards, shardshuffle=False, nodesplitter=wds.split_by_node,
-                                  workersplitter=wds.split_by_worker, empty_check=False)
         with tempfile.TemporaryDirectory(prefix="sogt-exr-") as tmp:
-            for record in pipeline:
-                samples = list(self._instances(record, Path(tmp)))
-                if samples:
-                    yield samples
+            for shard in self.mine():
+                for key, record in read_shard(shard):
+                    samples = list(self._instances(shard, key, record, Path(tmp)))
+                    if samples:
+                        yield samples
 
-    def _instances(self, record: dict, tmp: Path):
-        scene_id, im_id = (int(a) for a in record["__key__"].split("_"))
-        rgb_key = next(k for k in record if k.startswith("rgb."))
-        cam = json.loads(record["camera.json"])
-        gts = json.loads(record["gt.json"])
-        infos = json.loads(record["gt_info.json"])
-        K = check_intrinsics(cam["cam_K"])
+    def _instances(self, shard: str, key: str, record: dict, tmp: Path):
+        scene_id, im_id = paths.parse_key(key)
+        where = f"{shard} {key}"
+        rgb_member = next((k for k in record if k.startswith(paths.RGB_MEMBER + ".")), None)
+        needed = (paths.CAMERA_MEMBER, paths.GT_MEMBER, paths.GT_INFO_MEMBER)
+        if rgb_member is None or any(m not in record for m in needed):
+            raise SogtError(f"{where}: the image lacks one of rgb.*, {', '.join(needed)}")
+        try:
+            cam, gts, infos = (json.loads(record[m]) for m in needed)
+            K = check_intrinsics(cam["cam_K"])
+            rows = [(int(gt["obj_id"]), gt["cam_R_m2c"], gt["cam_t_m2c"], float(info["visib_fract"]), info["bbox_visib"])
+                    for gt, info in zip(gts, infos)]
+        except SogtError as exc:
+            raise SogtError(f"{where}: {exc}") from None
+        except (ValueError, KeyError, TypeError):
+            raise SogtError(f"{where}: malformed camera, gt or gt_info member") from None
+        if len(gts) != len(infos):
+            raise SogtError(f"{where}: gt and gt_info list different numbers of instances")
         rgb = None
-        for gt_id, (gt, info) in enumerate(zip(gts, infos)):
-            obj_id = int(gt["obj_id"])
-            member = f"target_{gt_id:06d}.exr"
-            if obj_id not in self.table.obj_ids or info["visib_fract"] < self.visib_min or member not in record:
+        for gt_id, (obj_id, R, t, visib_fract, bbox) in enumerate(rows):
+            member = paths.target_member(gt_id)
+            if obj_id not in self.table.obj_ids or visib_fract < self.visib_min or member not in record:
                 continue
             if rgb is None:
-                rgb = read_rgb(record[rgb_key])
+                rgb = read_rgb(record[rgb_member], f"{where} {rgb_member}")
             # OpenEXR reads from files only.
             path = tmp / f"{os.getpid()}.exr"
             path.write_bytes(record[member])
-            R, t = check_pose(gt["cam_R_m2c"], gt["cam_t_m2c"])
-            yield self.table.sample(rgb, K, R, t, info["bbox_visib"], exr_target(path, self.cfg.stored_q),
+            try:
+                R, t = check_pose(R, t)
+            except SogtError as exc:
+                raise SogtError(f"{where} gt {gt_id}: {exc}") from None
+            yield self.table.sample(rgb, K, R, t, bbox, exr_target(path, self.cfg.stored_q),
                                     (scene_id, im_id, gt_id, obj_id), self.seed, self.epoch, self.cfg)
-

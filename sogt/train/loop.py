@@ -181,13 +181,18 @@ def train(cfg: TrainConfig, resume: bool = False, show_progress: bool = True, lo
     rank, world, local_rank = _distributed()
     device = _device(cfg, local_rank)
     out = Path(cfg.out)
-    if rank == 0:
-        ensure_writable_dir(out)
     torch.manual_seed(cfg.seed)
     proto = net_config(cfg, 1)
     sample_cfg = SampleConfig(in_res=proto.in_res, out_res=proto.out_res, augment=cfg.augment)
+    # The data and the weights are checked before the run folder is made.
     table, dataset = make_dataset(cfg, sample_cfg, proto.n_regions)
     net = SOPoseNet(net_config(cfg, len(table.obj_ids)), cfg.backbone_weights).to(device)
+    ckpt_path = out / CHECKPOINT
+    if ckpt_path.exists() and not resume:
+        raise SogtError(f"{out} already holds a run; pass --resume to continue it or choose a new --out")
+    state = read_checkpoint(ckpt_path, device) if ckpt_path.exists() else None
+    if rank == 0:
+        ensure_writable_dir(out)
     opt = ranger(net.parameters(), lr=cfg.lr)
     sched = torch.optim.lr_scheduler.LambdaLR(opt.inner, lambda s: lr_factor(s, cfg.steps))
     weights = LossWeights(use_q=cfg.use_q, use_cl=cfg.use_cl)
@@ -196,16 +201,16 @@ def train(cfg: TrainConfig, resume: bool = False, show_progress: bool = True, lo
     scaler = torch.amp.GradScaler("cuda", enabled=amp)
 
     step, epoch, start_in_epoch = 0, 0, 0
-    ckpt_path = out / CHECKPOINT
-    if ckpt_path.exists() and not resume:
-        raise SogtError(f"{out} already holds a run; pass --resume to continue it or choose a new --out")
-    if ckpt_path.exists():
-        state = torch.load(ckpt_path, map_location=device, weights_only=False)
+    if state is not None:
         if state["config"]["preset"] != cfg.preset or state["config"]["use_q"] != cfg.use_q:
             raise SogtError(f"{ckpt_path} was trained with another preset or --no-q; use a new --out")
-        net.load_state_dict(state["model"])
-        opt.load_state_dict(state["optimizer"])
-        sched.load_state_dict(state["scheduler"])
+        try:
+            net.load_state_dict(state["model"])
+            opt.load_state_dict(state["optimizer"])
+            sched.load_state_dict(state["scheduler"])
+        except (RuntimeError, ValueError, KeyError) as exc:
+            raise SogtError(f"{ckpt_path} does not fit this run (other objects or settings?): "
+                            f"{str(exc).splitlines()[0][:160]}") from None
         step, epoch, start_in_epoch = state["step"], state["epoch"], state["in_epoch"]
     ddp = net
     if world > 1:
@@ -279,15 +284,32 @@ def train(cfg: TrainConfig, resume: bool = False, show_progress: bool = True, lo
     return {"steps": step, "seconds": time.perf_counter() - t0, "last": last, "checkpoint": str(ckpt_path)}
 
 
+CHECKPOINT_KEYS = ("model", "optimizer", "scheduler", "step", "epoch", "in_epoch", "config", "net_config", "obj_ids")
+
+
+def read_checkpoint(path: str | Path, device="cpu") -> dict:
+    """A `sogt train` checkpoint, loaded with torch's weights_only unpickler (tensors and
+    plain containers only: a crafted file cannot run code); SogtError if it is not one."""
+    path = Path(path)
+    if not path.is_file():
+        raise SogtError(f"checkpoint not found: {path}")
+    try:
+        state = torch.load(path, map_location=device, weights_only=True)
+    except Exception as exc:
+        first = str(exc).strip().splitlines()[0][:160] if str(exc).strip() else type(exc).__name__
+        raise SogtError(f"cannot read checkpoint {path} (only tensors and plain data are loaded): {first}") from None
+    if not isinstance(state, dict) or any(k not in state for k in CHECKPOINT_KEYS):
+        raise SogtError(f"{path} is not a `sogt train` checkpoint")
+    return state
+
+
 def load_network(checkpoint: str | Path, device="cpu") -> tuple[SOPoseNet, dict]:
     """The network of a checkpoint, in eval mode, and the checkpoint's dict."""
+    state = read_checkpoint(checkpoint, device)
     try:
-        state = torch.load(checkpoint, map_location=device, weights_only=False)
-    except FileNotFoundError:
-        raise SogtError(f"checkpoint not found: {checkpoint}") from None
-    except Exception:
-        raise SogtError(f"cannot read checkpoint {checkpoint}") from None
-    net = SOPoseNet(NetConfig(**state["net_config"]))
-    net.load_state_dict(state["model"])
+        net = SOPoseNet(NetConfig(**state["net_config"]))
+        net.load_state_dict(state["model"])
+    except (TypeError, RuntimeError, KeyError) as exc:
+        raise SogtError(f"{checkpoint} does not fit this network: {str(exc).splitlines()[0][:160]}") from None
     return net.eval().to(device), state
 

@@ -1,0 +1,85 @@
+"""Locks that keep two runs from writing one output at once.
+
+A lock is a file held with flock(2): the kernel releases it when its process dies, so a
+killed run never leaves a stale lock behind, and the next run simply takes it. Linux maps
+flock onto NFS's own locks, so the locks hold across the machines of a cluster too.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from pathlib import Path
+from typing import Iterator
+
+from .errors import SogtError
+
+try:
+    import fcntl
+except ImportError:  # not POSIX: runs are not locked
+    fcntl = None
+
+
+def _try_lock(path: Path) -> int | None:
+    """A descriptor holding an exclusive flock on `path` (created if needed), or None while
+    another process holds it."""
+    while True:
+        try:
+            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as exc:
+            raise SogtError(f"cannot create the lock {path}: {exc.strerror or exc}") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            return None
+        # The previous holder removes the file as it lets go; a lock on a removed file
+        # guards nothing, so take the new file instead.
+        try:
+            if os.stat(path).st_ino == os.fstat(fd).st_ino:
+                return fd
+        except FileNotFoundError:
+            pass
+        os.close(fd)
+
+
+def holder(path: str | os.PathLike) -> str | None:
+    """The pid written in a lock that a live process holds, '?' if it wrote none, or None
+    when nobody holds it."""
+    if fcntl is None:
+        return None
+    path = Path(path)
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return None
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return os.pread(fd, 32, 0).decode(errors="replace").strip() or "?"
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        return None
+    finally:
+        os.close(fd)
+
+
+@contextlib.contextmanager
+def hold(path: str | os.PathLike, busy: str) -> Iterator[None]:
+    """Hold the lock at `path` for the block; if a live process holds it, raise SogtError
+    with `busy` (which may name the holder's {pid})."""
+    if fcntl is None:
+        yield
+        return
+    path = Path(path)
+    fd = _try_lock(path)
+    if fd is None:
+        raise SogtError(busy.format(pid=holder(path) or "?"))
+    try:
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        yield
+    finally:
+        with contextlib.suppress(OSError):
+            os.unlink(path)  # while still held, so nobody can take the removed file
+        os.close(fd)
