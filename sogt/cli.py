@@ -115,8 +115,10 @@ def check(dataset_dir, split, models_dir, scale, max_images, iou_min, variant):
 @click.option("--obj-ids", default=None, help="Comma-separated obj_ids of the set to use (default: all).")
 @click.option("--scale", type=float, default=1.0, show_default=True, help="Mesh scale (1000 for metres).")
 @click.option("--variant", default=None, help="Force a Mitsuba variant (llvm_ad_rgb, cuda_ad_rgb, scalar_rgb).")
-@click.option("--image-format", type=click.Choice(["jpg", "png"]), default="jpg", show_default=True)
+@click.option("--image-format", type=click.Choice(["jpg", "png"]), default="jpg", show_default=True,
+              help="Format of the colour images.")
 @click.option("--images-per-scene", type=int, default=1000, show_default=True, help="Images per scene folder.")
+@click.option("--split", default="train_pbr", show_default=True, help="Name of the split folder in --out.")
 @click.option("--executor", type=click.Choice(["local", "ray"]), default="local", show_default=True,
               help="local processes (--workers), or Ray tasks on a cluster (pip install 'sogt[ray]').")
 @click.option("--address", default=None, help="Ray cluster address (default: start a local Ray instance).")
@@ -125,13 +127,14 @@ def check(dataset_dir, split, models_dir, scale, max_images, iou_min, variant):
 @click.option("--denoise/--no-denoise", default=None,
               help="Open Image Denoise on the colour, as Blender does (default: the recipe's, off).")
 def render(objects, n, out, seed, recipe, spp, fmt, layout, workers, shard, resume, bop_root, obj_ids, scale,
-           variant, image_format, images_per_scene, executor, address, distractor_gt, denoise):
+           variant, image_format, images_per_scene, split, executor, address, distractor_gt, denoise):
     """Render physically-based BOP training images with exact GT (masks, depth, P, Q)."""
     from .jobs.render import parse_shard, run_render
 
-    report = run_render(out, objects, n, seed, recipe, spp, fmt, layout, workers, parse_shard(shard), resume,
-                        bop_root, _ids(obj_ids, "--obj-ids"), scale, variant, image_format,
-                        images_per_scene=images_per_scene, executor=executor, address=address,
+    report = run_render(out, workers=workers, resume=resume, executor=executor, address=address, objects=objects,
+                        n=n, seed=seed, recipe=recipe, spp=spp, fmt=fmt, layout=layout, shard=parse_shard(shard),
+                        bop_root=bop_root, obj_ids=_ids(obj_ids, "--obj-ids"), scale=scale, variant=variant,
+                        rgb_format=image_format, split=split, images_per_scene=images_per_scene,
                         distractor_gt=distractor_gt, denoise=denoise)
     stages = ", ".join(f"{k} {v / max(report.images, 1):.2f}" for k, v in report.stage_seconds.items())
     click.echo(f"{report.images} images ({report.skipped_drops} drops already done), "
@@ -259,6 +262,15 @@ def evaluate(data, split, checkpoint, detections, results, csv_out, objects, sce
         write_json(out, json_scores(scores))
 
 
+def _one_line(exc: SogtError) -> str:
+    """The message of a SogtError; one raised in a DataLoader worker comes back wrapped with
+    the worker's traceback, whose last line is the original message."""
+    lines = [line for line in str(exc).splitlines() if line.strip()]
+    if len(lines) <= 1:
+        return lines[0] if lines else type(exc).__name__
+    return lines[-1].split("SogtError: ", 1)[-1]
+
+
 def _show_warning(message, category, filename, lineno, file=None, line=None):
     if issubclass(category, SogtWarning):
         click.echo(f"warning: {message}", err=True)
@@ -275,7 +287,7 @@ def main(argv=None):
     try:
         cli.main(args=argv, prog_name="sogt", standalone_mode=False)
     except SogtError as exc:
-        click.echo(f"error: {exc}", err=True)
+        click.echo(f"error: {_one_line(exc)}", err=True)
         sys.exit(2)
     except click.exceptions.Exit as exc:
         sys.exit(exc.exit_code)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import errno
 import json
+import math
 import os
 import tempfile
 from pathlib import Path
@@ -118,6 +119,44 @@ def read_json(path: str | os.PathLike) -> Any:
         raise SogtError(f"malformed JSON in {path}: {exc}") from None
     except RecursionError:
         raise SogtError(f"malformed JSON in {path}: nested too deeply") from None
+
+
+def is_number(x) -> bool:
+    """A finite JSON number (not a bool, not a string)."""
+    return type(x) in (int, float) and math.isfinite(x)
+
+
+def is_count(x) -> bool:
+    """A whole JSON number >= 0."""
+    return type(x) is int and x >= 0
+
+
+def are_numbers(value, n: int) -> bool:
+    """A JSON list of n finite numbers."""
+    return isinstance(value, list) and len(value) == n and all(is_number(x) for x in value)
+
+
+def object_problem(entry, keys) -> str | None:
+    """Why `entry` is not a JSON object holding `keys` (None if it is)."""
+    if not isinstance(entry, dict):
+        return "is not a JSON object"
+    missing = [k for k in keys if k not in entry]
+    return f"lacks {', '.join(missing)}" if missing else None
+
+
+def read_id_keyed_json(path: str | os.PathLike, id_name: str) -> dict[int, Any]:
+    """A JSON file holding an object keyed by whole numbers (image ids, obj_ids) as {id: value};
+    SogtError naming the file otherwise. id_name names the ids in messages."""
+    path = Path(path)
+    data = read_json(path)
+    if not isinstance(data, dict):
+        raise SogtError(f"{path} must hold a JSON object keyed by {id_name}")
+    out = {}
+    for key, value in data.items():
+        if not (key.isdigit() and key.isascii()):
+            raise SogtError(f"{path}: key '{key}' is not an {id_name}")
+        out[int(key)] = value
+    return out
 
 
 def ensure_writable_dir(path: str | os.PathLike) -> Path:

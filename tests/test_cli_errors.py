@@ -1,11 +1,10 @@
-"""Bad input: one line on stderr, exit code 2, nothing written."""
+"""Bad settings: one line on stderr, exit code 2, nothing written (the table of broken files is
+test_bad_input.py)."""
 
 import json
 import shutil
-import subprocess
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from sogt.catalog import load_object_set
@@ -35,119 +34,6 @@ def run_cli(capsys, *args):
         main(list(args))
     err = capsys.readouterr().err.strip()
     return exc.value.code, err
-
-
-def expect_error(capsys, dataset, args, pattern):
-    before = listing(dataset)
-    code, err = run_cli(capsys, "targets", str(dataset), *args)
-    assert code == 2
-    assert len(err.splitlines()) == 1 and err.startswith("error: ")
-    assert pytest.importorskip("re").search(pattern, err), err
-    assert listing(dataset) == before
-
-
-PLY_HEAD = "ply\nformat ascii 1.0\nelement vertex {n}\nproperty float x\nproperty float y\nproperty float z\n"
-
-
-def used_obj_id(dataset: Path) -> int:
-    gt = json.loads((dataset / "train_pbr" / "000000" / "scene_gt.json").read_text())
-    return gt["0"][0]["obj_id"]
-
-
-def test_corrupt_ply(capsys, dataset):
-    (dataset / "models" / f"obj_{used_obj_id(dataset):06d}.ply").write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex 9\n\x00\x01")
-    expect_error(capsys, dataset, [], r"obj_0000\d\d\.ply")
-
-
-def test_empty_mesh(capsys, dataset):
-    (dataset / "models" / f"obj_{used_obj_id(dataset):06d}.ply").write_text(
-        PLY_HEAD.format(n=0) + "element face 0\nproperty list uchar int vertex_indices\nend_header\n")
-    expect_error(capsys, dataset, [], "no triangles")
-
-
-def test_nan_vertices(capsys, dataset):
-    (dataset / "models" / f"obj_{used_obj_id(dataset):06d}.ply").write_text(
-        PLY_HEAD.format(n=3) + "element face 1\nproperty list uchar int vertex_indices\nend_header\n"
-        "0 0 0\nnan 1 0\n0 1 1\n3 0 1 2\n")
-    expect_error(capsys, dataset, [], "NaN")
-
-
-def test_mesh_in_metres(capsys, dataset):
-    import trimesh
-
-    path = dataset / "models" / f"obj_{used_obj_id(dataset):06d}.ply"
-    mesh = trimesh.load(path, process=False)
-    mesh.vertices = np.asarray(mesh.vertices) / 1000.0
-    mesh.export(path, encoding="ascii")
-    expect_error(capsys, dataset, [], r"wrong units\? pass --scale 1000")
-    (dataset / "models" / "models_info.json").unlink()
-    expect_error(capsys, dataset, [], r"metres.*--scale 1000")
-
-
-def test_unknown_obj_id(capsys, dataset):
-    expect_error(capsys, dataset, ["--objects", "99"], "unknown obj_id 99")
-
-
-def test_singular_K(capsys, dataset):
-    path = dataset / "train_pbr" / "000000" / "scene_camera.json"
-    cams = json.loads(path.read_text())
-    cams["1"]["cam_K"] = [0.0] * 9
-    path.write_text(json.dumps(cams))
-    expect_error(capsys, dataset, [], "image 1: camera K is singular")
-
-
-def test_truncated_json(capsys, dataset):
-    path = dataset / "train_pbr" / "000000" / "scene_gt.json"
-    text = path.read_text()
-    path.write_text(text[: len(text) // 2])
-    expect_error(capsys, dataset, [], r"malformed JSON in .*scene_gt\.json.*truncated")
-
-
-def test_missing_split(capsys, dataset):
-    expect_error(capsys, dataset, ["--split", "test"], "split 'test' not found .*found: train_pbr")
-
-
-def test_missing_models_info_keys(capsys, dataset):
-    path = dataset / "models" / "models_info.json"
-    info = json.loads(path.read_text())
-    del info[str(used_obj_id(dataset))]["size_x"]
-    path.write_text(json.dumps(info))
-    expect_error(capsys, dataset, [], "lacks size_x")
-
-
-def _make_read_only(path: Path) -> bool:
-    """chattr +i binds root too; chmod suffices for other users."""
-    import os
-
-    if os.geteuid() == 0:
-        return subprocess.run(["chattr", "+i", str(path)], capture_output=True).returncode == 0
-    path.chmod(0o555)
-    return True
-
-
-def _undo_read_only(path: Path) -> None:
-    import os
-
-    if os.geteuid() == 0:
-        subprocess.run(["chattr", "-i", str(path)], capture_output=True)
-    path.chmod(0o755)
-
-
-def test_read_only_output_dir(capsys, dataset):
-    scene = dataset / "train_pbr" / "000000"
-    if not _make_read_only(scene):
-        pytest.skip("cannot make a folder read-only here")
-    try:
-        probe = scene / "probe"
-        try:
-            probe.write_text("")
-            probe.unlink()
-            pytest.skip("read-only folders are still writable here")
-        except OSError:
-            pass
-        expect_error(capsys, dataset, [], "read-only or not permitted")
-    finally:
-        _undo_read_only(scene)
 
 
 def test_bad_render_settings(capsys, tmp_path):
@@ -188,12 +74,6 @@ def test_bad_train_settings(capsys, dataset, tmp_path):
         code, err = run_cli(capsys, "train", "--data", str(dataset), "--out", str(out), *args)
         assert code == 2 and len(err.splitlines()) == 1 and pattern in err, err
         assert not out.exists()
-
-
-def test_bad_targets_settings(capsys, dataset):
-    expect_error(capsys, dataset, ["--workers", "0"], "--workers must be at least 1")
-    expect_error(capsys, dataset, ["--max-images", "0"], "--max-images must be at least 1")
-    expect_error(capsys, dataset, ["--scale", "-1"], "--scale must be a positive number")
 
 
 def test_show_and_check_need_an_image(capsys, dataset):

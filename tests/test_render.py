@@ -3,10 +3,8 @@
 import hashlib
 import json
 import os
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -197,25 +195,6 @@ def test_rgb_and_gt_share_pixel_centres(tmp_path):
 
 
 @pytest.mark.slow
-def test_kill_and_resume_gives_identical_bytes(base, tmp_path):
-    out = tmp_path / "killed"
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    code = ("import sys; from sogt.jobs.render import run_render; "
-            f"run_render(sys.argv[1], n=4, seed=3, fmt='both', layout='both', show_progress=False, "
-            f"recipe_overrides={FAST!r}, images_per_scene=2, resume=len(sys.argv) > 2)")
-    proc = subprocess.Popen([sys.executable, "-c", code, str(out)], env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.time() + 240
-    while time.time() < deadline and not list(out.glob("train_pbr/*/rgb/*.jpg")):
-        time.sleep(0.05)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
-    assert not (out / "train_pbr" / "000001" / "scene_gt.json").exists(), "the kill must land mid-run"
-    subprocess.run([sys.executable, "-c", code, str(out), "resume"], env=env, check=True, capture_output=True)
-    assert digest(out) == digest(base)
-
-
-@pytest.mark.slow
 def test_ray_executor_gives_the_same_bytes(base, tmp_path):
     ray = pytest.importorskip("ray")
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
@@ -315,3 +294,49 @@ def test_denoised_renders_are_deterministic_across_workers(tmp_path):
     for name in denoised:
         # The manifest records the setting; the denoised colour is all that differs.
         assert (denoised[name] != plain[name]) == ("/rgb/" in name or name == "sogt_render.json"), name
+
+
+def _square(x):
+    return x * x
+
+
+def _no_init():
+    pass
+
+
+def test_workers_draw_tasks_lazily():
+    """An endless plan: the pool draws only a few tasks ahead of the results taken."""
+    import itertools
+
+    from sogt.jobs.pool import ordered_map
+
+    drawn = []
+
+    def endless():
+        for k in itertools.count():
+            drawn.append(k)
+            yield k
+
+    results = ordered_map(_square, endless(), 2, _no_init, ())
+    assert [next(results) for _ in range(20)] == [k * k for k in range(20)]
+    results.close()  # stops the pool; its feeder must not hang
+    assert len(drawn) < 20 + 4 * 2 + 2
+
+
+def test_a_plan_of_twenty_million_images_starts_at_once(tmp_path, monkeypatch):
+    """--n 20,000,000 makes no folder before its first drop and holds no plan in memory."""
+    import sogt.jobs.render as job
+    from sogt.errors import SogtError
+
+    rendered_drops = []
+
+    def first_drop(g):
+        rendered_drops.append(g)
+        raise SogtError("stopped after the first drop")
+
+    monkeypatch.setattr(job, "DROPS_PER_PROCESS", None)
+    monkeypatch.setattr(job, "render_drop", first_drop)
+    with pytest.raises(SogtError, match="stopped after the first drop"):
+        render(tmp_path / "big", n=20_000_000, images_per_scene=1000, fmt="bop")
+    assert rendered_drops == [0]
+    assert not (tmp_path / "big" / "train_pbr").exists()

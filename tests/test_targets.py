@@ -1,6 +1,7 @@
 """`sogt targets` end to end on small BOP datasets, in both layouts."""
 
 import hashlib
+import json
 import os
 import shutil
 import signal
@@ -141,6 +142,65 @@ def test_wrong_pose_is_reported_as_silhouette_disagreement(demo_dataset, tmp_pat
     report = run_targets(root, "train_pbr", layout="sogt", show_progress=False)
     assert any(e["im_id"] == 0 and e["gt_id"] == 0 for e in report.low_iou)
     assert not run_check(root, "train_pbr", show_progress=False).ok
+
+
+def _move(root, im_id, gt_id, change) -> None:
+    import json
+
+    gt_path = root / "train_pbr" / "000000" / "scene_gt.json"
+    gt = json.loads(gt_path.read_text())
+    change(gt[str(im_id)][gt_id])
+    gt_path.write_text(json.dumps(gt))
+
+
+@pytest.mark.parametrize("where", ["behind the camera", "out of view", "beside its mask"])
+def test_a_pose_that_contradicts_the_mask_is_an_error_and_leaves_no_target(demo_dataset, tmp_path, capsys, where):
+    """The dataset's mask_visib says the instance is visible; its pose says it is not."""
+    from sogt.cli import main
+
+    root = tmp_path / "ds"
+    shutil.copytree(demo_dataset, root)
+    run_targets(root, "train_pbr", layout="both", show_progress=False)
+    stale = [p for p in (target_exr_path(root / "train_pbr" / "000000", 1, 2),
+                         xyz_pkl_path(root / "train_pbr", 0, 1, 2), q0_pkl_path(root / "train_pbr", 0, 1, 2))]
+    assert all(p.exists() for p in stale)
+    shift = {"behind the camera": lambda g: g.__setitem__("cam_t_m2c", [x * -1 for x in g["cam_t_m2c"]]),
+             "out of view": lambda g: g["cam_t_m2c"].__setitem__(0, g["cam_t_m2c"][0] + 5000.0),
+             "beside its mask": lambda g: g["cam_t_m2c"].__setitem__(1, g["cam_t_m2c"][1] + 300.0)}[where]
+    _move(root, 1, 2, shift)
+    with pytest.raises(SystemExit) as exc:
+        main(["targets", str(root), "--layout", "both"])
+    err = capsys.readouterr().err
+    assert exc.value.code == 1
+    assert "error: 1 instances got no target" in err and "scene 0 image 1 gt 2" in err, err
+    report = json.loads((root / "train_pbr" / "targets_report.json").read_text())
+    assert [(e["im_id"], e["gt_id"]) for e in report["errors"]] == [(1, 2)]
+    assert "mask_visib" in report["errors"][0]["problem"]
+    assert not any(p.exists() for p in stale), "the stale targets of the earlier run must go"
+
+
+def test_resume_keeps_the_earlier_report_and_does_not_redo_empty_instances(demo_dataset, tmp_path):
+    """Low-IoU entries of images a --resume skips stay in the report; an instance with no
+    pixel in the image (nor in its mask) is recorded once and its image is not redone."""
+    import imageio.v3 as iio
+
+    root = tmp_path / "ds"
+    shutil.copytree(demo_dataset, root)
+    _move(root, 0, 0, lambda g: g["cam_t_m2c"].__setitem__(0, g["cam_t_m2c"][0] + 40.0))  # low IoU
+    _move(root, 2, 1, lambda g: g["cam_t_m2c"].__setitem__(0, g["cam_t_m2c"][0] + 5000.0))  # out of view
+    scene = root / "train_pbr" / "000000"
+    for kind in ("mask", "mask_visib"):  # ... and its masks agree
+        iio.imwrite(scene / kind / "000002_000001.png", np.zeros((480, 640), np.uint8))
+    first = run_targets(root, "train_pbr", layout="sogt", show_progress=False, silhouette_every=1)
+    assert [(e["im_id"], e["gt_id"]) for e in first.low_iou] == [(0, 0)]
+    assert [(e["im_id"], e["gt_id"]) for e in first.no_pixels] == [(2, 1)] and not first.errors
+    target_exr_path(scene, 1, 0).unlink()  # image 1 must be redone, images 0 and 2 not
+    again = run_targets(root, "train_pbr", layout="sogt", show_progress=False, silhouette_every=1, resume=True)
+    assert again.images == 1 and again.skipped == 5
+    assert [(e["im_id"], e["gt_id"]) for e in again.low_iou] == [(0, 0)]
+    assert [(e["im_id"], e["gt_id"]) for e in again.no_pixels] == [(2, 1)]
+    report = json.loads((root / "train_pbr" / "targets_report.json").read_text())
+    assert report["low_iou"] == first.as_dict()["low_iou"] and report["no_pixels"] == first.as_dict()["no_pixels"]
 
 
 def test_silhouette_check_sampling(demo_dataset, tmp_path):

@@ -9,7 +9,6 @@ one camera per image, rotations), so that a job refuses bad input before it writ
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -19,7 +18,7 @@ from PIL import Image
 
 from ..camera import check_intrinsics, check_poses
 from ..errors import SogtError
-from ..fileio import read_json
+from ..fileio import are_numbers, is_count, is_number, object_problem, read_id_keyed_json, read_json
 from . import paths
 
 SPLITS = ("train", "train_pbr", "val", "test")
@@ -69,14 +68,6 @@ def list_scene_dirs(split_path: str | Path) -> list[Path]:
     )
 
 
-def _is_number(x) -> bool:
-    return type(x) in (int, float) and math.isfinite(x)
-
-
-def _is_count(x) -> bool:
-    return type(x) is int and x >= 0
-
-
 def check_image_size(width, height, where: str) -> tuple[int, int]:
     """(width, height) as ints, or SogtError unless both are whole numbers in 1..65536."""
     if not all(type(x) is int and 0 < x <= MAX_IMAGE_SIDE for x in (width, height)):
@@ -106,18 +97,6 @@ def image_size(dataset_dir: str | Path, scene: "SceneReader | None" = None) -> t
     raise SogtError(f"cannot tell the image size: no {cam} with width/height and no images")
 
 
-def _image_entries(data, path: Path) -> dict[int, object]:
-    """{im_id: entry} of a scene JSON file keyed by image id."""
-    if not isinstance(data, dict):
-        raise SogtError(f"{path} must hold a JSON object keyed by image id")
-    out = {}
-    for key, value in data.items():
-        if not (key.isdigit() and key.isascii()):
-            raise SogtError(f"{path}: key '{key}' is not an image id")
-        out[int(key)] = value
-    return out
-
-
 class SceneReader:
     """One scene folder: its GT, cameras, gt_info and per-image files, checked on opening.
 
@@ -129,8 +108,8 @@ class SceneReader:
         self.path = Path(path)
         self.scene_id = int(self.path.name)
         gt_path, cam_path = self.path / paths.SCENE_GT, self.path / paths.SCENE_CAMERA
-        scene_gt = _image_entries(read_json(gt_path), gt_path)
-        cameras = _image_entries(read_json(cam_path), cam_path)
+        scene_gt = read_id_keyed_json(gt_path, "image id")
+        cameras = read_id_keyed_json(cam_path, "image id")
         self.im_ids = sorted(scene_gt)
         self._K, self._depth_scale = {}, {}
         for im_id in self.im_ids:
@@ -158,7 +137,7 @@ class SceneReader:
         self.scene_gt_info = None
         info_path = self.path / paths.SCENE_GT_INFO
         if info_path.exists():
-            self.scene_gt_info = _image_entries(read_json(info_path), info_path)
+            self.scene_gt_info = read_id_keyed_json(info_path, "image id")
             self.gt_info_problem = self._gt_info_problem(info_path)
 
     @property
@@ -221,17 +200,17 @@ class SceneReader:
 
 
 def _camera(entry, where: str) -> tuple[np.ndarray, float]:
-    if not isinstance(entry, dict) or "cam_K" not in entry:
-        raise SogtError(f"{where}: the entry lacks cam_K")
+    if object_problem(entry, ("cam_K",)):
+        raise SogtError(f"{where}: the entry {object_problem(entry, ('cam_K',))}")
     values = entry["cam_K"]
-    if not (isinstance(values, list) and len(values) == 9 and all(_is_number(x) for x in values)):
+    if not are_numbers(values, 9):
         raise SogtError(f"{where}: cam_K must be 9 finite numbers, not {values!r}"[:300])
     try:
         K = check_intrinsics(values)
     except SogtError as exc:
         raise SogtError(f"{where}: {exc}") from None
     scale = entry.get("depth_scale", 1.0)
-    if not (_is_number(scale) and scale > 0):
+    if not (is_number(scale) and scale > 0):
         raise SogtError(f"{where}: depth_scale must be a number > 0, not {scale!r}")
     return K, float(scale)
 
@@ -239,15 +218,15 @@ def _camera(entry, where: str) -> tuple[np.ndarray, float]:
 def _gt_row(entry, where: str) -> tuple[int, list, list]:
     if not isinstance(entry, dict):
         raise SogtError(f"{where}: each instance must be a JSON object, not {entry!r}"[:300])
-    for key in ("cam_R_m2c", "cam_t_m2c", "obj_id"):
-        if key not in entry:
-            raise SogtError(f"{where}: the instance lacks {key}")
+    problem = object_problem(entry, ("cam_R_m2c", "cam_t_m2c", "obj_id"))
+    if problem:
+        raise SogtError(f"{where}: the instance {problem}")
     R, t, obj_id = entry["cam_R_m2c"], entry["cam_t_m2c"], entry["obj_id"]
-    if not (isinstance(R, list) and len(R) == 9 and all(_is_number(x) for x in R)):
+    if not are_numbers(R, 9):
         raise SogtError(f"{where}: cam_R_m2c must be 9 finite numbers, not {R!r}"[:300])
-    if not (isinstance(t, list) and len(t) == 3 and all(_is_number(x) for x in t)):
+    if not are_numbers(t, 3):
         raise SogtError(f"{where}: cam_t_m2c must be 3 finite numbers (mm), not {t!r}"[:300])
-    if not _is_count(obj_id):
+    if not is_count(obj_id):
         raise SogtError(f"{where}: obj_id must be a whole number >= 0, not {obj_id!r}")
     return obj_id, R, t
 
@@ -262,20 +241,18 @@ def _first_bad_pose(Rs: np.ndarray, ts: np.ndarray) -> int:
 
 
 def _gt_info_entry_problem(entry) -> str | None:
-    if not isinstance(entry, dict):
-        return "each entry must be a JSON object"
-    missing = [k for k in GT_INFO_KEYS if k not in entry]
-    if missing:
-        return f"lacks {', '.join(missing)}"
+    problem = object_problem(entry, GT_INFO_KEYS)
+    if problem:
+        return problem
     for key in ("bbox_obj", "bbox_visib"):
         box = entry[key]
         if not (isinstance(box, list) and len(box) == 4 and all(type(x) is int for x in box)):
             return f"{key} must be 4 whole numbers [x, y, w, h], not {box!r}"
     for key in ("px_count_all", "px_count_valid", "px_count_visib"):
-        if not _is_count(entry[key]):
+        if not is_count(entry[key]):
             return f"{key} must be a whole number >= 0, not {entry[key]!r}"
     fract = entry["visib_fract"]
-    if not (_is_number(fract) and 0.0 <= fract <= 1.0):
+    if not (is_number(fract) and 0.0 <= fract <= 1.0):
         return f"visib_fract must be a number from 0 to 1, not {fract!r}"
     return None
 

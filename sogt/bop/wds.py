@@ -84,6 +84,42 @@ def write_key_to_shard(path: Path, scenes: range, keys_of) -> None:
         out.write("{}\n" if sep == "{\n" else "\n}\n")
 
 
+def _check_member(shard: Path, member: tarfile.TarInfo) -> tuple[str, str]:
+    """(KEY, suffix) of a shard member; SogtError unless it is a plain file named KEY.SUFFIX."""
+    name = member.name
+    if not member.isfile():
+        raise SogtError(f"{shard}: member '{name}' is not a plain file (links and folders are refused)")
+    if name.startswith(("/", "\\")) or "/" in name or "\\" in name or ".." in name.split("."):
+        raise SogtError(f"{shard}: member name '{name}' is a path, not KEY.SUFFIX (refused)")
+    key, suffix = paths.split_member(name)
+    if paths.parse_key(key) is None or not suffix:
+        raise SogtError(f"{shard}: member '{name}' is not named SSSSSS_IIIIII.SUFFIX")
+    return key, suffix
+
+
+def _tar_error(path: Path, exc: Exception) -> SogtError:
+    if isinstance(exc, FileNotFoundError):
+        return SogtError(f"shard not found: {path}")
+    return SogtError(f"{path} is truncated or not a tar file ({exc})")
+
+
+def check_shard(path: str | Path) -> int:
+    """Check a shard's member list without reading the members' data (`read_shard`'s rules,
+    and every member's data within the file); returns how many members it holds."""
+    path = Path(path)
+    try:
+        size = path.stat().st_size
+        with tarfile.open(path, "r:") as tar:
+            members = tar.getmembers()
+    except (tarfile.TarError, EOFError, OSError) as exc:
+        raise _tar_error(path, exc) from None
+    for member in members:
+        _check_member(path, member)
+        if member.offset_data + member.size > size:
+            raise SogtError(f"{path} is truncated (member '{member.name}' ends past the end of the file)")
+    return len(members)
+
+
 def read_shard(path: str | Path) -> Iterator[tuple[str, dict[str, bytes]]]:
     """(KEY, {member suffix: bytes}) of each image in a shard, in the shard's order.
 
@@ -95,14 +131,7 @@ def read_shard(path: str | Path) -> Iterator[tuple[str, dict[str, bytes]]]:
     try:
         with tarfile.open(path, "r|") as tar:
             for member in tar:
-                name = member.name
-                if not member.isfile():
-                    raise SogtError(f"{path}: member '{name}' is not a plain file (links and folders are refused)")
-                if name.startswith(("/", "\\")) or ".." in Path(name).parts or "/" in name or "\\" in name:
-                    raise SogtError(f"{path}: member name '{name}' is a path, not KEY.SUFFIX (refused)")
-                member_key, suffix = paths.split_member(name)
-                if paths.parse_key(member_key) is None or not suffix:
-                    raise SogtError(f"{path}: member '{name}' is not named SSSSSS_IIIIII.SUFFIX")
+                member_key, suffix = _check_member(path, member)
                 if member_key != key:
                     if key is not None:
                         yield key, record
@@ -112,8 +141,6 @@ def read_shard(path: str | Path) -> Iterator[tuple[str, dict[str, bytes]]]:
                     raise tarfile.ReadError("unexpected end of data")
                 record[suffix] = data
     except (tarfile.TarError, EOFError, OSError) as exc:
-        if isinstance(exc, FileNotFoundError):
-            raise SogtError(f"shard not found: {path}") from None
-        raise SogtError(f"{path} is truncated or not a tar file ({exc})") from None
+        raise _tar_error(path, exc) from None
     if key is not None:
         yield key, record

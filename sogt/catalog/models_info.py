@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import numpy as np
@@ -10,33 +9,26 @@ import trimesh
 from scipy.spatial.distance import cdist
 
 from ..errors import SogtError
-from ..fileio import read_json
+from ..fileio import are_numbers, is_number, object_problem, read_id_keyed_json
 
 INFO_KEYS = ("diameter", "min_x", "min_y", "min_z", "size_x", "size_y", "size_z")
 
 
-def _numbers(value, n: int) -> bool:
-    return (isinstance(value, list) and len(value) == n
-            and all(type(x) in (int, float) and math.isfinite(x) for x in value))
-
-
 def _entry_problem(entry) -> str | None:
-    if not isinstance(entry, dict):
-        return "is not a JSON object"
-    missing = [k for k in INFO_KEYS if k not in entry]
-    if missing:
-        return f"lacks {', '.join(missing)}"
-    bad = [k for k in INFO_KEYS if not (type(entry[k]) in (int, float) and math.isfinite(entry[k]))]
+    problem = object_problem(entry, INFO_KEYS)
+    if problem:
+        return problem
+    bad = [k for k in INFO_KEYS if not is_number(entry[k])]
     if bad:
         return f"{', '.join(bad)} must be finite numbers (mm)"
     if entry["diameter"] <= 0 or min(entry["size_x"], entry["size_y"], entry["size_z"]) < 0:
         return "needs diameter > 0 and sizes >= 0"
     discrete = entry.get("symmetries_discrete", [])
-    if not (isinstance(discrete, list) and all(_numbers(m, 16) for m in discrete)):
+    if not (isinstance(discrete, list) and all(are_numbers(m, 16) for m in discrete)):
         return "symmetries_discrete must be a list of 16-number (4x4 row-major) matrices"
     continuous = entry.get("symmetries_continuous", [])
     if not (isinstance(continuous, list) and all(
-            isinstance(c, dict) and _numbers(c.get("axis"), 3) and _numbers(c.get("offset"), 3)
+            isinstance(c, dict) and are_numbers(c.get("axis"), 3) and are_numbers(c.get("offset"), 3)
             and any(c["axis"]) for c in continuous)):
         return "symmetries_continuous must be a list of {axis: 3 numbers (not all 0), offset: 3 numbers}"
     return None
@@ -45,19 +37,12 @@ def _entry_problem(entry) -> str | None:
 def read_models_info(path: str | Path) -> dict[int, dict]:
     """models_info.json as {obj_id: entry}, every entry checked (INFO_KEYS finite numbers,
     diameter > 0, well-formed symmetries); SogtError naming the file and obj_id otherwise."""
-    path = Path(path)
-    data = read_json(path)
-    if not isinstance(data, dict):
-        raise SogtError(f"{path} must hold a JSON object keyed by obj_id")
-    out = {}
-    for key, entry in data.items():
-        if not (key.isdigit() and key.isascii()):
-            raise SogtError(f"{path}: key '{key}' is not an obj_id")
+    entries = read_id_keyed_json(path, "obj_id")
+    for obj_id, entry in entries.items():
         problem = _entry_problem(entry)
         if problem:
-            raise SogtError(f"{path}: the entry of obj_id {key} {problem}")
-        out[int(key)] = entry
-    return out
+            raise SogtError(f"{path}: the entry of obj_id {obj_id} {problem}")
+    return entries
 
 
 def hull_vertices(vertices: np.ndarray) -> np.ndarray:

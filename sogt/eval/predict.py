@@ -8,14 +8,13 @@ jitter of BOX_NOISE, a stand-in for a detector).
 from __future__ import annotations
 
 import time
-from pathlib import Path
 
 import numpy as np
 import torch
 
 from ..bop.scenewise import SceneReader, list_scene_dirs, split_dir
 from ..errors import SogtError
-from ..fileio import read_json
+from ..fileio import are_numbers, is_number, read_json
 from ..progress import progress
 from ..train.dataset import rgb_path, read_rgb
 from ..train.loop import load_network
@@ -26,24 +25,31 @@ from .results import Estimate
 BOX_NOISE = 0.1
 
 
-def _boxes(split_path: Path, scenes: dict, obj_ids: list[int], detections, seed: int):
-    """{(scene_id, im_id): [(obj_id, bbox_xywh, score), ...]}"""
+def read_detections(path) -> list[tuple[tuple[int, int], int, list, float]]:
+    """((scene_id, im_id), obj_id, bbox xywh, score) of each detection of a BOP detections
+    JSON, every entry checked."""
+    listed = read_json(path)
+    if not isinstance(listed, list):
+        raise SogtError(f"{path} must hold a JSON list of detections")
+    out = []
+    for n, d in enumerate(listed):
+        ok = isinstance(d, dict) and all(type(d.get(k)) is int for k in ("scene_id", "image_id", "category_id"))
+        box, score = (d.get("bbox"), d.get("score", 1.0)) if ok else (None, None)
+        if not (ok and are_numbers(box, 4) and box[2] > 0 and box[3] > 0 and is_number(score)):
+            raise SogtError(f"{path}: detection {n} needs integer scene_id, image_id, category_id, "
+                            f"a bbox [x, y, w, h] with w, h > 0 and a finite score")
+        out.append(((d["scene_id"], d["image_id"]), d["category_id"], box, float(score)))
+    return out
+
+
+def _boxes(scenes: dict, obj_ids: list[int], detections, seed: int):
+    """{(scene_id, im_id): [(obj_id, bbox_xywh, score), ...]} from read_detections' list, or
+    from the GT visible boxes with noise when it is None."""
     boxes: dict = {}
     if detections is not None:
-        listed = read_json(detections)
-        if not isinstance(listed, list):
-            raise SogtError(f"{detections} must hold a JSON list of detections")
-        for n, d in enumerate(listed):
-            ok = isinstance(d, dict) and all(type(d.get(k)) is int for k in ("scene_id", "image_id", "category_id"))
-            box, score = (d.get("bbox"), d.get("score", 1.0)) if ok else (None, None)
-            if not (ok and isinstance(box, list) and len(box) == 4
-                    and all(type(x) in (int, float) and np.isfinite(x) for x in box) and box[2] > 0 and box[3] > 0
-                    and type(score) in (int, float) and np.isfinite(score)):
-                raise SogtError(f"{detections}: detection {n} needs integer scene_id, image_id, category_id, "
-                                f"a bbox [x, y, w, h] with w, h > 0 and a finite score")
-            key = (d["scene_id"], d["image_id"])
-            if d["category_id"] in obj_ids and key[0] in scenes:
-                boxes.setdefault(key, []).append((d["category_id"], box, float(score)))
+        for key, obj_id, box, score in detections:
+            if obj_id in obj_ids and key[0] in scenes:
+                boxes.setdefault(key, []).append((obj_id, box, score))
         return boxes
     for scene_id, scene in scenes.items():
         if scene.scene_gt_info is None:
@@ -65,12 +71,13 @@ def predict(checkpoint, data_dir, split: str, detections=None, seed: int = 0, de
             scenes: list[int] | None = None, show_progress: bool = True) -> list[Estimate]:
     """Estimates for every box of the split (one per box); scenes: only these scene ids."""
     device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
+    listed = read_detections(detections) if detections is not None else None
     net, state = load_network(checkpoint, device)
     obj_ids = [int(i) for i in state["obj_ids"]]
     split_path = split_dir(data_dir, split)
     scenes = {int(p.name): SceneReader(p) for p in list_scene_dirs(split_path)
               if scenes is None or int(p.name) in scenes}
-    boxes = _boxes(split_path, scenes, obj_ids, detections, seed)
+    boxes = _boxes(scenes, obj_ids, listed, seed)
     res_in, res_out = net.cfg.in_res, net.cfg.out_res
     out: list[Estimate] = []
     bar = progress(len(boxes), f"predict {split}", show_progress)

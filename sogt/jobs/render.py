@@ -315,7 +315,11 @@ def prepare_render(
     denoise: bool | None = None,
 ) -> RenderJob:
     """Check every setting and input of a render and resolve it into a RenderJob; writes
-    nothing. The arguments are those of `run_render`."""
+    nothing. objects: demo, lm, lmo, ycbv or a models folder; n images from `seed`; recipe: a
+    preset of scenes/ or a .toml file, with `recipe_overrides` ({"render.spp": 16, ...});
+    fmt: bop, wds or both; layout of the targets: sogt, sopose or both; shard (k, N): the scene
+    folders f with f % N == k; distractor_gt: give the distractors GT too (the recipe's
+    `objects.distractor_gt`); denoise: Open Image Denoise on the colour (None: the recipe's)."""
     from ..render.variant import choose_variant
     from ..scene.distractors import distractor_pool
     from ..scene.layout import distractors_have_gt, run_distractors
@@ -353,8 +357,6 @@ def prepare_render(
         preset = PRESETS.get(objects)
         radius = preset.camera_radius_mm if preset else PRESETS["lm"].camera_radius_mm
     pool = distractor_pool() if rec["objects"]["distractors"][1] > 0 else None
-    if pool is not None and pool.warning():
-        warnings.warn(pool.warning(), SogtWarning, stacklevel=2)
     models = dict(objset.objects)
     if distractors_have_gt(rec):
         # Every drop of the run, not only this shard's, so all shards write the same models/.
@@ -380,41 +382,16 @@ def prepare_render(
                      manifest.normalised(settings))
 
 
-def run_render(
-    out: str | Path,
-    objects: str = "demo",
-    n: int = 25,
-    seed: int = 0,
-    recipe: str = "bop",
-    spp: int | None = None,
-    fmt: str = "bop",
-    layout: str = "sogt",
-    workers: int = 1,
-    shard: tuple[int, int] = (0, 1),
-    resume: bool = False,
-    bop_root: str | None = None,
-    obj_ids: list[int] | None = None,
-    scale: float = 1.0,
-    variant: str | None = None,
-    rgb_format: str = "jpg",
-    split: str = "train_pbr",
-    show_progress: bool = True,
-    recipe_overrides: dict | None = None,
-    images_per_scene: int = IMAGES_PER_SCENE,
-    executor: str = "local",
-    address: str | None = None,
-    distractor_gt: bool = False,
-    denoise: bool | None = None,
-) -> RenderReport:
-    """Render n images of `objects` (demo, lm, lmo, ycbv or a models folder) into out/.
-    distractor_gt: give the distractors GT too (the recipe's `objects.distractor_gt`);
-    denoise: Open Image Denoise on the colour (None: the recipe's `render.denoise`).
-    Everything is checked before the first byte is written (`prepare_render`)."""
+def run_render(out: str | Path, workers: int = 1, resume: bool = False, show_progress: bool = True,
+               executor: str = "local", address: str | None = None, **settings) -> RenderReport:
+    """Render into out/: `settings` are those of `prepare_render` (objects, n, seed, recipe,
+    spp, fmt, layout, shard, ...), all checked before the first byte is written. workers:
+    local processes; resume: continue a killed run with the same settings; executor 'local'
+    or 'ray' (at `address`)."""
     check_at_least(workers=(workers, 1))
     if executor not in ("local", "ray"):
         raise SogtError(f"unknown executor '{executor}' (local or ray)")
-    job = prepare_render(out, objects, n, seed, recipe, spp, fmt, layout, shard, bop_root, obj_ids, scale,
-                         variant, rgb_format, split, recipe_overrides, images_per_scene, distractor_gt, denoise)
+    job = prepare_render(out, **settings)
     out = ensure_writable_dir(job.out)
     k, n_shards = job.shard
     with locks.hold(out / paths.render_lock(k, n_shards),
@@ -460,7 +437,10 @@ def _claim(job: RenderJob, resume: bool) -> None:
 
 
 def _render(job: RenderJob, workers: int, executor: str, address: str | None, show_progress: bool) -> RenderReport:
-    out, plan, split_path = job.out, job.plan, job.split_path
+    out, plan = job.out, job.plan
+    pool = job.config["pool"]
+    if pool is not None and pool.warning():  # after the checks, so that an error stays one line
+        warnings.warn(pool.warning(), SogtWarning, stacklevel=3)
     for folder in (out, out / paths.MODELS, out / paths.WDS_DIR):
         if folder.is_dir():
             remove_stale_temporaries(folder)
@@ -470,34 +450,36 @@ def _render(job: RenderJob, workers: int, executor: str, address: str | None, sh
                                     "width": job.objset.width, "height": job.objset.height, "depth_scale": 0.1})
     if job.fmt in ("wds", "both"):
         write_key_to_shard(out / paths.WDS_DIR / paths.KEY_TO_SHARD, range(plan.n_scenes), plan.keys)
-    report, todo = RenderReport(), []
-    for s in job.scenes:
-        sdir = paths.scene_dir(split_path, s)
-        drops = plan.drops(s)
-        if sdir.is_dir():
-            clear_killed_writes(sdir)
-            if scene_complete(sdir):
-                report.skipped_drops += len(drops)
-                continue
-            drops = [drops[0] + d for d in missing_drops(sdir, len(drops))]
-            report.skipped_drops += len(plan.drops(s)) - len(drops)
-        todo.append((s, drops))
-    tasks = [g for _, drops in todo for g in drops]
-    last_of_scene = {drops[-1]: s for s, drops in todo if drops}
+    report = RenderReport()
     names = {i: m.name for i, m in job.models.items()}
     finish = lambda s: _finish_scene(job, s, names)  # noqa: E731
-    bar = progress(sum(plan.views(g) for g in tasks), "render", show_progress)
+    # One pass to count the work (and to finish the scenes whose drops are all in), then one
+    # that hands the drops out lazily: a plan of millions of images never sits in memory.
+    total = 0
+    for s, drops in _unfinished(job, clear=True):
+        report.skipped_drops += len(plan.drops(s)) - len(drops)
+        total += sum(plan.views(g) for g in drops)
+        if not drops:
+            finish(s)
+    last_of_scene: dict = {}
+
+    def tasks():
+        for s, drops in _unfinished(job):
+            if drops:
+                last_of_scene[drops[-1]] = s
+                yield from drops
+
+    bar = progress(total, "render", show_progress)
     ticks = SharedCount() if executor == "local" else None
     start = time.perf_counter()
     threads = 1 if workers > 1 else None
     try:
-        for s, drops in todo:
-            if not drops:
-                finish(s)
-        if executor == "ray":
-            results = ray_map(render_drop, tasks, _init_worker, (job.config, 1), address, DROPS_PER_PROCESS)
+        if not total:
+            results = []
+        elif executor == "ray":
+            results = ray_map(render_drop, tasks(), _init_worker, (job.config, 1), address, DROPS_PER_PROCESS)
         else:
-            results = ordered_map(render_drop, tasks, workers, _init_worker, (job.config, threads, ticks),
+            results = ordered_map(render_drop, tasks(), workers, _init_worker, (job.config, threads, ticks),
                                   (job.objset,), tasks_per_process=DROPS_PER_PROCESS)
         with follow(bar, ticks):
             for res in results:
@@ -510,11 +492,26 @@ def _render(job: RenderJob, workers: int, executor: str, address: str | None, sh
                 if ticks is None:
                     bar.update(res["images"])
                 if res["drop"] in last_of_scene:
-                    finish(last_of_scene[res["drop"]])
+                    finish(last_of_scene.pop(res["drop"]))
     finally:
         bar.close()
     report.seconds = time.perf_counter() - start
     return report
+
+
+def _unfinished(job: RenderJob, clear: bool = False):
+    """(scene, [drops still to render]) of each incomplete scene folder of the shard, in
+    order; clear: first remove what a killed run left in the folders."""
+    for s in job.scenes:
+        sdir = paths.scene_dir(job.split_path, s)
+        drops = job.plan.drops(s)
+        if sdir.is_dir():
+            if clear:
+                clear_killed_writes(sdir)
+            if scene_complete(sdir):
+                continue
+            drops = [drops[0] + d for d in missing_drops(sdir, len(drops))]
+        yield s, drops
 
 
 def _finish_scene(job: RenderJob, scene: int, names: dict) -> None:

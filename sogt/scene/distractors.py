@@ -54,7 +54,7 @@ class DistractorPool:
         return f"{len(self.broken)} broken distractor mesh(es) in {self.folder} never drawn: {names}"
 
     def load(self, index: int, diameter: float, color: np.ndarray) -> ObjectModel:
-        """Shape `index` as an ObjectModel of the given diameter (mm) and flat RGB colour."""
+        """Shape `index` as an ObjectModel of size `diameter` (`load_distractor`) and flat colour."""
         return load_distractor(index, diameter, color, self.folder)
 
 
@@ -112,8 +112,9 @@ def distractor_pool(root: str | None = None) -> DistractorPool:
 
 
 def load_distractor(index: int, diameter: float, color: np.ndarray, folder: str | None = None) -> ObjectModel:
-    """random_urdfs/NNN (in `folder`, default pybullet_data's) as an ObjectModel of the given
-    diameter (mm) and flat colour."""
+    """random_urdfs/NNN (in `folder`, default pybullet_data's) as an ObjectModel centred on its
+    box and scaled so that the box's diagonal is `diameter` mm (its true diameter is at most
+    that), with a flat RGB colour in [0, 1]."""
     folder = Path(folder) if folder else pybullet_data_path() / POOL_FOLDER
     mesh = load_mesh(_mesh_file(folder, index))
     v = np.asarray(mesh.vertices, dtype=np.float64)

@@ -23,7 +23,7 @@ from ..bop import paths
 from ..bop.scenewise import SceneReader, list_scene_dirs, split_dir
 from ..bop.sopose import MM_TO_M, read_crop
 from ..bop.targets_exr import read_target_exr
-from ..bop.wds import read_shard
+from ..bop.wds import check_shard, read_shard
 from ..camera import check_intrinsics, check_pose
 from ..catalog.objectset import load_models_dir
 from ..errors import SogtError
@@ -210,6 +210,8 @@ class ShardDataset(torch.utils.data.IterableDataset):
         self.shards = [str(s) for s in shards]
         if not self.shards:
             raise SogtError("no shards given")
+        for shard in self.shards:  # names, links and truncation, before a run starts
+            check_shard(shard)
         self.table, self.cfg, self.visib_min, self.seed = table, cfg, visib_min, seed
         self.epoch = 0
 

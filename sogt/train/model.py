@@ -11,6 +11,8 @@ import torch
 import torch.nn as nn
 import torchvision
 
+from ..errors import SogtError
+
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 BACKBONES = {"resnet18": 512, "resnet34": 512, "resnet50": 2048}
@@ -98,7 +100,13 @@ class SOPoseNet(nn.Module):
             raise ValueError(f"unknown backbone {cfg.backbone} (choose from {', '.join(BACKBONES)})")
         resnet = getattr(torchvision.models, cfg.backbone)(weights=None)
         if backbone_weights:
-            state = torch.load(backbone_weights, map_location="cpu", weights_only=True)
+            try:
+                state = torch.load(backbone_weights, map_location="cpu", weights_only=True)
+            except Exception:
+                raise SogtError(f"cannot read backbone weights {backbone_weights} (only tensors and plain "
+                                f"data are loaded)") from None
+            if not isinstance(state, dict):
+                raise SogtError(f"{backbone_weights} is not a state_dict")
             resnet.load_state_dict(state.get("state_dict", state), strict=False)
         self.encoder = nn.Sequential(*list(resnet.children())[:-2])
         feat = BACKBONES[cfg.backbone]

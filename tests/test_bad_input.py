@@ -1,0 +1,354 @@
+"""Every bad input: exit code 2, one line on stderr naming the file or option, nothing written.
+
+Each case breaks one thing in a copy of a small dataset (or a render, a results file, a
+shard, a checkpoint), runs the command in this process and compares the whole folder, byte
+for byte, before and after.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import os
+import shutil
+import subprocess
+import tarfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sogt.catalog import load_object_set
+from sogt.cli import main
+from sogt.testing import make_bop_dataset
+
+SCENE = "ds/train_pbr/000000"
+PLY_HEAD = "ply\nformat ascii 1.0\nelement vertex {n}\nproperty float x\nproperty float y\nproperty float z\n"
+PWNED = "pwned"  # what the crafted files below try to create
+
+
+@pytest.fixture(scope="module")
+def pristine(tmp_path_factory):
+    root = tmp_path_factory.mktemp("pristine") / "ds"
+    make_bop_dataset(root, load_object_set("demo"), n_images=2, per_image=3, seed=5)
+    return root
+
+
+def tree(root: Path) -> dict:
+    return {str(p.relative_to(root)): "dir" if p.is_dir() else hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*"))}
+
+
+# Helpers that break one file; `t` is the case's folder, holding the dataset copy in t/ds.
+def edit_json(t: Path, rel: str, change) -> None:
+    """Load t/rel, let `change` edit it in place, write it back."""
+    path = t / rel
+    data = json.loads(path.read_text())
+    change(data)
+    path.write_text(json.dumps(data))
+
+
+def used_obj(t: Path) -> int:
+    return json.loads((t / SCENE / "scene_gt.json").read_text())["0"][0]["obj_id"]
+
+
+def mesh(t: Path) -> Path:
+    return t / "ds" / "models" / f"obj_{used_obj(t):06d}.ply"
+
+
+def metres(t: Path) -> None:
+    import trimesh
+
+    m = trimesh.load(mesh(t), process=False)
+    m.vertices = np.asarray(m.vertices) / 1000.0
+    m.export(mesh(t), encoding="ascii")
+
+
+def set_gt(field, value):
+    return lambda t: edit_json(t, f"{SCENE}/scene_gt.json", lambda d: d["0"][0].__setitem__(field, value))
+
+
+def set_cam(field, value):
+    return lambda t: edit_json(t, f"{SCENE}/scene_camera.json", lambda d: d["1"].__setitem__(field, value))
+
+
+def set_info(obj_id_change):
+    return lambda t: edit_json(t, "ds/models/models_info.json", lambda d: obj_id_change(d[str(used_obj(t))]))
+
+
+def mask_of_size(t: Path, kind="mask_visib", size=(320, 240)) -> None:
+    import imageio.v3 as iio
+
+    iio.imwrite(t / SCENE / kind / "000001_000001.png", np.zeros(size[::-1], np.uint8))
+
+
+def write(rel: str, data: bytes | str):
+    def setup(t: Path):
+        path = t / rel
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_bytes(data if isinstance(data, bytes) else data.encode())
+    return setup
+
+
+def results_csv(line: str) -> bytes:
+    return ("scene_id,im_id,obj_id,score,R,t,time\n" + line + "\n").encode()
+
+
+GOOD_R = "1 0 0 0 1 0 0 0 1"
+
+
+class Evil:
+    """A pickle payload that would create t/pwned."""
+
+    def __init__(self, where: Path):
+        self.where = str(where)
+
+    def __reduce__(self):
+        return (os.system, (f"touch {self.where}",))
+
+
+def evil_checkpoint(rel: str):
+    def setup(t: Path):
+        import torch
+
+        path = t / rel
+        path.parent.mkdir(parents=True, exist_ok=True)
+        torch.save({"model": Evil(t / PWNED)}, path)
+    return setup
+
+
+def shard(members: list[tuple[str, bytes, bytes]]):
+    """A shard at t/wds/shard-000000.tar beside a copy of the models: (name, type, data)."""
+    def setup(t: Path):
+        (t / "wds").mkdir()
+        shutil.copytree(t / "ds" / "models", t / "models")
+        with tarfile.open(t / "wds" / "shard-000000.tar", "w") as tar:
+            for name, kind, data in members:
+                info = tarfile.TarInfo(name)
+                info.type = kind
+                if kind == tarfile.SYMTYPE:
+                    info.linkname = "/etc/passwd"
+                else:
+                    info.size = len(data)
+                tar.addfile(info, io.BytesIO(data) if kind == tarfile.REGTYPE else None)
+    return setup
+
+
+def truncated_shard(t: Path) -> None:
+    shard([("000000_000000.rgb.png", tarfile.REGTYPE, b"x" * 5000)])(t)
+    path = t / "wds" / "shard-000000.tar"
+    path.write_bytes(path.read_bytes()[:3000])
+
+
+def fast_recipe(t: Path) -> None:
+    """t/fast.toml: the BOP recipe with conftest's FAST settings, as the `rendered` fixture used."""
+    text = (Path(__file__).parents[1] / "scenes" / "bop.toml").read_text()
+    for old, new in (("targets = [15, 21]", "targets = [3, 5]"), ("distractors = [6, 10]", "distractors = [1, 2]"),
+                     ("max_seconds = 4.0", "max_seconds = 1.0"), ("per_scene = 25", "per_scene = 2"),
+                     ("spp = 64", "spp = 2")):
+        assert old in text
+        text = text.replace(old, new)
+    (t / "fast.toml").write_text(text)
+
+
+def read_only(rel: str):
+    def setup(t: Path):
+        path = t / rel
+        if os.geteuid() == 0:
+            if subprocess.run(["chattr", "+i", str(path)], capture_output=True).returncode:
+                pytest.skip("chattr is not available to make a folder read-only")
+        else:
+            path.chmod(0o555)
+    return setup
+
+
+def undo_read_only(t: Path) -> None:
+    for path in t.rglob("*"):
+        if path.is_dir():
+            subprocess.run(["chattr", "-i", str(path)], capture_output=True)
+            path.chmod(0o755)
+
+
+def targets_then(change):
+    """Run `sogt targets` once (so that a report exists), then break something."""
+    def setup(t: Path):
+        from sogt.jobs.targets import run_targets
+
+        run_targets(t / "ds", show_progress=False)
+        if change:
+            change(t)
+    return setup
+
+
+DS = "{t}/ds"
+OUT = "{t}/out"
+R = "{t}/r"
+# The arguments of conftest's `rendered` fixture (copied to t/r), with --seed last.
+RENDERED = ["render", "--out", R, "--n", "4", "--format", "both", "--images-per-scene", "2",
+            "--recipe", "{t}/fast.toml", "--layout", "both", "--seed", "3"]
+CASES = [
+    # --- models -----------------------------------------------------------------------
+    ("corrupt ply", ["targets", DS], lambda t: mesh(t).write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex 9\n\x00"), r"obj_0000\d\d\.ply"),
+    ("empty mesh", ["targets", DS], lambda t: mesh(t).write_text(PLY_HEAD.format(n=0) + "element face 0\nproperty list uchar int vertex_indices\nend_header\n"), r"obj_0000\d\d\.ply has no triangles"),
+    ("NaN vertices", ["targets", DS], lambda t: mesh(t).write_text(PLY_HEAD.format(n=3) + "element face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\nnan 1 0\n0 1 1\n3 0 1 2\n"), r"obj_0000\d\d\.ply has NaN"),
+    ("mesh in metres", ["targets", DS], metres, r"obj_0000\d\d\.ply .*pass --scale 1000"),
+    ("models_info a list", ["targets", DS], write("ds/models/models_info.json", "[]"), r"models_info\.json must hold a JSON object"),
+    ("models_info string field", ["targets", DS], set_info(lambda e: e.__setitem__("diameter", "100")), r"models_info\.json: .*diameter must be finite numbers"),
+    ("models_info NaN", ["targets", DS], lambda t: (t / "ds/models/models_info.json").write_text((t / "ds/models/models_info.json").read_text().replace('"diameter": ', '"diameter": NaN, "x": ', 1)), r"models_info\.json: NaN is not JSON"),
+    ("models_info lacks size_x", ["targets", DS], set_info(lambda e: e.pop("size_x")), r"models_info\.json: .*lacks size_x"),
+    ("models_info bad symmetry", ["targets", DS], set_info(lambda e: e.__setitem__("symmetries_discrete", [[1, 0, 0]])), r"models_info\.json: .*symmetries_discrete"),
+    ("unknown obj_id", ["targets", DS, "--objects", "99"], None, r"unknown obj_id 99"),
+    ("obj_id without model", ["targets", DS], set_gt("obj_id", 77), r"obj_id 77 with no model in .*models"),
+    # --- scene_gt / scene_camera / camera.json ----------------------------------------
+    ("singular K", ["targets", DS], set_cam("cam_K", [0.0] * 9), r"scene_camera\.json image 1: camera K is singular"),
+    ("cam_K as a string", ["targets", DS], set_cam("cam_K", "572 0 325 0 573 242 0 0 1"), r"scene_camera\.json image 1: cam_K must be 9 finite numbers"),
+    ("cam_K of 8 numbers", ["targets", DS], set_cam("cam_K", [1.0] * 8), r"scene_camera\.json image 1: cam_K must be 9"),
+    ("depth_scale as a string", ["targets", DS], set_cam("depth_scale", "0.1"), r"scene_camera\.json image 1: depth_scale must be a number > 0"),
+    ("depth_scale 0", ["targets", DS], set_cam("depth_scale", 0), r"scene_camera\.json image 1: depth_scale"),
+    ("depth_scale negative", ["targets", DS], set_cam("depth_scale", -0.1), r"scene_camera\.json image 1: depth_scale"),
+    ("camera lacks cam_K", ["targets", DS], lambda t: edit_json(t, f"{SCENE}/scene_camera.json", lambda d: d["0"].pop("cam_K")), r"scene_camera\.json image 0: the entry lacks cam_K"),
+    ("no camera for an image", ["targets", DS], lambda t: edit_json(t, f"{SCENE}/scene_camera.json", lambda d: d.pop("1")), r"scene_camera\.json has no camera for image 1"),
+    ("width as a string", ["targets", DS], lambda t: edit_json(t, "ds/camera.json", lambda d: d.__setitem__("width", "640")), r"camera\.json: width and height must be whole numbers"),
+    ("height 0", ["targets", DS], lambda t: edit_json(t, "ds/camera.json", lambda d: d.__setitem__("height", 0)), r"camera\.json: width and height"),
+    ("truncated scene_gt", ["targets", DS], lambda t: (t / SCENE / "scene_gt.json").write_text((t / SCENE / "scene_gt.json").read_text()[:200]), r"malformed JSON in .*scene_gt\.json.*truncated"),
+    ("non-UTF-8 scene_gt", ["targets", DS], write(f"{SCENE}/scene_gt.json", b'{"0": [\xff\xfe]}'), r"scene_gt\.json is not UTF-8"),
+    ("null instance in scene_gt", ["targets", DS], lambda t: edit_json(t, f"{SCENE}/scene_gt.json", lambda d: d["0"].append(None)), r"scene_gt\.json image 0 gt 3: each instance must be a JSON object"),
+    ("null image in scene_gt", ["targets", DS], lambda t: edit_json(t, f"{SCENE}/scene_gt.json", lambda d: d.__setitem__("1", None)), r"scene_gt\.json image 1: must be a list"),
+    ("obj_id as a string", ["targets", DS], set_gt("obj_id", "5"), r"scene_gt\.json image 0 gt 0: obj_id must be a whole number"),
+    ("translation of 2 numbers", ["targets", DS], set_gt("cam_t_m2c", [0.0, 500.0]), r"scene_gt\.json image 0 gt 0: cam_t_m2c must be 3"),
+    ("R not a rotation", ["targets", DS], set_gt("cam_R_m2c", [2, 0, 0, 0, 1, 0, 0, 0, 1]), r"scene_gt\.json image 0 gt 0: cam_R_m2c is not a rotation"),
+    ("image id not a number", ["targets", DS], lambda t: edit_json(t, f"{SCENE}/scene_gt.json", lambda d: d.__setitem__("x1", [])), r"scene_gt\.json: key 'x1' is not an image id"),
+    # --- masks and images ---------------------------------------------------------------
+    ("mask of the wrong size", ["targets", DS], mask_of_size, r"mask .*000001_000001\.png is 320x240, the images are 640x480"),
+    ("missing mask_visib", ["targets", DS], lambda t: (t / SCENE / "mask_visib" / "000001_000002.png").unlink(), r"missing mask .*mask_visib/000001_000002\.png"),
+    ("corrupt mask", ["targets", DS], write(f"{SCENE}/mask_visib/000000_000001.png", b"not a png"), r"cannot read mask .*000000_000001\.png"),
+    # --- folders, options ---------------------------------------------------------------------
+    ("missing split", ["targets", DS, "--split", "test"], None, r"split 'test' not found .*found: train_pbr"),
+    ("missing dataset", ["targets", "{t}/nothing"], None, r"dataset folder not found: .*nothing"),
+    ("read-only scene folder", ["targets", DS], read_only(SCENE), r"000000/targets: .*read-only or not permitted"),
+    ("read-only split folder", ["targets", DS, "--layout", "sopose"], read_only("ds/train_pbr"), r"train_pbr.*read-only or not permitted"),
+    ("targets --workers 0", ["targets", DS, "--workers", "0"], None, r"--workers must be at least 1"),
+    ("targets --max-images 0", ["targets", DS, "--max-images", "0"], None, r"--max-images must be at least 1"),
+    ("targets --scale -1", ["targets", DS, "--scale", "-1"], None, r"--scale must be a positive number"),
+    ("targets --variant bogus", ["targets", DS, "--variant", "bogus"], None, r"unknown variant 'bogus'"),
+    ("targets --silhouette-every -1", ["targets", DS, "--silhouette-every", "-1"], None, r"--silhouette-every"),
+    ("targets --resume with another dtype", ["targets", DS, "--resume", "--dtype", "float16"], targets_then(None), r"targets_report|other settings: exr_dtype: 'float32' there, 'float16' now"),
+    ("targets --resume, report truncated", ["targets", DS, "--resume"], targets_then(lambda t: (t / "ds/train_pbr/targets_report.json").write_text("{")), r"malformed JSON in .*targets_report\.json"),
+    # --- render ------------------------------------------------------------------------------
+    ("render --variant bogus", ["render", "--out", OUT, "--variant", "bogus"], None, r"unknown variant 'bogus'"),
+    ("render --n 10**12", ["render", "--out", OUT, "--n", str(10**12)], None, r"--n 1,000,000,000,000 needs .* scene folders"),
+    ("render --images-per-scene too many", ["render", "--out", OUT, "--images-per-scene", "2000000"], None, r"--images-per-scene 2000000: at most"),
+    ("render --spp 0", ["render", "--out", OUT, "--spp", "0"], None, r"--spp must be at least 1"),
+    ("render --workers 0", ["render", "--out", OUT, "--workers", "0"], None, r"--workers must be at least 1"),
+    ("render --seed -1", ["render", "--out", OUT, "--seed", "-1"], None, r"--seed must be at least 0"),
+    ("render --shard 3/2", ["render", "--out", OUT, "--shard", "3/2"], None, r"--shard 3/2: need 0 <= k < N"),
+    ("render --shard x", ["render", "--out", OUT, "--shard", "x"], None, r"--shard takes k/N"),
+    ("render --split a path", ["render", "--out", OUT, "--split", "../x"], None, r"--split '\.\./x' must be a plain folder name"),
+    ("render missing recipe", ["render", "--out", OUT, "--recipe", "{t}/none.toml"], None, r"unknown recipe .*none\.toml"),
+    ("render malformed recipe", ["render", "--out", OUT, "--recipe", "{t}/bad.toml"], write("bad.toml", "[objects\n"), r"malformed recipe .*bad\.toml"),
+    ("render missing texture folder", ["render", "--out", OUT, "--recipe", "{t}/tex.toml"], write("tex.toml", (Path(__file__).parents[1] / "scenes/bop.toml").read_text().replace('textures = "procedural"', 'textures = "/nonexistent/textures"')), r"texture folder not found: /nonexistent/textures"),
+    ("render corrupt texture", ["render", "--out", OUT, "--recipe", "{t}/tex.toml"], lambda t: (write("tex.toml", (Path(__file__).parents[1] / "scenes/bop.toml").read_text().replace('textures = "procedural"', f'textures = "{t}/tx"'))(t), write("tx/wood.jpg", b"\xff\xd8 not a jpeg")(t)), r"cannot read texture .*wood\.jpg"),
+    ("render unknown object set", ["render", "--out", OUT, "--objects", "{t}/nomodels"], None, r"unknown object set .*nomodels"),
+    ("render lmo without BOP root", ["render", "--out", OUT, "--objects", "lmo", "--bop-root", "{t}/bop"], None, r"lmo models not found .*lmo_models\.zip"),
+    ("render --out names a file", ["render", "--out", "{t}/file"], write("file", "x"), r"file is a file, not a folder"),
+    ("render --out inside a file", ["render", "--out", "{t}/file/out"], write("file", "x"), r"cannot create .*file/out: .*file is a file"),
+    ("render --resume, other seed", [*RENDERED, "--resume", "--seed", "4"], fast_recipe, r"other settings: seed: 3 there, 4 now"),
+    ("render --resume, other --n", [*RENDERED, "--resume", "--n", "6"], fast_recipe, r"other settings: n: 4 there, 6 now"),
+    ("render --resume, other --spp", [*RENDERED, "--resume", "--spp", "5"], fast_recipe, r"other settings: recipe\.render\.spp: 2 there, 5 now"),
+    ("render --resume, other layout", [*RENDERED, "--layout", "sogt", "--resume"], fast_recipe, r"other settings: layout: 'both' there, 'sogt' now"),
+    ("render into a render without --resume", RENDERED, fast_recipe, r"r/train_pbr/000000 exists: pass --resume"),
+    ("render into scene folders of another tool", ["render", "--out", "{t}/ds", "--split", "train_pbr"], None, r"train_pbr holds scene folders but .* has no sogt_render\.json"),
+    # --- show, check ---------------------------------------------------------------------------
+    ("show with a bad cam_K", ["show", DS, "--out", "{t}/sheets"], set_cam("cam_K", "x"), r"scene_camera\.json image 1: cam_K"),
+    ("show a mask of the wrong size", ["show", DS, "--out", "{t}/sheets"], mask_of_size, r"mask .*000001_000001\.png is 320x240"),
+    ("show --n 0", ["show", DS, "--n", "0"], None, r"--n must be at least 1"),
+    ("check --iou-min nan", ["check", DS, "--iou-min", "nan"], None, r"--iou-min must be a number from 0 to 1"),
+    ("check --iou-min 2", ["check", DS, "--iou-min", "2"], None, r"--iou-min"),
+    ("check a truncated scene_camera", ["check", DS], lambda t: (t / SCENE / "scene_camera.json").write_text("{"), r"malformed JSON in .*scene_camera\.json"),
+    # --- eval ------------------------------------------------------------------------------------
+    ("eval --results names a folder", ["eval", "--data", DS, "--split", "train_pbr", "--results", "{t}"], None, r"is a folder, not a results file"),
+    ("eval results not UTF-8", ["eval", "--data", DS, "--split", "train_pbr", "--results", "{t}/r.csv"], write("r.csv", b"scene_id,im_id\n\xff\n"), r"r\.csv is not UTF-8"),
+    ("eval results with NaN", ["eval", "--data", DS, "--split", "train_pbr", "--results", "{t}/r.csv", "--no-vsd"], write("r.csv", results_csv(f"0,0,1,1.0,{GOOD_R},nan 0 500,-1")), r"r\.csv:2: R, t, score and time must be finite"),
+    ("eval results with inf", ["eval", "--data", DS, "--split", "train_pbr", "--results", "{t}/r.csv", "--no-vsd"], write("r.csv", results_csv(f"0,0,1,inf,{GOOD_R},0 0 500,-1")), r"r\.csv:2: R, t, score and time must be finite"),
+    ("eval results bad header", ["eval", "--data", DS, "--split", "train_pbr", "--results", "{t}/r.csv"], write("r.csv", "a,b\n"), r"r\.csv is not a BOP results CSV"),
+    ("eval results short R", ["eval", "--data", DS, "--split", "train_pbr", "--results", "{t}/r.csv"], write("r.csv", results_csv("0,0,1,1.0,1 0 0,0 0 0,-1")), r"r\.csv:2: malformed results line"),
+    ("eval gt_info shorter than scene_gt", ["eval", "--data", DS, "--split", "train_pbr", "--results", "{t}/r.csv", "--no-vsd"], lambda t: (write("r.csv", results_csv(f"0,0,1,1.0,{GOOD_R},0 0 500,-1"))(t), edit_json(t, f"{SCENE}/scene_gt_info.json", lambda d: d["1"].pop())), r"scene_gt_info\.json image 1: does not list one entry per GT instance"),
+    ("eval gt_info without visib_fract", ["eval", "--data", DS, "--split", "train_pbr", "--results", "{t}/r.csv", "--no-vsd"], lambda t: (write("r.csv", results_csv(f"0,0,1,1.0,{GOOD_R},0 0 500,-1"))(t), edit_json(t, f"{SCENE}/scene_gt_info.json", lambda d: d["0"][1].pop("visib_fract"))), r"scene_gt_info\.json image 0 gt 1: lacks visib_fract"),
+    ("eval depth_scale 0", ["eval", "--data", DS, "--split", "train_pbr", "--results", "{t}/r.csv"], lambda t: (write("r.csv", results_csv(f"0,0,1,1.0,{GOOD_R},0 0 500,-1"))(t), set_cam("depth_scale", 0)(t)), r"scene_camera\.json image 1: depth_scale"),
+    ("eval both sources", ["eval", "--data", DS, "--results", "{t}/r.csv", "--checkpoint", "{t}/c.pt"], None, r"give exactly one of --checkpoint and --results"),
+    ("eval --out names a folder", ["eval", "--data", DS, "--results", "{t}/r.csv", "--out", "{t}"], write("r.csv", results_csv(f"0,0,1,1.0,{GOOD_R},0 0 500,-1")), r"is a folder; name a file"),
+    ("eval malformed detections", ["eval", "--data", DS, "--split", "train_pbr", "--checkpoint", "{t}/c.pt", "--detections", "{t}/d.json"], lambda t: (write("d.json", '[{"scene_id": 0, "image_id": 0, "category_id": 1, "bbox": [1, 2]}]')(t), _fake_checkpoint(t)), r"d\.json: detection 0 needs"),
+    ("eval a crafted checkpoint", ["eval", "--data", DS, "--split", "train_pbr", "--checkpoint", "{t}/evil.pt"], evil_checkpoint("evil.pt"), r"cannot read checkpoint .*evil\.pt"),
+    ("eval a missing checkpoint", ["eval", "--data", DS, "--split", "train_pbr", "--checkpoint", "{t}/none.pt"], None, r"checkpoint not found: .*none\.pt"),
+    # --- train -------------------------------------------------------------------------------------
+    ("train on an empty folder", ["train", "--data", "{t}/empty", "--out", "{t}/run"], lambda t: (t / "empty").mkdir(), r"models folder not found: .*empty/models"),
+    ("train --resume a crafted checkpoint", ["train", "--data", DS, "--out", "{t}/run", "--resume", "--preset", "cpu-mini"], evil_checkpoint("run/last.pt"), r"cannot read checkpoint .*run/last\.pt"),
+    ("train crafted backbone weights", ["train", "--data", DS, "--out", "{t}/run", "--backbone-weights", "{t}/w.pt", "--preset", "cpu-mini"], evil_checkpoint("w.pt"), r"w\.pt"),
+    ("train a shard member ../x", ["train", "--data", "{t}/wds", "--out", "{t}/run", "--preset", "cpu-mini"], shard([("../x", tarfile.REGTYPE, b"abc")]), r"shard-000000\.tar: member name '\.\./x' is a path"),
+    ("train a shard member /abs", ["train", "--data", "{t}/wds", "--out", "{t}/run", "--preset", "cpu-mini"], shard([("/etc/cron.d/x", tarfile.REGTYPE, b"abc")]), r"shard-000000\.tar: member name '/etc/cron\.d/x' is a path"),
+    ("train a shard member that is a link", ["train", "--data", "{t}/wds", "--out", "{t}/run", "--preset", "cpu-mini"], shard([("000000_000000.rgb.png", tarfile.SYMTYPE, b"")]), r"shard-000000\.tar: member '000000_000000\.rgb\.png' is not a plain file"),
+    ("train a truncated shard", ["train", "--data", "{t}/wds", "--out", "{t}/run", "--preset", "cpu-mini"], truncated_shard, r"shard-000000\.tar is truncated"),
+]
+
+
+def _fake_checkpoint(t: Path) -> None:
+    """A checkpoint file that is never loaded: the detections are checked first."""
+    (t / "c.pt").write_bytes(b"unused")
+
+
+@pytest.mark.parametrize("name, args, setup, pattern", CASES, ids=[c[0] for c in CASES])
+def test_bad_input_exits_2_with_one_line_and_writes_nothing(name, args, setup, pattern, pristine, rendered,
+                                                          tmp_path, capsys):
+    import re
+
+    if args[0] in ("train", "eval") and "--checkpoint" in args or args[0] == "train":
+        pytest.importorskip("torch")
+    t = tmp_path / "case"
+    t.mkdir()
+    shutil.copytree(pristine, t / "ds")
+    if R in args:
+        shutil.copytree(rendered, t / "r")
+    if setup is not None:
+        setup(t)
+    before = tree(t)
+    try:
+        with pytest.raises(SystemExit) as exc:
+            main([a.format(t=t) for a in args])
+        err = capsys.readouterr().err.strip()
+        assert exc.value.code == 2, err
+        assert len(err.splitlines()) == 1 and err.startswith("error: "), err
+        assert re.search(pattern, err), err
+        assert "Traceback" not in err
+        assert tree(t) == before, "the command wrote or changed files"
+        assert not (t / PWNED).exists(), "a crafted file ran code"
+    finally:
+        undo_read_only(t)
+
+
+def test_there_are_enough_cases():
+    assert len(CASES) >= 40
+
+
+def test_a_crafted_target_pickle_is_refused_without_running(pristine, tmp_path, capsys):
+    """`sogt train --layout sopose` reads the dataset's pickles: one that names anything but
+    numpy's arrays stops the run with one line, and its code never runs."""
+    import pickle
+
+    pytest.importorskip("torch")
+    from sogt.jobs.targets import run_targets
+
+    t = tmp_path / "case"
+    shutil.copytree(pristine, t / "ds")
+    run_targets(t / "ds", layout="sopose", show_progress=False)
+    victims = sorted((t / "ds" / "train_pbr" / "xyz_crop").rglob("*.pkl"))
+    for path in victims:
+        path.write_bytes(pickle.dumps({"xyz_crop": Evil(t / PWNED), "xyxy": [0, 0, 1, 1]}))
+    with pytest.raises(SystemExit) as exc:
+        main(["train", "--data", str(t / "ds"), "--out", str(t / "run"), "--layout", "sopose", "--preset",
+              "cpu-mini", "--steps", "1", "--batch", "2", "--workers", "1"])
+    err = capsys.readouterr().err.strip()
+    last = err.splitlines()[-1]  # after the progress bar of the run it stopped
+    assert exc.value.code == 2 and "Traceback" not in err, err
+    assert last.startswith("error: refused pickle") and "-xyz.pkl" in last and "posix.system" in last, err
+    assert not (t / PWNED).exists()
