@@ -169,9 +169,9 @@ def bench_exr_precision(src: Path):
         errs[dtype] = [read_target_exr(p) for p in files]
     worst_p = worst_q = 0.0
     for a, b in zip(errs["float32"], errs["float16"]):
-        m = a["mask_full"]
-        worst_p = max(worst_p, float(np.abs(a["p0"].astype(float) - b["p0"].astype(float))[m].max(initial=0)))
-        worst_q = max(worst_q, float(np.abs(a["q6"].astype(float) - b["q6"].astype(float))[m].max(initial=0)))
+        m = a.mask_full
+        worst_p = max(worst_p, float(np.abs(a.p0.astype(float) - b.p0.astype(float))[m].max(initial=0)))
+        worst_q = max(worst_q, float(np.abs(a.q6.astype(float) - b.q6.astype(float))[m].max(initial=0)))
     print("[EXR dtype] float16 against float32 targets")
     print(f"    size per instance: float32 {sizes['float32'] / 1024:.1f} KiB, float16 {sizes['float16'] / 1024:.1f} KiB")
     print(f"    max error of float16: P0 {worst_p:.4f} mm, Q0 {worst_q:.4f} mm")

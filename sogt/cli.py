@@ -79,13 +79,15 @@ def targets(dataset_dir, split, objects, layout, workers, resume, models_dir, sc
 
 @cli.command()
 @click.argument("dataset_dir", type=click.Path())
-@click.option("--split", default="train_pbr", show_default=True)
-@click.option("--models", "models_dir", type=click.Path(), default=None)
-@click.option("--scale", type=float, default=1.0, show_default=True)
+@click.option("--split", default="train_pbr", show_default=True, help="train, train_pbr, val or test.")
+@click.option("--models", "models_dir", type=click.Path(), default=None,
+              help="BOP models folder (default: DATASET_DIR/models).")
+@click.option("--scale", type=float, default=1.0, show_default=True,
+              help="Multiply mesh positions by this (1000 for meshes in metres).")
 @click.option("--max-images", type=int, default=None, help="Check only the first N images.")
 @click.option("--iou-min", type=float, default=0.9, show_default=True,
               help="Least IoU between a mask and the silhouette cast from its pose.")
-@click.option("--variant", default=None)
+@click.option("--variant", default=None, help="Force a Mitsuba variant (llvm_ad_rgb, cuda_ad_rgb, scalar_rgb).")
 def check(dataset_dir, split, models_dir, scale, max_images, iou_min, variant):
     """Validate a BOP split: fields, masks against poses, gt_info and targets. Exits 1 on failure."""
     from .jobs.check import run_check
@@ -101,7 +103,7 @@ def check(dataset_dir, split, models_dir, scale, max_images, iou_min, variant):
               help="demo (embedded), lm, lmo, ycbv (need --bop-root) or a BOP models folder.")
 @click.option("--n", "n", type=int, default=25, show_default=True, help="Number of images.")
 @click.option("--out", type=click.Path(), required=True, help="Output dataset folder.")
-@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of every draw: the same seed gives the same bytes.")
 @click.option("--recipe", default="bop", show_default=True, help="A preset in scenes/ (bop, lm_upright) or a .toml file.")
 @click.option("--spp", type=int, default=None, help="Samples per pixel (default: the recipe's, 64).")
 @click.option("--format", "fmt", type=click.Choice(["bop", "wds", "both"]), default="bop", show_default=True,
@@ -109,7 +111,7 @@ def check(dataset_dir, split, models_dir, scale, max_images, iou_min, variant):
 @click.option("--layout", type=click.Choice(["sogt", "sopose", "both"]), default="sogt", show_default=True,
               help="Layout of the P/Q targets, as in `sogt targets`.")
 @click.option("--workers", type=int, default=1, show_default=True, help="Local worker processes.")
-@click.option("--shard", default=None, help="k/N: render scene folders f with f %% N == k (one of N machines).")
+@click.option("--shard", default=None, help="k/N: render the scene folders f with f % N == k (this machine is k of N).")
 @click.option("--resume", is_flag=True, help="Continue an interrupted run in the same --out.")
 @click.option("--bop-root", default=None, help="Folder of BOP datasets for the presets (default: $SOGT_BOP_ROOT).")
 @click.option("--obj-ids", default=None, help="Comma-separated obj_ids of the set to use (default: all).")
@@ -143,10 +145,11 @@ def render(objects, n, out, seed, recipe, spp, fmt, layout, workers, shard, resu
 
 @cli.command()
 @click.argument("dataset_dir", type=click.Path())
-@click.option("--split", default="train_pbr", show_default=True)
+@click.option("--split", default="train_pbr", show_default=True, help="train, train_pbr, val or test.")
 @click.option("--n", "n", type=int, default=4, show_default=True, help="How many images.")
 @click.option("--out", type=click.Path(), default=None, help="Folder of the PNGs (default: DATASET_DIR/sheets).")
-@click.option("--models", "models_dir", type=click.Path(), default=None)
+@click.option("--models", "models_dir", type=click.Path(), default=None,
+              help="BOP models folder (default: DATASET_DIR/models).")
 def show(dataset_dir, split, n, out, models_dir):
     """Write PNG contact sheets: RGB, masks, cuboids, depth, P and Q as colour maps."""
     from .jobs.show import run_show
@@ -184,22 +187,22 @@ def _torch_or_exit():
               help="A BOP dataset folder (scene-wise, with models/ and targets) or a folder of shard-*.tar.")
 @click.option("--out", type=click.Path(), required=True, help="Run folder: checkpoints, log.csv, config.json.")
 @click.option("--objects", default=None, help="Comma-separated obj_ids (default: all of models/).")
-@click.option("--split", default="train_pbr", show_default=True)
+@click.option("--split", default="train_pbr", show_default=True, help="train, train_pbr, val or test.")
 @click.option("--scenes", default=None, help="Scene ids to train on, e.g. 0-3,7 (default: all).")
 @click.option("--layout", type=click.Choice(["sogt", "sopose"]), default="sogt", show_default=True,
               help="Where the P/Q targets are: sogt EXRs or SO-Pose pickles.")
 @click.option("--preset", type=click.Choice(["full", "cpu-mini"]), default="full", show_default=True,
               help="full: ResNet-34 at 256x256; cpu-mini: ResNet-18 at 96x96 for CPU runs.")
-@click.option("--batch", type=int, default=24, show_default=True)
-@click.option("--lr", type=float, default=1e-4, show_default=True)
+@click.option("--batch", type=int, default=24, show_default=True, help="Instances per optimiser step.")
+@click.option("--lr", type=float, default=1e-4, show_default=True, help="Learning rate (flat, then cosine from 72% of the steps).")
 @click.option("--steps", type=int, default=10000, show_default=True, help="Optimiser steps in all.")
 @click.option("--workers", type=int, default=2, show_default=True, help="DataLoader worker processes.")
-@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the weights, the order and the augmentation.")
 @click.option("--no-q", "no_q", is_flag=True, help="No self-occlusion layer: the single-layer GDR-Net-style baseline.")
 @click.option("--no-cl", "no_cl", is_flag=True, help="No cross-layer consistency losses (Ours(S) in Table 1).")
 @click.option("--backbone-weights", type=click.Path(exists=True, dir_okay=False), default=None,
               help="A local torchvision ResNet state_dict (nothing is downloaded).")
-@click.option("--checkpoint-every", type=int, default=500, show_default=True)
+@click.option("--checkpoint-every", type=int, default=500, show_default=True, help="Steps between checkpoints (last.pt).")
 @click.option("--device", default=None, help="cpu, cuda, cuda:1 (default: a GPU when present).")
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its last checkpoint.")
 def train(data, out, objects, split, scenes, layout, preset, batch, lr, steps, workers, seed, no_q, no_cl,
@@ -219,7 +222,7 @@ def train(data, out, objects, split, scenes, layout, preset, batch, lr, steps, w
 
 @cli.command(name="eval")
 @click.option("--data", "data", type=click.Path(), required=True, help="A BOP dataset folder with GT.")
-@click.option("--split", default="test", show_default=True)
+@click.option("--split", default="test", show_default=True, help="The split whose GT scores the estimates.")
 @click.option("--checkpoint", type=click.Path(), default=None, help="A `sogt train` checkpoint to run.")
 @click.option("--detections", type=click.Path(), default=None,
               help="BOP detections JSON (default: GT visible boxes with 10% noise).")
@@ -230,8 +233,12 @@ def train(data, out, objects, split, scenes, layout, preset, batch, lr, steps, w
 @click.option("--scenes", default=None, help="Scene ids to evaluate, e.g. 5 or 4-5 (default: all).")
 @click.option("--out", type=click.Path(), default=None, help="Write the scores as JSON here.")
 @click.option("--no-vsd", is_flag=True, help="Skip VSD (it renders depth for every estimate).")
+@click.option("--pixel-centres", type=click.Choice(["bop", "opencv"]), default="bop", show_default=True,
+              help="Where VSD's depth renders sample pixel (u, v): at (u+0.5, v+0.5), as bop_toolkit's "
+                   "renderer does (the published scores), or at (u, v), OpenCV's convention.")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="Seed of the GT-box noise.")
-def evaluate(data, split, checkpoint, detections, results, csv_out, objects, scenes, out, no_vsd, seed):
+def evaluate(data, split, checkpoint, detections, results, csv_out, objects, scenes, out, no_vsd, pixel_centres,
+             seed):
     """Estimate poses with a checkpoint (BOP CSV), or score a BOP CSV: ADD(-S), n°n cm, AUC, AR."""
     from pathlib import Path
 
@@ -256,7 +263,8 @@ def evaluate(data, split, checkpoint, detections, results, csv_out, objects, sce
         click.echo(f"wrote {len(estimates)} estimates to {csv_out}")
     else:
         estimates = read_results(results)
-    scores = score_results(estimates, data, split, _ids(objects), use_vsd=not no_vsd, scenes=_scene_ids(scenes))
+    scores = score_results(estimates, data, split, _ids(objects), use_vsd=not no_vsd, scenes=_scene_ids(scenes),
+                           pixel_centres=pixel_centres)
     click.echo(format_table(scores))
     if out:
         write_json(out, json_scores(scores))

@@ -1,4 +1,5 @@
-"""Shared fixtures: analytic meshes, the shared real meshes, small BOP datasets."""
+"""Shared fixtures: analytic meshes, real scanned meshes (from pybullet_data, which sogt
+depends on: the tests need nothing outside the repository), small BOP datasets."""
 
 from __future__ import annotations
 
@@ -14,7 +15,6 @@ from sogt.catalog.objectset import ObjectSet
 from sogt.catalog.presets import PRESETS
 
 ROOT = Path(__file__).resolve().parents[1]
-SHARED_MESHES = ROOT.parent / "shared" / "meshes"
 LM_K = PRESETS["lm"].K_array
 
 
@@ -40,18 +40,37 @@ def analytic_objects() -> ObjectSet:
     return analytic_set()
 
 
-def shared_or_skip(rel: str) -> Path:
-    path = SHARED_MESHES / rel
-    if not path.exists():
-        pytest.skip(f"shared test meshes absent ({path})")
+def scanned_ply(path: Path) -> Path:
+    """A real scanned mesh (pybullet_data's teddy, 180 mm) written as a BOP-style ASCII PLY
+    with the traits of LINEMOD's models that once broke sogt: uchar vertex colours, half of
+    the stored vertex normals pointing inwards, and an origin 40 mm off the bbox centre."""
+    from sogt.catalog import load_object_set
+
+    teddy = load_object_set("demo")[3]
+    mesh = trimesh.Trimesh(teddy.vertices + np.array([4.5, 4.6, -40.0]), teddy.faces, process=False)
+    normals = np.array(mesh.vertex_normals)
+    normals[::2] *= -1
+    rgb = np.round(teddy.vertex_colors * 255).astype(np.uint8)
+    lines = ["ply", "format ascii 1.0", f"element vertex {len(mesh.vertices)}"]
+    lines += [f"property float {a}" for a in ("x", "y", "z", "nx", "ny", "nz")]
+    lines += [f"property uchar {c}" for c in ("red", "green", "blue")]
+    lines += [f"element face {len(mesh.faces)}", "property list uchar int vertex_indices", "end_header"]
+    lines += [" ".join(f"{x:.6f}" for x in (*p, *n)) + " " + " ".join(map(str, c))
+              for p, n, c in zip(mesh.vertices, normals, rgb)]
+    lines += ["3 " + " ".join(map(str, f)) for f in mesh.faces]
+    path.write_text("\n".join(lines) + "\n")
     return path
 
 
-def ape_object(obj_id=1):
-    """LINEMOD ape recentred on its bbox centre (the BOP frame)."""
+def ape_object(obj_id=1, folder: Path | None = None):
+    """The scanned teddy of `scanned_ply`, read back and recentred on its bbox (the BOP frame),
+    standing in for the LINEMOD ape."""
+    import tempfile
+
     from sogt.catalog.mesh import load_mesh
 
-    mesh = load_mesh(shared_or_skip("linemod_ape/ape.ply"))
+    with tempfile.TemporaryDirectory() as tmp:
+        mesh = load_mesh(scanned_ply(Path(folder or tmp) / "scanned.ply"))
     v = np.asarray(mesh.vertices)
     mesh.vertices = v - (v.min(axis=0) + v.max(axis=0)) / 2
     return object_from_mesh(mesh, obj_id, name="ape")
@@ -59,12 +78,14 @@ def ape_object(obj_id=1):
 
 @pytest.fixture(scope="session")
 def real_objects() -> ObjectSet:
-    """LMO-style set from the shared meshes: ape as obj 1, YCB-V can and box as obj 5 and 6."""
-    from sogt.catalog.mesh import load_mesh
+    """An LMO-style set of real scanned meshes: the teddy PLY of `ape_object` as obj 1, and
+    pybullet_data's textured duck and the bunny as obj 5 and 6, in mm and the BOP frame."""
+    from dataclasses import replace
 
-    objects = {1: ape_object(1)}
-    for obj_id, rel in ((5, "ycbv_bop/obj_000001.ply"), (6, "ycbv_bop/obj_000002.ply")):
-        objects[obj_id] = object_from_mesh(load_mesh(shared_or_skip(rel)), obj_id)
+    from sogt.catalog import load_object_set
+
+    demo = load_object_set("demo")
+    objects = {1: ape_object(1), 5: replace(demo[1], obj_id=5), 6: replace(demo[2], obj_id=6)}
     return ObjectSet("real", objects, K=LM_K.copy(), width=640, height=480)
 
 

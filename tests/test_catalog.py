@@ -6,9 +6,8 @@ import pytest
 import trimesh
 from scipy.spatial.distance import pdist
 
-from conftest import ape_object, shared_or_skip
+from conftest import ape_object, scanned_ply
 from sogt.catalog import PRESETS, compute_models_info, load_models_dir, load_object_set
-from sogt.catalog.mesh import load_mesh
 from sogt.errors import SogtError
 from sogt.bop.writer import write_models
 
@@ -22,8 +21,7 @@ def test_box_diameter_is_the_space_diagonal():
 def test_diameter_equals_brute_force_over_all_vertices():
     ape = ape_object()
     assert ape.diameter == pytest.approx(pdist(ape.vertices).max(), rel=1e-12)
-    # The shared README's figure, which matches BOP's 102.09865663.
-    assert ape.diameter == pytest.approx(102.099, abs=1e-3)
+    assert ape.diameter == pytest.approx(180.0, rel=1e-6)  # the demo teddy's, to the PLY's 6 decimals
 
 
 def test_diameter_is_not_a_bbox_estimate():
@@ -34,20 +32,25 @@ def test_diameter_is_not_a_bbox_estimate():
     assert info["diameter"] < 0.9 * bbox_diag
 
 
-def test_ycbv_models_info_diameter():
-    mesh = load_mesh(shared_or_skip("ycbv_bop/obj_000001.ply"))
-    assert compute_models_info(mesh.vertices)["diameter"] == pytest.approx(172.063, abs=2e-3)
+def test_can_diameter_is_the_diagonal_of_its_side():
+    """A can of many vertices (like YCB-V's master chef can): its diameter is the distance
+    between opposite rim points of its two lids, exactly."""
+    can = trimesh.creation.cylinder(radius=51.0, height=139.0, sections=256)
+    assert compute_models_info(can.vertices)["diameter"] == pytest.approx(np.hypot(102.0, 139.0), rel=1e-12)
 
 
 def test_metres_mesh_is_refused_with_scale_hint(tmp_path):
-    obj = shared_or_skip("ycb_textured/002_master_chef_can.obj")
+    """A textured OBJ in metres (as YCB's are): refused with the scale that fixes it."""
+    from sogt.catalog import load_object_set
+
+    duck = load_object_set("demo")[1]
     models = tmp_path / "models"
     models.mkdir()
-    (models / "obj_000001.obj").write_bytes(obj.read_bytes())
+    trimesh.Trimesh(duck.vertices / 1000.0, duck.faces, process=False).export(models / "obj_000001.obj")
     with pytest.raises(SogtError, match=r"metres.*--scale 1000"):
         load_models_dir(models)
     objset = load_models_dir(models, scale=1000.0)
-    assert 100 < objset[1].diameter < 300
+    assert objset[1].diameter == pytest.approx(duck.diameter, rel=1e-6)
 
 
 def test_models_info_is_read_when_present(tmp_path, analytic_objects):
@@ -99,11 +102,13 @@ def test_demo_set_needs_no_download():
         assert obj.vertex_colors is not None or obj.texture is not None
 
 
-def test_uchar_vertex_colours_become_floats():
+def test_uchar_vertex_colours_become_floats(tmp_path):
     ape = ape_object()
     assert ape.vertex_colors.dtype == np.float32
     assert 0.0 <= ape.vertex_colors.min() and ape.vertex_colors.max() <= 1.0
     assert ape.vertex_colors.max() > 0.2
+    text = scanned_ply(tmp_path / "s.ply").read_text()
+    assert "property uchar red" in text  # the trait under test is in the file
 
 
 @pytest.mark.parametrize("content, message", [

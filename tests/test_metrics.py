@@ -100,6 +100,49 @@ def test_vsd_on_a_plane():
     assert np.array_equal(M.vsd(gt, gt, gt.copy(), Kc, 100.0), np.zeros(len(taus)))
 
 
+@pytest.mark.parametrize("centres", ["opencv", "bop"])
+def test_vsd_renders_follow_the_chosen_pixel_centres(centres):
+    """A 100 mm square facing the camera at 1 m, and an estimate 0.3 px to the right. Pixel
+    (u, v) is covered when (u + o, v + o) falls inside the projected square (o = 0 for
+    OpenCV's centres, 0.5 for bop_toolkit's renderer): the columns covered, and so the VSD of
+    the estimate (1 - IoU, the depths being equal), follow from the square's projected edges."""
+    import math
+
+    import trimesh
+
+    from sogt.catalog.mesh import object_from_mesh
+    from sogt.catalog.objectset import ObjectSet
+    from sogt.eval.score import PIXEL_CENTRES, Scorer
+    from sogt.catalog.presets import PRESETS
+
+    LM_K = PRESETS['lm'].K_array
+
+    square = trimesh.Trimesh([[-50, -50, 0], [50, -50, 0], [50, 50, 0], [-50, 50, 0]], [[0, 1, 2], [0, 2, 3]],
+                             process=False)
+    objset = ObjectSet("square", {1: object_from_mesh(square, 1)}, K=LM_K, width=640, height=480)
+    scorer = Scorer(objset, pixel_centres=centres)
+    t_gt = np.array([0.0, 0.0, 1000.0])
+    shift_px = 0.3
+    t_est = t_gt + [shift_px * 1000.0 / LM_K[0, 0], 0.0, 0.0]
+    d_gt = scorer.depth(1, LM_K, np.eye(3), t_gt, 640, 480)
+    d_est = scorer.depth(1, LM_K, np.eye(3), t_est, 640, 480)
+    o = PIXEL_CENTRES[centres]
+
+    def columns(x_mm):  # the integer u with lo <= u + o <= hi
+        lo, hi = (LM_K[0, 2] + LM_K[0, 0] * (x_mm + s) / 1000.0 for s in (-50.0, 50.0))
+        return set(range(math.ceil(lo - o), math.floor(hi - o) + 1))
+
+    cols_gt, cols_est = columns(0.0), columns(t_est[0])
+    assert set(np.flatnonzero(d_gt.any(axis=0))) == cols_gt
+    assert set(np.flatnonzero(d_est.any(axis=0))) == cols_est
+    iou = len(cols_gt & cols_est) / len(cols_gt | cols_est)
+    # No test depth (0 counts as visible in BOP19): VSD is 1 - IoU at every tau.
+    e = M.vsd(d_est, d_gt, np.zeros((480, 640), np.float32), LM_K, diameter=141.42)
+    assert np.allclose(e, 1.0 - iou, atol=1e-12)
+    # The two conventions disagree on this case: 1/58 under OpenCV's, 0 under bop_toolkit's.
+    assert np.isclose(1.0 - iou, {"opencv": 1 / 58, "bop": 0.0}[centres])
+
+
 def test_auc():
     assert np.isclose(M.auc([0.0] * 5), 1.0, atol=1e-3)
     assert np.isclose(M.auc([50.0] * 4), 0.5, atol=2e-3)
@@ -136,6 +179,10 @@ def test_scoring_gt_as_estimates_gives_full_recall(rendered, tmp_path):
     objs = load_models_dir(rendered / "models")
     moved = [Estimate(e.scene_id, e.im_id, e.obj_id, e.score, e.R, e.t + [0.06 * objs[e.obj_id].diameter, 0, 0])
              for e in back]
-    s2 = score_results(moved, rendered, "train_pbr", use_vsd=False)["overall"]
-    assert s2["ADD(-S)_0.05d"] == 0.0 and s2["ADD(-S)_0.1d"] == 1.0
-    assert np.isnan(s2["AR_VSD"]) and 0.0 < s2["AR_MSSD"] < 1.0
+    s2 = score_results(moved, rendered, "train_pbr", use_vsd=False)
+    for obj_id, v in s2["per_object"].items():
+        if any(k.startswith("symmetries") for k in objs[int(obj_id)].info):
+            assert v["ADD(-S)_0.1d"] == 1.0  # ADD-S: the nearest point is nearer than the shift
+        else:
+            assert v["ADD(-S)_0.05d"] == 0.0 and v["ADD(-S)_0.1d"] == 1.0, obj_id
+    assert np.isnan(s2["overall"]["AR_VSD"]) and 0.0 < s2["overall"]["AR_MSSD"] < 1.0

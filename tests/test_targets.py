@@ -62,8 +62,8 @@ def test_both_layouts_agree_and_follow_sopose_conventions(both_run):
                 tg = read_target_exr(exr_path)
                 xyz = read_pickle(xyz_pkl_path(split, scene.scene_id, im_id, ins.gt_id))
                 q0 = read_pickle(q0_pkl_path(split, scene.scene_id, im_id, ins.gt_id))
-                x1, y1, x2, y2 = tg["xyxy"]
-                assert xyz["xyxy"] == q0["xyxy"] == tg["xyxy"]
+                x1, y1, x2, y2 = tg.xyxy
+                assert xyz["xyxy"] == q0["xyxy"] == tg.xyxy
                 # Inclusive window, as the loaders paste crop into full[y1:y2+1, x1:x2+1].
                 assert xyz["xyz_crop"].shape == (y2 - y1 + 1, x2 - x1 + 1, 3)
                 assert xyz["xyz_crop"].dtype == np.float16 and q0["occ_crop"].shape[-1] == 6
@@ -71,18 +71,18 @@ def test_both_layouts_agree_and_follow_sopose_conventions(both_run):
                 visib = scene.mask(im_id, ins.gt_id, "mask_visib")
                 # The crop is the full mask's box and both masks match the dataset's.
                 ys, xs = np.nonzero(full)
-                assert [xs.min(), ys.min(), xs.max(), ys.max()] == tg["xyxy"]
-                assert np.array_equal(tg["mask_full"], full[y1:y2 + 1, x1:x2 + 1])
-                assert np.array_equal(tg["mask_visib"], visib[y1:y2 + 1, x1:x2 + 1])
+                assert [xs.min(), ys.min(), xs.max(), ys.max()] == tg.xyxy
+                assert np.array_equal(tg.mask_full, full[y1:y2 + 1, x1:x2 + 1])
+                assert np.array_equal(tg.mask_visib, visib[y1:y2 + 1, x1:x2 + 1])
                 # Pickles are in metres.
                 p_m = xyz["xyz_crop"].astype(np.float64)
-                assert np.abs(p_m * 1000 - tg["p0"])[tg["mask_full"]].max() < 0.1
+                assert np.abs(p_m * 1000 - tg.p0)[tg.mask_full].max() < 0.1
                 # Q0 only at visible pixels and valid planes, zero elsewhere.
-                keep = np.repeat(tg["valid"] & tg["mask_visib"][..., None], 2, axis=-1)
+                keep = np.repeat(tg.valid & tg.mask_visib[..., None], 2, axis=-1)
                 occ = q0["occ_crop"]
                 assert np.all(occ[~keep] == 0)
-                assert np.allclose(occ[keep] * 1000, tg["q6"][keep], atol=1e-3)
-                assert keep.any() or not tg["mask_visib"].any()
+                assert np.allclose(occ[keep] * 1000, tg.q6[keep], atol=1e-3)
+                assert keep.any() or not tg.mask_visib.any()
 
 
 def test_check_accepts_the_targets(both_run):
@@ -127,7 +127,7 @@ def test_without_masks_visibility_is_the_first_hit(demo_dataset, both_run, tmp_p
     for path in sorted(root.glob("train_pbr/*/targets/*.exr")):
         a = read_target_exr(path)
         b = read_target_exr(both_run[0] / path.relative_to(root))
-        assert np.array_equal(a["mask_visib"], b["mask_visib"]) and np.array_equal(a["p0"], b["p0"])
+        assert np.array_equal(a.mask_visib, b.mask_visib) and np.array_equal(a.p0, b.p0)
 
 
 def test_wrong_pose_is_reported_as_silhouette_disagreement(demo_dataset, tmp_path):
@@ -219,7 +219,7 @@ def test_objects_filter(demo_dataset, tmp_path):
     root = tmp_path / "ds"
     shutil.copytree(demo_dataset, root)
     run_targets(root, "train_pbr", obj_ids=[1, 2], layout="sogt", show_progress=False)
-    ids = {read_target_exr(p)["obj_id"] for p in root.glob("train_pbr/*/targets/*.exr")}
+    ids = {read_target_exr(p).obj_id for p in root.glob("train_pbr/*/targets/*.exr")}
     assert ids and ids <= {1, 2}
 
 
@@ -279,16 +279,66 @@ def test_written_q0_matches_sopose_per_pixel_formula(both_run):
                 continue
             tg = read_target_exr(path)
             obj = objset[ins.obj_id]
-            x1, y1 = tg["xyxy"][:2]
-            vv, uu = np.nonzero(tg["mask_visib"])
+            x1, y1 = tg.xyxy[:2]
+            vv, uu = np.nonzero(tg.mask_visib)
             pick = np.random.default_rng(0).choice(len(uu), min(400, len(uu)), replace=False)
             pixels = np.c_[uu[pick] + x1, vv[pick] + y1].astype(float)
             ref, ref_ok = sopose_q0_per_pixel(scene.frame(im_id).K, ins.R, ins.t, pixels, obj.box_min, obj.box_max)
-            ok = tg["valid"][vv[pick], uu[pick]]
+            ok = tg.valid[vv[pick], uu[pick]]
             assert (ok != ref_ok).sum() <= 2  # only points on Ω's walls may flip
             both = np.repeat(ok & ref_ok, 2, axis=1)
-            got = tg["q6"][vv[pick], uu[pick]].astype(np.float64)
+            got = tg.q6[vv[pick], uu[pick]].astype(np.float64)
             err = np.abs(got - q0_channels(ref))[both]
             assert err.max() <= 1e-6 * obj.diameter
             checked += both.sum()
     assert checked > 500
+
+
+NUMPY_1 = "1.23.5"  # SO-Pose's loader needs numpy < 1.24 (np.int); GDRNPP's np.bool too
+_OFFLINE = ("NewConnectionError", "ConnectTimeout", "Failed to establish", "Temporary failure in name resolution",
+            "Network is unreachable", "Could not fetch URL", "No matching distribution found")
+
+
+@pytest.fixture(scope="session")
+def numpy1_python(tmp_path_factory):
+    """The interpreter of a throw-away venv holding numpy 1.23.5 from the package index."""
+    venv = tmp_path_factory.mktemp("numpy1") / "venv"
+    subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True)
+    pip = subprocess.run([str(venv / "bin" / "pip"), "install", "-q", f"numpy=={NUMPY_1}"],
+                         capture_output=True, text=True)
+    if pip.returncode != 0:
+        if any(sign in pip.stderr for sign in _OFFLINE):
+            pytest.skip(f"no package index reachable to install numpy {NUMPY_1}: {pip.stderr.strip().splitlines()[-1]}")
+        raise AssertionError(pip.stderr[-2000:])
+    return venv / "bin" / "python"
+
+
+@pytest.mark.slow
+def test_sopose_pickles_load_in_numpy_1(both_run, numpy1_python):
+    """SO-Pose's and GDRNPP's loaders run under numpy 1.x; a pickle that names numpy 2's
+    `numpy._core` does not load there. Load every pickle with plain pickle.load (as mmcv.load
+    does) in a real numpy 1.23.5 interpreter and compare it with numpy 2's reading."""
+    import pickletools
+
+    root, _ = both_run
+    pickles = sorted((root / "train_pbr").rglob("*.pkl"))
+    assert len(pickles) > 20
+    for path in pickles:
+        globals_named = {arg for op, arg, _ in pickletools.genops(path.read_bytes()) if op.name == "GLOBAL"}
+        assert globals_named <= {"numpy.core.multiarray _reconstruct", "numpy ndarray", "numpy dtype"}, globals_named
+    code = ("import hashlib, pickle, sys, numpy\n"
+            "assert numpy.__version__ == sys.argv[1], numpy.__version__\n"
+            "for path in sys.argv[2:]:\n"
+            "    d = pickle.load(open(path, 'rb'))\n"
+            "    a = d.get('xyz_crop', d.get('occ_crop'))\n"
+            "    print(path, a.dtype.str, a.shape, d['xyxy'], hashlib.sha256(a.tobytes()).hexdigest())\n")
+    out = subprocess.run([str(numpy1_python), "-c", code, NUMPY_1, *map(str, pickles)],
+                         capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr[-2000:]
+    lines = out.stdout.splitlines()
+    assert len(lines) == len(pickles)
+    for path, line in zip(pickles, lines):
+        d = read_pickle(path)
+        a = d.get("xyz_crop", d.get("occ_crop"))
+        expected = f"{path} {a.dtype.str} {a.shape} {d['xyxy']} {hashlib.sha256(a.tobytes()).hexdigest()}"
+        assert line == expected

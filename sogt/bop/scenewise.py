@@ -187,8 +187,9 @@ class SceneReader:
         size = (width, height)) of another size."""
         return read_mask(self.mask_path(im_id, gt_id, kind), size)
 
-    def depth(self, im_id: int) -> np.ndarray:
-        """(H, W) float64 depth in mm (0 where invalid)."""
+    def depth(self, im_id: int, dtype=np.float64) -> np.ndarray:
+        """(H, W) depth in mm (0 where invalid), computed in `dtype` (bop_toolkit's scorer
+        reads it as float32 times the float32 depth_scale)."""
         path = paths.depth_path(self.path, im_id)
         try:
             raw = iio.imread(path)
@@ -196,7 +197,7 @@ class SceneReader:
             raise SogtError(f"cannot read depth image {path}") from None
         if raw.ndim != 2:
             raise SogtError(f"depth image {path} must have one channel")
-        return raw.astype(np.float64) * self._depth_scale[int(im_id)]
+        return raw.astype(dtype) * np.dtype(dtype).type(self._depth_scale[int(im_id)])
 
 
 def _camera(entry, where: str) -> tuple[np.ndarray, float]:

@@ -17,6 +17,7 @@ import OpenEXR
 from ..errors import SogtError
 from ..fileio import atomic_path
 from ..gt.selfocc import Q_CHANNELS
+from ..gt.targets import InstanceTargets
 
 P_CHANNELS = ("P.X", "P.Y", "P.Z")
 VALID_CHANNELS = ("valid.x", "valid.y", "valid.z")
@@ -77,10 +78,10 @@ PARTS = {"p0": P_CHANNELS, "q6": Q_CHANNELS, "valid": VALID_CHANNELS,
 _FLOAT = Imath.PixelType(Imath.PixelType.FLOAT)
 
 
-def read_target_exr(path: str | Path, parts=tuple(PARTS)) -> dict:
-    """Read a target EXR: {"xyxy", "image_size", "obj_id", "scene_id", "im_id", "gt_id",
-    "units"} plus the requested parts among "p0", "q6", "valid", "mask_full", "mask_visib",
-    with the float arrays in the type they were written in.
+def read_target_exr(path: str | Path, parts=tuple(PARTS)) -> InstanceTargets:
+    """Read a target EXR as InstanceTargets (with its image_size), with the requested parts
+    among "p0", "q6", "valid", "mask_full", "mask_visib" (the others are None) and the float
+    arrays in the type they were written in; its header's obj_id and gt_id, and units "mm".
 
     Reading only the parts needed (the trainer needs P0 and the masks) saves about half of
     the time: OpenEXR then converts only those channels.
@@ -101,14 +102,13 @@ def read_target_exr(path: str | Path, parts=tuple(PARTS)) -> dict:
         written = {n: np.float16 if str(header["channels"][n].type) == "HALF" else np.float32
                    for n in (PARTS[part][0] for part in parts)}
         display = header["displayWindow"]
-        out = {
-            "xyxy": [box.min.x, box.min.y, box.max.x, box.max.y],
-            "image_size": (display.max.x + 1, display.max.y + 1),
-            "units": header.get("sogt_units", b"").decode() or None,
-            **{k: int(header[f"sogt_{k}"]) for k in ("obj_id", "scene_id", "im_id", "gt_id")},
-        }
+        units = header.get("sogt_units", b"").decode()
+        ids = {k: int(header[f"sogt_{k}"]) for k in ("obj_id", "gt_id")}
     except Exception:
         raise SogtError(f"cannot read target EXR {path}") from None
+    if units != "mm":
+        raise SogtError(f"target EXR {path} is not in mm (sogt_units {units!r})")
+    out: dict = {}
     for part in parts:
         stack = [ch[n] for n in PARTS[part]]
         if part in ("p0", "q6"):
@@ -117,4 +117,6 @@ def read_target_exr(path: str | Path, parts=tuple(PARTS)) -> dict:
             out[part] = np.stack(stack, axis=-1) > 0.5
         else:
             out[part] = stack[0] > 0.5
-    return out
+    return InstanceTargets(ids["gt_id"], ids["obj_id"], [box.min.x, box.min.y, box.max.x, box.max.y],
+                           out.get("p0"), out.get("mask_full"), out.get("mask_visib"), q6=out.get("q6"),
+                           valid=out.get("valid"), image_size=(display.max.x + 1, display.max.y + 1))

@@ -2,7 +2,8 @@
 
 from .mesh import ObjectModel, load_mesh, object_from_mesh
 from .models_info import compute_models_info, exact_diameter
-from .objectset import ObjectSet, load_models_dir, load_object_set
+from .lookup import load_object_set
+from .objectset import ObjectSet, load_models_dir
 from .presets import PRESETS, Preset
 
 __all__ = [

@@ -53,6 +53,6 @@ def demo_object_set() -> ObjectSet:
     """Six everyday objects, 70–180 mm across, in BOP's frame and units, with LM's camera."""
     objects = {}
     for obj_id, name, rel, mesh in _demo_meshes():
-        objects[obj_id] = object_from_mesh(mesh, obj_id, name=name, source=f"pybullet_data/{rel}")
+        objects[obj_id] = object_from_mesh(mesh, obj_id, name=name, source=f"pybullet_data/{rel}", symmetries=True)
     lm = PRESETS["lm"]
     return ObjectSet(name="demo", objects=objects, K=lm.K_array, width=lm.width, height=lm.height)

@@ -131,16 +131,18 @@ def object_from_mesh(
     info: dict | None = None,
     source: str = "",
     scale_hint: bool = True,
+    symmetries: bool = False,
 ) -> ObjectModel:
     """Wrap a loaded mesh (already in mm) as an ObjectModel, checking its units.
 
-    `info` is the models_info entry; it is computed exactly when None.
+    `info` is the models_info entry; it is computed exactly when None, with the mesh's
+    symmetries when `symmetries`.
     """
     vertices = np.asarray(mesh.vertices, dtype=np.float64)
     faces = np.asarray(mesh.faces, dtype=np.int64)
     computed = info is None
     if computed:
-        info = compute_models_info(vertices)
+        info = compute_models_info(vertices, faces if symmetries else None)
     diameter = float(info["diameter"])
     if not np.isfinite(diameter) or diameter <= 0:
         raise SogtError(f"object {obj_id} ({source or name}) is degenerate: diameter {diameter}")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 from pathlib import Path
 
 import numpy as np
@@ -68,18 +69,36 @@ def exact_diameter(points: np.ndarray, chunk: int = 1024) -> float:
     return best
 
 
-def compute_models_info(vertices: np.ndarray) -> dict:
+def compute_models_info(vertices: np.ndarray, faces: np.ndarray | None = None) -> dict:
     """models_info entry for (V, 3) model-frame vertices in mm.
 
     Returns {"diameter", "min_x", "min_y", "min_z", "size_x", "size_y", "size_z"}, as BOP's
-    scripts/calc_model_info.py does, with the diameter exact over the convex hull.
+    scripts/calc_model_info.py does, with the diameter exact over the convex hull; with the
+    mesh's faces (F, 3), also its symmetries (`sogt.catalog.symmetry`), cached on disk under
+    the mesh's digest since they take a second or two.
     """
     v = np.asarray(vertices, dtype=np.float64)
     lo, hi = v.min(axis=0), v.max(axis=0)
     diameter = exact_diameter(hull_vertices(v))
     size = hi - lo
-    return {
+    info = {
         "diameter": diameter,
         "min_x": float(lo[0]), "min_y": float(lo[1]), "min_z": float(lo[2]),
         "size_x": float(size[0]), "size_y": float(size[1]), "size_z": float(size[2]),
     }
+    if faces is not None:
+        info.update(mesh_symmetries(v, np.asarray(faces), diameter))
+    return info
+
+
+def mesh_symmetries(vertices: np.ndarray, faces: np.ndarray, diameter: float) -> dict:
+    """`symmetry.find_symmetries` of a mesh, from the on-disk cache when it was found before."""
+    from ..cache import cached_json
+    from .symmetry import ALGORITHM, TOLERANCE, find_symmetries
+
+    sha = hashlib.sha256(f"{ALGORITHM} {TOLERANCE} {diameter!r}".encode())
+    for array in (vertices, faces):
+        array = np.ascontiguousarray(array)
+        sha.update(f"{array.dtype.str}{array.shape}".encode())
+        sha.update(array.tobytes())
+    return cached_json("symmetries", sha.hexdigest(), lambda: find_symmetries(vertices, faces, diameter))

@@ -1,9 +1,9 @@
-"""Object sets: a BOP models/ folder, a preset (lm, lmo, ycbv) or the embedded demo set."""
+"""Object sets, and loading one from a BOP models/ folder (`sogt.catalog.lookup` resolves the
+names demo, lm, lmo and ycbv)."""
 
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -13,7 +13,6 @@ from ..bop import paths
 from ..errors import SogtError
 from .mesh import ObjectModel, load_mesh, object_from_mesh
 from .models_info import read_models_info
-from .presets import PRESETS
 
 
 @dataclass
@@ -42,7 +41,7 @@ class ObjectSet:
             return self.objects[int(obj_id)]
         except KeyError:
             raise SogtError(
-                f"unknown obj_id {obj_id} in object set '{self.name}' (known: {_id_list(self.obj_ids)})"
+                f"unknown obj_id {obj_id} in object set '{self.name}' (known: {id_list(self.obj_ids)})"
             ) from None
 
     def models_info(self) -> dict:
@@ -50,7 +49,7 @@ class ObjectSet:
         return {str(i): self.objects[i].info for i in self.obj_ids}
 
 
-def _id_list(ids) -> str:
+def id_list(ids) -> str:
     return ", ".join(str(i) for i in ids) or "none"
 
 
@@ -78,7 +77,7 @@ def available_obj_ids(models_dir: str | Path) -> list[int]:
     return _ids_in_dir(models_dir)
 
 
-def _check_scale(scale: float) -> None:
+def check_scale(scale: float) -> None:
     if not (isinstance(scale, (int, float)) and math.isfinite(scale) and scale > 0):
         raise SogtError(f"--scale must be a positive number, not {scale}")
 
@@ -92,9 +91,10 @@ def load_models_dir(
     """Load `obj_XXXXXX.ply|obj` meshes (mm) and models_info.json from a BOP models folder.
 
     obj_ids selects objects (default: all); `scale` multiplies mesh positions (1000 for metres).
-    models_info.json is read when present and computed exactly otherwise.
+    models_info.json is read when present (as BOP ships it, so that scores equal bop_toolkit's)
+    and computed exactly otherwise, symmetries included (`sogt.catalog.symmetry`).
     """
-    _check_scale(scale)
+    check_scale(scale)
     models_dir = Path(models_dir)
     if not models_dir.is_dir():
         raise SogtError(f"models folder not found: {models_dir}")
@@ -105,7 +105,7 @@ def load_models_dir(
     unknown = [i for i in wanted if i not in available]
     if unknown:
         raise SogtError(
-            f"unknown obj_id {_id_list(unknown)} in {models_dir} (available: {_id_list(available)})"
+            f"unknown obj_id {id_list(unknown)} in {models_dir} (available: {id_list(available)})"
         )
     objects = {}
     for obj_id in wanted:
@@ -116,7 +116,7 @@ def load_models_dir(
         info = None if infos is None else infos[obj_id]
         if info is not None:
             _check_units_against_info(mesh.vertices, info, path)
-        objects[obj_id] = object_from_mesh(mesh, obj_id, info=info, source=str(path))
+        objects[obj_id] = object_from_mesh(mesh, obj_id, info=info, source=str(path), symmetries=info is None)
     return ObjectSet(
         name=name or models_dir.name, objects=objects, models_dir=models_dir,
         info_computed=infos is None,
@@ -133,58 +133,3 @@ def _check_units_against_info(vertices: np.ndarray, info: dict, path: Path) -> N
             f"mesh {path} is {size:.4g} across but models_info says {expected:.4g} mm; "
             f"wrong units? pass --scale {ratio:.4g}"
         )
-
-
-def bop_root_from(bop_root: str | os.PathLike | None) -> str | None:
-    return str(bop_root) if bop_root else os.environ.get("SOGT_BOP_ROOT") or None
-
-
-def load_object_set(
-    spec: str,
-    bop_root: str | os.PathLike | None = None,
-    obj_ids: list[int] | None = None,
-    scale: float = 1.0,
-) -> ObjectSet:
-    """Resolve `spec`: 'demo', a preset name (lm, lmo, ycbv) or a path to a models folder.
-
-    Presets look for BOP_ROOT/<dataset>/models, with BOP_ROOT from `bop_root` or the
-    SOGT_BOP_ROOT environment variable; when absent the error says what to download.
-    """
-    _check_scale(scale)
-    if spec == "demo":
-        from .demo import demo_object_set
-
-        objset = demo_object_set()
-        if obj_ids is not None:
-            objset.objects = {i: objset[i] for i in obj_ids}
-        return objset
-    preset = PRESETS.get(spec)
-    if preset is None:
-        if Path(spec).is_dir():
-            return load_models_dir(spec, obj_ids, scale)
-        raise SogtError(
-            f"unknown object set '{spec}': use demo, {', '.join(PRESETS)} or a models folder"
-        )
-    root = bop_root_from(bop_root)
-    models_dir = Path(root, preset.dataset, "models") if root else None
-    if models_dir is None or not models_dir.is_dir():
-        found = f"no {models_dir}" if models_dir else "no BOP root given"
-        raise SogtError(f"{preset.name} models not found ({found}): {preset.download_hint(root)}")
-    if obj_ids is None:
-        # A folder may hold more (lmo_models.zip ships all 15 LM objects) or fewer models.
-        present = set(available_obj_ids(models_dir))
-        ids = [i for i in preset.obj_ids if i in present]
-        if not ids:
-            raise SogtError(f"{models_dir} holds none of {preset.name}'s objects: {preset.download_hint(root)}")
-    else:
-        ids = list(obj_ids)
-    outside = [i for i in ids if i not in preset.names]
-    if outside:
-        raise SogtError(f"unknown obj_id {_id_list(outside)} for preset {preset.name} (known: {_id_list(preset.obj_ids)})")
-    objset = load_models_dir(models_dir, ids, scale, name=preset.name)
-    for obj_id, obj in objset.objects.items():
-        obj.name = preset.names[obj_id]
-    objset.K = preset.K_array
-    objset.width, objset.height = preset.width, preset.height
-    objset.symmetric_ids = preset.symmetric_ids
-    return objset

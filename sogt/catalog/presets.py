@@ -51,8 +51,7 @@ class Preset:
     def download_hint(self, bop_root: str | None) -> str:
         where = bop_root or "$SOGT_BOP_ROOT"
         return (
-            f"download {self.dataset}_base.zip and {self.dataset}_models.zip from "
-            f"{BOP_DOWNLOAD_URL} and unzip both in {where} so that "
+            f"download {self.dataset}_models.zip from {BOP_DOWNLOAD_URL} and unzip it in {where} so that "
             f"{where}/{self.dataset}/models/models_info.json exists; then pass --bop-root DIR "
             f"or set SOGT_BOP_ROOT"
         )

@@ -61,53 +61,82 @@ def symmetry_transformations(info: dict, max_step: float = 0.01) -> list[tuple[n
     return [(Rc @ Rd, Rc @ td + tc) for Rd, td in discrete for Rc, tc in continuous]
 
 
+# Points x symmetries held at once by MSSD/MSPD (a few tens of MB of float64).
+CHUNK = 1 << 20
+
+
+def _symmetric_poses(R_g, t_g, syms) -> tuple[np.ndarray, np.ndarray]:
+    """(S, 3, 3), (S, 3): the GT pose composed with each symmetry, R_g S_R and R_g S_t + t_g."""
+    Rs = np.array([R for R, _ in syms], np.float64)
+    ts = np.array([t for _, t in syms], np.float64)
+    R_g, t_g = np.asarray(R_g, np.float64), np.asarray(t_g, np.float64).ravel()
+    return np.einsum("ij,sjk->sik", R_g, Rs), np.einsum("ij,sj->si", R_g, ts) + t_g
+
+
+def _max_over_points(pts: np.ndarray, Rs: np.ndarray, ts: np.ndarray, distance) -> float:
+    """min over poses s of max over points p of distance(s, R_s p + t_s), in chunks of poses."""
+    best = np.inf
+    step = max(1, CHUNK // max(len(pts), 1))
+    for a in range(0, len(Rs), step):
+        moved = np.einsum("sij,nj->sni", Rs[a:a + step], pts) + ts[a:a + step, None, :]
+        best = min(best, float(distance(moved).max(axis=1).min()))
+    return best
+
+
 def mssd(R_e, t_e, R_g, t_g, pts, syms) -> float:
     """MSSD: min over symmetries S of the max distance (mm) between R_e p + t_e and the
-    GT pose applied to S p."""
+    GT pose applied to S p, over all of `pts` (bop_toolkit uses every model vertex)."""
     est = transform(R_e, t_e, pts)
-    return min(float(np.linalg.norm(est - transform(R_g @ Rs, R_g @ ts + t_g, pts), axis=1).max()) for Rs, ts in syms)
-
-
-def _proj(K, R, t, pts):
-    return project(K, transform(R, t, pts))
+    Rs, ts = _symmetric_poses(R_g, t_g, syms)
+    return _max_over_points(pts, Rs, ts, lambda moved: np.sqrt(((moved - est) ** 2).sum(axis=-1)))
 
 
 def mspd(R_e, t_e, R_g, t_g, K, pts, syms) -> float:
     """MSPD: min over symmetries of the max 2D distance (pixels) between projections."""
-    est = _proj(K, R_e, t_e, pts)
-    return min(float(np.linalg.norm(est - _proj(K, R_g @ Rs, R_g @ ts + t_g, pts), axis=1).max()) for Rs, ts in syms)
+    K = np.asarray(K, np.float64)
+    est = project(K, transform(R_e, t_e, pts))
+    Rs, ts = _symmetric_poses(R_g, t_g, syms)
+
+    def pixel_distance(moved):
+        uvw = np.einsum("ij,snj->sni", K, moved)
+        return np.sqrt(((uvw[..., :2] / uvw[..., 2:3] - est) ** 2).sum(axis=-1))
+
+    return _max_over_points(pts, Rs, ts, pixel_distance)
 
 
 @functools.lru_cache(maxsize=8)
-def _ray_lengths(K_bytes: bytes, h: int, w: int) -> np.ndarray:
+def _pixel_slopes(K_bytes: bytes, h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
+    """x (1, W) = (u - cx) / fx and y (H, 1) = (v - cy) / fy at integer pixel coordinates."""
     K = np.frombuffer(K_bytes).reshape(3, 3)
-    x = (np.arange(w) - K[0, 2]) / K[0, 0]
-    y = (np.arange(h) - K[1, 2]) / K[1, 1]
-    return np.sqrt(1.0 + x[None, :] ** 2 + y[:, None] ** 2)
+    return ((np.arange(w) - K[0, 2]) / K[0, 0])[None, :], ((np.arange(h) - K[1, 2]) / K[1, 1])[:, None]
 
 
-def distance_image(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """(H, W) depth (Z, mm) -> distance from the camera centre (mm), 0 stays 0."""
-    return depth * _ray_lengths(np.ascontiguousarray(K, np.float64).tobytes(), *depth.shape)
+def distance_image(depth: np.ndarray, K: np.ndarray, box=(slice(None), slice(None))) -> np.ndarray:
+    """(H, W) depth (Z, mm) -> distance from the camera centre (mm), 0 stays 0; box: the part
+    to compute. Summed as bop_toolkit's depth_im_to_dist_im_fast sums, in float64."""
+    x, y = _pixel_slopes(np.ascontiguousarray(K, np.float64).tobytes(), *depth.shape)
+    d = depth[box].astype(np.float64)
+    return np.sqrt((x[:, box[1]] * d) ** 2 + (y[box[0]] * d) ** 2 + d ** 2)
 
 
 def _visible(d_test, d_model, delta):
     # BOP19: a model pixel is visible where it is not behind the test surface by more than
-    # delta, or where the test depth is missing.
-    return ((d_model - d_test <= delta) | (d_test == 0)) & (d_model > 0)
+    # delta, or where the test depth is missing. In float32, as bop_toolkit subtracts.
+    diff = d_model.astype(np.float32) - d_test.astype(np.float32)
+    return ((diff <= delta) | (d_test == 0)) & (d_model > 0)
 
 
 def vsd(depth_est, depth_gt, depth_test, K, diameter, taus=BOP_FRACTIONS, delta=VSD_DELTA_MM) -> np.ndarray:
     """VSD errors (one per τ, τ relative to the diameter) from the depth renders (mm) of the
     model at the estimated and GT poses and the test image's depth (mm), BOP19 variant with
-    the step cost."""
+    the step cost. Depths become distances along the rays of integer pixel coordinates, as
+    bop_toolkit's depth_im_to_dist_im_fast does, whatever the renders' pixel centres."""
     rows, cols = np.nonzero((depth_est > 0) | (depth_gt > 0))
     if len(rows) == 0:
         return np.ones(len(taus))
     # Only pixels that either render covers can be visible: work on their bounding box.
     box = (slice(rows.min(), rows.max() + 1), slice(cols.min(), cols.max() + 1))
-    lengths = _ray_lengths(np.ascontiguousarray(K, np.float64).tobytes(), *depth_gt.shape)[box]
-    d_test, d_gt, d_est = (d[box] * lengths for d in (depth_test, depth_gt, depth_est))
+    d_test, d_gt, d_est = (distance_image(d, K, box) for d in (depth_test, depth_gt, depth_est))
     vis_gt = _visible(d_test, d_gt, delta)
     vis_est = _visible(d_test, d_est, delta) | (vis_gt & (d_est > 0))
     union = vis_gt | vis_est

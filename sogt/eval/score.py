@@ -1,9 +1,13 @@
-"""Score pose estimates against a BOP split: the paper's metrics and BOP19's average recalls.
+"""Score pose estimates against a BOP split: the paper's metrics and BOP19's average recalls,
+computed as bop_toolkit's official scripts/eval_bop19_pose.py computes them.
 
 GT instances count when their visib_fract is at least 0.1 (BOP). Within an image, the
 estimates of an object are matched to its GT instances as bop_toolkit does: in decreasing
 score, each estimate takes the not-yet-matched GT instance with the lowest error among those
-it gets right, separately for each metric and threshold.
+it gets right, separately for each metric and threshold. MSSD, MSPD and ADD use every model
+vertex. VSD renders the model's depth where bop_toolkit's renderer samples each pixel, at
+(u + 0.5, v + 0.5) of K's frame (`pixel_centres="bop"`, the default, so that scores equal the
+published ones); "opencv" samples at (u, v), the convention of the images themselves.
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ from .results import Estimate
 
 KEYS = ["ADD(-S)_0.02d", "ADD(-S)_0.05d", "ADD(-S)_0.1d", "2deg2cm", "5deg5cm", "AUC_ADD-S", "AUC_ADD(-S)",
         "AR_VSD", "AR_MSSD", "AR_MSPD", "AR"]
-MAX_POINTS = 2000  # model points for ADD/MSSD/MSPD: a fixed, evenly strided subset of the vertices
+PIXEL_CENTRES = {"bop": 0.5, "opencv": 0.0}  # where VSD's depth renders sample pixel (u, v), + (u, v)
 
 
 @dataclass
@@ -60,13 +64,14 @@ def matched_errors(errors: np.ndarray) -> np.ndarray:
 class Scorer:
     """Per-object constants and a depth renderer (sogt's ray caster) for VSD."""
 
-    def __init__(self, objset, use_vsd: bool = True):
-        self.objset = objset
+    def __init__(self, objset, use_vsd: bool = True, pixel_centres: str = "bop"):
+        if pixel_centres not in PIXEL_CENTRES:
+            raise SogtError(f"unknown pixel centres '{pixel_centres}' (choose from {', '.join(PIXEL_CENTRES)})")
+        self.objset, self.offset = objset, PIXEL_CENTRES[pixel_centres]
         self.points, self.syms, self.symmetric = {}, {}, {}
         for obj_id in objset.obj_ids:
             obj = objset[obj_id]
-            stride = max(1, len(obj.vertices) // MAX_POINTS)
-            self.points[obj_id] = obj.vertices[::stride]
+            self.points[obj_id] = obj.vertices
             self.syms[obj_id] = M.symmetry_transformations(obj.info)
             self.symmetric[obj_id] = len(self.syms[obj_id]) > 1
         self.caster = None
@@ -76,10 +81,15 @@ class Scorer:
             self.caster = RayCaster(objset.objects)
 
     def depth(self, obj_id, K, R, t, width, height) -> np.ndarray:
-        out = np.zeros((height, width))
+        """(H, W) float32 depth (mm) of the object alone at (R, t), pixel (u, v) sampled at
+        (u + offset, v + offset): a ray through K⁻¹ [u + o, v + o, 1] is one through K'⁻¹ [u, v, 1]
+        for K' with its principal point moved by -o."""
+        out = np.zeros((height, width), np.float32)
         if np.asarray(t).ravel()[2] <= 0:
             return out
-        hits = self.caster.cast_frame(K, [(R, t)], [obj_id], width, height)
+        shifted = np.array(K, np.float64)
+        shifted[:2, 2] -= self.offset
+        hits = self.caster.cast_frame(shifted, [(R, t)], [obj_id], width, height)
         out[hits.v, hits.u] = hits.z
         return out
 
@@ -151,9 +161,10 @@ def summarise(flags: dict, add_s: list, add_ms: list, has_vsd: bool) -> dict:
 
 
 def score_results(estimates: list[Estimate], data_dir, split: str, obj_ids=None, models_dir=None,
-                  visib_min: float = 0.1, use_vsd: bool = True, scenes: list[int] | None = None) -> dict:
+                  visib_min: float = 0.1, use_vsd: bool = True, scenes: list[int] | None = None,
+                  pixel_centres: str = "bop") -> dict:
     """{"overall": {key: recall}, "per_object": {"OBJ_ID": {...}}} for a split's GT
-    (scenes: only these scene ids)."""
+    (scenes: only these scene ids); pixel_centres: of VSD's depth renders (module docstring)."""
     data_dir = Path(data_dir)
     split_path = split_dir(data_dir, split)
     by_image = defaultdict(list)
@@ -179,7 +190,8 @@ def score_results(estimates: list[Estimate], data_dir, split: str, obj_ids=None,
     if not gts_by_image:
         raise SogtError(f"no GT instance with visib_fract >= {visib_min} in {split_path} (scenes {wanted_scenes or 'all'})")
     used = sorted({k[2] for k in gts_by_image})
-    scorer = Scorer(load_models_dir(Path(models_dir) if models_dir else data_dir / "models", used), use_vsd)
+    scorer = Scorer(load_models_dir(Path(models_dir) if models_dir else data_dir / "models", used), use_vsd,
+                    pixel_centres)
     width, _ = image_size(data_dir, next(iter(scenes.values())))
 
     flags = defaultdict(lambda: defaultdict(list))
@@ -192,7 +204,7 @@ def score_results(estimates: list[Estimate], data_dir, split: str, obj_ids=None,
         depth = None
         if has_vsd and ests:
             if (scene_id, im_id) not in depth_of:
-                depth_of = {(scene_id, im_id): scene.depth(im_id)}
+                depth_of = {(scene_id, im_id): scene.depth(im_id, np.float32)}
             depth = depth_of[(scene_id, im_id)]
         err = scorer.image_errors(ests, gts, cameras[(scene_id, im_id)], depth, width)
         diameter = scorer.objset[obj_id].diameter

@@ -11,21 +11,25 @@ from .info import crop_xyxy, in_image, rows_where
 
 @dataclass
 class InstanceTargets:
-    """Targets of one instance over its crop (inclusive xyxy, image pixels).
+    """Targets of one instance over its crop (inclusive xyxy, image pixels): the one record
+    of them from the GT pass through the target files to the trainer.
 
-    p0 (h, w, 3) mm and q6 (h, w, 6) mm and valid (h, w, 3) over the full mask; mask_full,
-    mask_visib (h, w) bool; iou: cast silhouette against a given mask, when one was given.
+    p0 (h, w, 3) mm over the full mask; mask_full, mask_visib (h, w) bool; q6 (h, w, 6) mm
+    and valid (h, w, 3) bool, Q0 and its per-plane validity (None where not read); iou: the
+    cast silhouette against a given mask, when one was given; image_size: (width, height) of
+    the image the crop lies in, when known.
     """
 
     gt_id: int
     obj_id: int
     xyxy: list[int]
     p0: np.ndarray
-    q6: np.ndarray
-    valid: np.ndarray
     mask_full: np.ndarray
     mask_visib: np.ndarray
+    q6: np.ndarray | None = None
+    valid: np.ndarray | None = None
     iou: float | None = None
+    image_size: tuple[int, int] | None = None
 
 
 def instance_targets(
@@ -62,8 +66,8 @@ def instance_targets(
     p0_img = _scattered_rows(p0, at, h * w)
     q6_img = _scattered_rows(q6, at, h * w)
     valid_img = _scattered_rows(valid, at, h * w)
-    return InstanceTargets(gt_id, obj_id, xyxy, p0_img.reshape(h, w, 3), q6_img.reshape(h, w, 6),
-                           valid_img.reshape(h, w, 3), full, visib)
+    return InstanceTargets(gt_id, obj_id, xyxy, p0_img.reshape(h, w, 3), full, visib, q6=q6_img.reshape(h, w, 6),
+                           valid=valid_img.reshape(h, w, 3), image_size=(width, height))
 
 
 def _scattered_rows(rows: np.ndarray, at: np.ndarray, size: int) -> np.ndarray:

@@ -12,6 +12,7 @@ from ..bop.scenewise import SceneReader, image_size, list_scene_dirs, split_dir
 from ..bop.targets_exr import read_target_exr
 from ..camera import camera_center_in_model
 from ..catalog.objectset import available_obj_ids, load_models_dir
+from ..gt.targets import InstanceTargets
 from ..errors import SogtError, check_at_least
 from ..progress import progress
 
@@ -21,6 +22,8 @@ class CheckReport:
     images: int = 0
     instances: int = 0
     targets: int = 0
+    no_pixels: int = 0  # instances without a target that cast no pixel in the image
+    targets_missing: int = 0  # instances with pixels but no target file
     errors: list = field(default_factory=list)
     warnings: list = field(default_factory=list)
     iou: list = field(default_factory=list)
@@ -29,8 +32,18 @@ class CheckReport:
     def ok(self) -> bool:
         return not self.errors
 
+    def _without_targets(self) -> str:
+        if not self.targets:
+            return " (no sogt targets: `sogt targets` writes them)"
+        if not (self.no_pixels or self.targets_missing):
+            return ""
+        why = [f"{self.no_pixels} cast no pixel in the image"] if self.no_pixels else []
+        why += [f"{self.targets_missing} lack their target file"] if self.targets_missing else []
+        return f"; {self.no_pixels + self.targets_missing} instances have none: {', '.join(why)}"
+
     def summary(self) -> str:
-        lines = [f"checked {self.images} images, {self.instances} instances, {self.targets} target files"]
+        lines = [f"checked {self.images} images, {self.instances} instances, {self.targets} target files"
+                 + self._without_targets()]
         if self.iou:
             iou = np.array(self.iou)
             lines.append(f"silhouette IoU (cast vs mask): min {iou.min():.4f}, median {np.median(iou):.4f}")
@@ -44,11 +57,11 @@ class CheckReport:
         return "\n".join(lines)
 
 
-def check_target(target: dict, R: np.ndarray, t: np.ndarray, box_min, box_max, diameter: float) -> list[str]:
+def check_target(target: InstanceTargets, R: np.ndarray, t: np.ndarray, box_min, box_max, diameter: float) -> list[str]:
     """Problems with one target (empty when sound): finite values, P0 in Ω, Q0 in Ω and on the
     camera ray through P0."""
     problems = []
-    p0, q6, valid, full = target["p0"].astype(np.float64), target["q6"].astype(np.float64), target["valid"], target["mask_full"]
+    p0, q6, valid, full = target.p0.astype(np.float64), target.q6.astype(np.float64), target.valid, target.mask_full
     if not (np.isfinite(p0).all() and np.isfinite(q6).all()):
         return ["NaN or inf in P0/Q0"]
     tol = 1e-3 * diameter
@@ -173,7 +186,12 @@ def _check_image(report, scene, im_id, caster, objset, W, H, iou_min):
             if all_ > 0 and abs(cast_all - all_) > max(10, 0.05 * all_):
                 report.warnings.append(f"{here}: px_count_all {all_} but the cast silhouette has {cast_all} pixels")
         path = paths.target_exr_path(scene.path, im_id, ins.gt_id)
-        if path.exists():
+        if not path.exists():
+            if len(u):
+                report.targets_missing += 1
+            else:
+                report.no_pixels += 1
+        else:
             report.targets += 1
             try:
                 target = read_target_exr(path)
@@ -181,8 +199,8 @@ def _check_image(report, scene, im_id, caster, objset, W, H, iou_min):
                 report.errors.append(f"{here}: {exc}")
                 continue
             obj = objset[ins.obj_id]
-            if target["obj_id"] != ins.obj_id:
-                report.errors.append(f"{here}: target EXR is for obj {target['obj_id']}")
+            if target.obj_id != ins.obj_id:
+                report.errors.append(f"{here}: target EXR is for obj {target.obj_id}")
                 continue
             for problem in check_target(target, ins.R, ins.t, obj.box_min, obj.box_max, obj.diameter):
                 report.errors.append(f"{here}: target {path.name}: {problem}")

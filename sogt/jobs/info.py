@@ -25,7 +25,7 @@ def info_lines(bop_root: str | None = None) -> list[str]:
 
     from .. import __version__
     from ..catalog.demo import DEMO_OBJECTS
-    from ..catalog.objectset import bop_root_from
+    from ..catalog.lookup import bop_root_from
     from ..catalog.presets import PRESETS
     from ..render.variant import find_libllvm, gpu_present, set_variant
 

@@ -29,7 +29,7 @@ from ..bop.targets_out import write_targets
 from ..bop.wds import write_key_to_shard, write_scene_shard
 from ..bop.writer import (IMAGES_PER_SCENE, clear_killed_writes, coco_entries, depth_scale_for, merge_scene,
                           missing_drops, retire_fragments, scene_complete, write_fragment, write_frame, write_models)
-from ..catalog.objectset import load_object_set
+from ..catalog.lookup import load_object_set
 from ..catalog.presets import PRESETS
 from ..errors import SogtError, SogtWarning, check_at_least
 from ..fileio import create_json, ensure_writable_dir, read_json, remove_stale_temporaries, write_json

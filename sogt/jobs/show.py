@@ -78,18 +78,18 @@ def sheet(scene: SceneReader, im_id: int, objset) -> Image.Image:
         path = paths.target_exr_path(scene.path, im_id, ins.gt_id)
         if path.exists() and ins.obj_id in objset.objects:
             tg = read_target_exr(path)
-            if tg["image_size"] != (W, H):
-                raise SogtError(f"target {path} is for {tg['image_size'][0]}x{tg['image_size'][1]} images, not {W}x{H}")
+            if tg.image_size != (W, H):
+                raise SogtError(f"target {path} is for {tg.image_size[0]}x{tg.image_size[1]} images, not {W}x{H}")
             obj = objset[ins.obj_id]
-            x1, y1, x2, y2 = tg["xyxy"]
+            x1, y1, x2, y2 = tg.xyxy
             size = obj.box_max - obj.box_min
-            vis = tg["mask_visib"]
-            p = np.clip((tg["p0"] - obj.box_min) / size, 0, 1)
+            vis = tg.mask_visib
+            p = np.clip((tg.p0 - obj.box_min) / size, 0, 1)
             p_img[y1:y2 + 1, x1:x2 + 1][vis] = (p[vis] * 255).astype(np.uint8)
             for img, a, (b, c) in ((qx_img, 0, (1, 2)), (qz_img, 2, (0, 1))):
-                ok = vis & tg["valid"][..., a]
-                q = np.stack([(tg["q6"][..., 2 * a] - obj.box_min[b]) / size[b],
-                              (tg["q6"][..., 2 * a + 1] - obj.box_min[c]) / size[c],
+                ok = vis & tg.valid[..., a]
+                q = np.stack([(tg.q6[..., 2 * a] - obj.box_min[b]) / size[b],
+                              (tg.q6[..., 2 * a + 1] - obj.box_min[c]) / size[c],
                               np.full(vis.shape, 0.35)], axis=-1)
                 img[y1:y2 + 1, x1:x2 + 1][ok] = (np.clip(q[ok], 0, 1) * 255).astype(np.uint8)
     depth = scene.depth(im_id) if (scene.path / paths.DEPTH_DIR).is_dir() else np.zeros((H, W))

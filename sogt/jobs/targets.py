@@ -26,8 +26,8 @@ from ..bop.targets_out import remove_targets, write_targets
 from ..catalog.objectset import available_obj_ids, load_models_dir
 from ..errors import SogtError, check_at_least
 from ..fileio import ensure_writable_dir, read_json, remove_stale_temporaries, write_json
-from ..gt import first_hit
-from ..gt.targets import instance_targets, mask_iou
+from ..gt.frame import frame_gt
+from ..gt.targets import mask_iou
 from ..progress import progress
 from .pool import ordered_map
 
@@ -59,22 +59,13 @@ def frame_targets(caster, frame, obj_ids, width, height, visib_masks=None, full_
     instances = [frame.instances[k] for k in cast]
     hits = caster.cast_frame(frame.K, [(i.R, i.t) for i in instances], [i.obj_id for i in instances], width, height,
                              with_q0=True)
-    ids = None
-    if visib_masks is None:
-        ids, _ = first_hit(hits.inst, hits.u, hits.v, hits.z, width, height)
-    out = []
-    for slot, k in enumerate(cast):
-        if k not in wanted:
-            continue
-        ins = frame.instances[k]
-        sl = hits.of(slot)
-        visible = visib_masks[ins.gt_id] if visib_masks is not None else ids == slot
-        tg = instance_targets(ins.gt_id, ins.obj_id, hits.u[sl], hits.v[sl], hits.p0[sl], hits.q6[sl],
-                              hits.valid[sl], visible, width, height)
+    slots = [cast.index(k) for k in wanted]
+    chosen = [frame.instances[k] for k in wanted]
+    gt = frame_gt(hits, slots, [i.gt_id for i in chosen], [i.obj_id for i in chosen], width, height, visib_masks)
+    for ins, tg in zip(chosen, gt.targets):
         if tg is not None and full_masks is not None and ins.gt_id in full_masks:
             tg.iou = mask_iou(full_masks[ins.gt_id], tg)
-        out.append((ins, tg))
-    return out
+    return list(zip(chosen, gt.targets))
 
 
 def judge(instance, target, visib_mask) -> str | None:

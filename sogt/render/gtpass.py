@@ -1,32 +1,14 @@
-"""The exact GT of a rendered frame: first-hit ids, depth, masks, gt_info and P/Q targets."""
+"""The exact GT of a rendered frame: the ray cast of its placements, the room's depth, and the
+frame's GT from `gt.frame` (first-hit ids, masks, gt_info and P/Q targets)."""
 
 from __future__ import annotations
-
-from dataclasses import dataclass
 
 import numpy as np
 
 from ..arrays import numpy_pixel_map
 from ..camera import camera_center_in_model, compose
-from ..gt import first_hit, gt_infos, instance_masks
-from ..gt.targets import instance_targets
+from ..gt.frame import FrameGT, frame_gt as gt_of_frame
 from ..linalg import matmul
-
-
-@dataclass
-class FrameGT:
-    """GT of one view. ids (H, W) int32: the placement hit first (-1: the room); depth (H, W)
-    float64 mm of the nearest surface, room included; per target (in placement order):
-    obj_ids, poses (R_m2c, t_m2c mm), masks_full / masks_visib (H, W) bool, infos, targets."""
-
-    ids: np.ndarray
-    depth: np.ndarray
-    obj_ids: list
-    poses: list
-    masks_full: list
-    masks_visib: list
-    infos: list
-    targets: list
 
 
 def room_exit_rates(K, R_w2c, t_w2c, half: float, height: float) -> np.ndarray:
@@ -63,21 +45,15 @@ def room_depth(K, R_w2c, t_w2c, half: float, height: float, width: int, rows: in
 
 
 def frame_gt(caster, layout, R_w2c, t_w2c, K, width, height) -> FrameGT:
-    """Cast every placement alone (`RayCaster.cast_frame`), resolve first hits, and derive the GT
-    of the placements that have it (targets; distractors too with `objects.distractor_gt`)."""
+    """Cast every placement alone (`RayCaster.cast_frame`) and derive the GT of the placements
+    that have it (targets; distractors too with `objects.distractor_gt`), in placement order;
+    its depth (H, W) float64 mm is the nearest surface, room included."""
     poses = [compose(R_w2c, t_w2c, p.R, p.t) for p in layout.placements]
     keys = [p.key for p in layout.placements]
     hits = caster.cast_frame(K, poses, keys, width, height, margin=1, with_q0=True)
-    ids, zmap = first_hit(hits.inst, hits.u, hits.v, hits.z, width, height)
-    room = room_depth(K, R_w2c, t_w2c, layout.room_half, layout.room_height, width, height, caster)
-    depth = np.where(ids >= 0, zmap, room)
     gt_slots = [slot for slot, p in enumerate(layout.placements) if layout.has_gt(p)]
-    full, visib, full_px, visib_px = instance_masks(hits.inst, hits.u, hits.v, ids, gt_slots, width, height,
-                                                    hits.margin)
-    targets = []
-    for gt_id, slot in enumerate(gt_slots):
-        sl = hits.of(slot)
-        targets.append(instance_targets(gt_id, keys[slot], hits.u[sl], hits.v[sl], hits.p0[sl], hits.q6[sl],
-                                        hits.valid[sl], visib[gt_id], width, height))
-    return FrameGT(ids, depth, [keys[s] for s in gt_slots], [poses[s] for s in gt_slots], list(full),
-                   list(visib), gt_infos(full_px, visib_px, len(gt_slots), width, height), targets)
+    gt = gt_of_frame(hits, gt_slots, list(range(len(gt_slots))), [keys[s] for s in gt_slots], width, height)
+    room = room_depth(K, R_w2c, t_w2c, layout.room_half, layout.room_height, width, height, caster)
+    gt.depth = np.where(gt.ids >= 0, gt.zmap, room)
+    gt.poses = [poses[s] for s in gt_slots]
+    return gt

@@ -9,17 +9,16 @@ from __future__ import annotations
 
 import functools
 import hashlib
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import trimesh
 
+from ..cache import cached_json
 from ..catalog.demo import pybullet_data_path
 from ..catalog.mesh import ObjectModel, load_mesh, object_from_mesh
 from ..errors import SogtError
-from ..fileio import read_json, write_json
 from ..linalg import norm
 
 # Distractor ids live far above any BOP obj_id, so they never collide with targets.
@@ -74,11 +73,6 @@ def _problem(path: Path) -> str | None:
     return None
 
 
-def _cache_path(digest: str) -> Path:
-    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
-    return Path(base) / "sogt" / f"distractor-pool-{digest[:20]}.json"
-
-
 @functools.lru_cache(maxsize=4)
 def distractor_pool(root: str | None = None) -> DistractorPool:
     """The checked pool under `root` (default: pybullet_data/random_urdfs)."""
@@ -93,19 +87,12 @@ def distractor_pool(root: str | None = None) -> DistractorPool:
         sha.update(path.read_bytes() if path.is_file() else b"(missing)")
     sha.update(f"check {CHECK_VERSION}".encode())
     digest = sha.hexdigest()
-    cache = _cache_path(digest)
-    try:
-        broken = {int(k): str(v) for k, v in read_json(cache)["broken"].items()}
-    except (SogtError, KeyError, AttributeError, TypeError, ValueError):
-        broken = {}
-        for index in indices:
-            problem = _problem(_mesh_file(folder, index))
-            if problem:
-                broken[index] = problem
-        try:
-            write_json(cache, {"pool": str(folder), "digest": digest, "broken": {str(k): v for k, v in broken.items()}})
-        except SogtError:
-            pass  # no writable cache: check again next time
+
+    def check() -> dict:
+        problems = {index: _problem(_mesh_file(folder, index)) for index in indices}
+        return {str(i): why for i, why in problems.items() if why}
+
+    broken = {int(k): str(v) for k, v in cached_json("distractor-pool", digest, check).items()}
     if len(broken) == len(indices):
         raise SogtError(f"no usable distractor mesh in {folder}")
     return DistractorPool(str(folder), len(indices), broken, digest)

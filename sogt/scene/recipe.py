@@ -4,12 +4,20 @@ from __future__ import annotations
 
 import copy
 import tomllib
+from importlib import resources
 from pathlib import Path
 
 from ..errors import SogtError
 
-# The presets live at the top of the checkout (sogt is installed editable from it).
-SCENES_DIR = Path(__file__).resolve().parents[2] / "scenes"
+
+def presets_dir() -> Path:
+    """The folder of the preset recipes: the package sogt.scenes, which is the repository's
+    scenes/ in an editable install and ships inside the wheel; a checkout run without
+    installing (./cli.py) finds scenes/ beside sogt/."""
+    try:
+        return Path(str(resources.files("sogt.scenes")))
+    except ModuleNotFoundError:
+        return Path(__file__).resolve().parents[2] / "scenes"
 
 
 def recipe_path(name_or_path: str) -> Path:
@@ -17,10 +25,10 @@ def recipe_path(name_or_path: str) -> Path:
     path = Path(name_or_path)
     if path.suffix == ".toml" and path.is_file():
         return path
-    candidate = SCENES_DIR / f"{name_or_path}.toml"
+    candidate = presets_dir() / f"{name_or_path}.toml"
     if candidate.is_file():
         return candidate
-    known = sorted(p.stem for p in SCENES_DIR.glob("*.toml"))
+    known = sorted(p.stem for p in presets_dir().glob("*.toml"))
     raise SogtError(f"unknown recipe '{name_or_path}' (presets: {', '.join(known)}, or a .toml file)")
 
 

@@ -27,7 +27,8 @@ from ..bop.wds import check_shard, read_shard
 from ..camera import check_intrinsics, check_pose
 from ..catalog.objectset import load_models_dir
 from ..errors import SogtError
-from .sample import InstanceTarget, SampleConfig, make_sample, region_centers
+from ..gt.targets import InstanceTargets
+from .sample import SampleConfig, make_sample, region_centers
 
 VISIB_FRACT_MIN = 0.1  # BOP's threshold for a GT instance to count
 N_REGIONS = 64
@@ -74,7 +75,7 @@ class ObjectTable:
             regions=np.stack(regions),
         )
 
-    def sample(self, rgb, K, R, t, bbox, target: "InstanceTarget", ids: tuple, seed: int, epoch: int,
+    def sample(self, rgb, K, R, t, bbox, target: InstanceTargets, ids: tuple, seed: int, epoch: int,
                cfg: SampleConfig) -> dict:
         """make_sample for one instance, with its own generator from (seed, epoch, scene_id,
         im_id, gt_id), plus obj_index, its box and ids (scene_id, im_id, gt_id, obj_id)."""
@@ -107,15 +108,13 @@ def read_rgb(path_or_bytes, name: str = "") -> np.ndarray:
         raise SogtError(f"cannot read image {name or path_or_bytes}") from None
 
 
-def exr_target(path: Path, with_q: bool = False) -> InstanceTarget:
+def exr_target(path: Path, with_q: bool = False) -> InstanceTargets:
     """Targets from a sogt EXR; Q0 and its validity only when with_q (they are otherwise
     recomputed from P0, and not reading them saves a fifth of the read)."""
-    parts = ("p0", "mask_full", "mask_visib") + (("q6", "valid") if with_q else ())
-    d = read_target_exr(path, parts)
-    return InstanceTarget(d["xyxy"], d["p0"], d["mask_full"], d["mask_visib"], d.get("q6"), d.get("valid"))
+    return read_target_exr(path, ("p0", "mask_full", "mask_visib") + (("q6", "valid") if with_q else ()))
 
 
-def sopose_target(split_path: Path, scene: SceneReader, im_id: int, gt_id: int) -> InstanceTarget:
+def sopose_target(split_path: Path, scene: SceneReader, im_id: int, gt_id: int, obj_id: int) -> InstanceTargets:
     """Targets from SO-Pose/GDR-Net pickles; the visible mask from the dataset's mask_visib."""
     xyxy, xyz = read_crop(paths.xyz_pkl_path(split_path, scene.scene_id, im_id, gt_id), "xyz")
     q0_path = paths.q0_pkl_path(split_path, scene.scene_id, im_id, gt_id)
@@ -127,7 +126,8 @@ def sopose_target(split_path: Path, scene: SceneReader, im_id: int, gt_id: int) 
     full = np.any(p0 != 0, axis=-1)
     visib = scene.mask(im_id, gt_id, "mask_visib")[y1:y2 + 1, x1:x2 + 1] & full
     q6 = np.asarray(occ, np.float64) / MM_TO_M
-    return InstanceTarget(xyxy, p0, full, visib, q6, (q6 != 0).reshape(q6.shape[:2] + (3, 2)).any(-1))
+    return InstanceTargets(gt_id, obj_id, xyxy, p0, full, visib, q6=q6,
+                           valid=(q6 != 0).reshape(q6.shape[:2] + (3, 2)).any(-1))
 
 
 class SceneDataset(torch.utils.data.Dataset):
@@ -174,9 +174,9 @@ class SceneDataset(torch.utils.data.Dataset):
             self._scenes[scene_dir] = SceneReader(scene_dir)
         return self._scenes[scene_dir]
 
-    def target(self, scene_dir: str, im_id: int, gt_id: int) -> InstanceTarget:
+    def target(self, scene_dir: str, im_id: int, gt_id: int, obj_id: int) -> InstanceTargets:
         if self.layout == "sopose":
-            return sopose_target(self.split_path, self._scene(scene_dir), im_id, gt_id)
+            return sopose_target(self.split_path, self._scene(scene_dir), im_id, gt_id, obj_id)
         path = paths.target_exr_path(scene_dir, im_id, gt_id)
         try:
             return exr_target(path, self.cfg.stored_q)
@@ -190,7 +190,7 @@ class SceneDataset(torch.utils.data.Dataset):
         frame = self._scene(scene_dir).frame(im_id)
         rgb = read_rgb(rgb_path(Path(scene_dir), im_id))
         return [self.table.sample(rgb, frame.K, frame.instances[gt_id].R, frame.instances[gt_id].t, bbox,
-                                  self.target(scene_dir, im_id, gt_id), (frame.scene_id, im_id, gt_id, obj_id),
+                                  self.target(scene_dir, im_id, gt_id, obj_id), (frame.scene_id, im_id, gt_id, obj_id),
                                   self.seed, self.epoch, self.cfg)
                 for gt_id, obj_id, bbox in chosen]
 

@@ -13,6 +13,7 @@ import numpy as np
 
 from ..camera import camera_center_in_model
 from ..gt.selfocc import Q_AXES, channel_validity, q0_channels, q0_from_p0
+from ..gt.targets import InstanceTargets
 from .augment import IDENTITY, draw_color, draw_erosion
 from .zoom import crop_image, nearest_pixels, zoom_box
 
@@ -30,19 +31,6 @@ class SampleConfig:
     def stored_q(self) -> bool:
         """Whether samples read the stored Q0 (else it is recomputed from P0)."""
         return self.q_source == "precomputed"
-
-
-@dataclass
-class InstanceTarget:
-    """Dense GT of one instance over its crop window: xyxy inclusive image box, p0 (h, w, 3)
-    mm over mask_full (h, w); mask_visib (h, w); optional q6 (h, w, 6) mm and valid (h, w, 3)."""
-
-    xyxy: list
-    p0: np.ndarray
-    mask_full: np.ndarray
-    mask_visib: np.ndarray
-    q6: np.ndarray | None = None
-    valid: np.ndarray | None = None
 
 
 def region_centers(vertices: np.ndarray, n_regions: int) -> np.ndarray:
@@ -71,7 +59,7 @@ def normalise(values: np.ndarray, lo: np.ndarray, size: np.ndarray) -> np.ndarra
 
 
 def make_sample(rgb, K: np.ndarray, R: np.ndarray, t: np.ndarray, bbox_xywh,
-                target: InstanceTarget, box_min: np.ndarray, box_max: np.ndarray,
+                target: InstanceTargets, box_min: np.ndarray, box_max: np.ndarray,
                 regions: np.ndarray, rng: np.random.Generator | None, cfg: SampleConfig) -> dict:
     """Build one sample as a dict of arrays (channel-first images, float32 unless noted).
 

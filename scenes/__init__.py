@@ -1,0 +1,1 @@
+"""The preset render recipes (bop, lm_upright), as TOML files; installed as sogt.scenes."""

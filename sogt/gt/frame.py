@@ -1,0 +1,61 @@
+"""The GT of one frame from the hits of its ray cast: first-hit ids, masks, gt_info and the
+targets of each GT instance. `sogt render` (render.gtpass) and `sogt targets` (jobs.targets)
+both build their frames here."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .info import gt_infos
+from .targets import InstanceTargets, instance_targets
+from .visibility import first_hit, instance_masks
+
+
+@dataclass
+class FrameGT:
+    """GT of one view, per GT instance in the order given: obj_ids, masks_full / masks_visib
+    (H, W) bool, infos (gt_info dicts; None when the visible masks came from elsewhere),
+    targets (InstanceTargets, None for an instance with no pixel in the image). ids (H, W)
+    int32: the cast instance hit first (-1: none), and zmap (H, W) mm its depth (0: none),
+    both None when the visible masks came from elsewhere. depth and poses: the scene's depth
+    (mm) and the instances' (R, t), set by a renderer that knows them."""
+
+    obj_ids: list
+    masks_full: list
+    masks_visib: list
+    infos: list | None
+    targets: list[InstanceTargets | None]
+    ids: np.ndarray | None = None
+    zmap: np.ndarray | None = None
+    depth: np.ndarray | None = None
+    poses: list | None = None
+
+
+def frame_gt(hits, slots: list[int], gt_ids: list[int], obj_ids: list[int], width: int, height: int,
+             visible: dict | None = None) -> FrameGT:
+    """The GT of the cast instances `slots` (ascending), known as gt_ids and obj_ids.
+
+    hits: the frame's ray-cast hits of every cast instance (a `render.raycast.FrameHits`:
+    inst, u, v, z, p0 (N, 3) mm, q6 (N, 6) mm, valid (N, 3), margin, of(slot)).
+    visible: gt_id -> (H, W) bool visible mask from elsewhere (a dataset's mask_visib), or
+    None: the first hit among all cast instances decides, and gt_info is computed.
+    """
+    ids = zmap = infos = None
+    if visible is None:
+        ids, zmap = first_hit(hits.inst, hits.u, hits.v, hits.z, width, height)
+        full, visib, full_px, visib_px = instance_masks(hits.inst, hits.u, hits.v, ids, slots, width, height,
+                                                        hits.margin)
+        infos = gt_infos(full_px, visib_px, len(slots), width, height)
+        full, visib = list(full), list(visib)
+    targets = []
+    for k, (slot, gt_id, obj_id) in enumerate(zip(slots, gt_ids, obj_ids)):
+        sl = hits.of(slot)
+        seen = visible[gt_id] if visible is not None else visib[k]
+        targets.append(instance_targets(gt_id, obj_id, hits.u[sl], hits.v[sl], hits.p0[sl], hits.q6[sl],
+                                        hits.valid[sl], seen, width, height))
+    if visible is not None:
+        full = [tg.mask_full if tg is not None else None for tg in targets]
+        visib = [visible[g] for g in gt_ids]
+    return FrameGT(list(obj_ids), full, visib, infos, targets, ids, zmap)
