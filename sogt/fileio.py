@@ -106,19 +106,23 @@ def read_text(path: str | os.PathLike, what: str = "file") -> str:
         raise SogtError(f"{path} is not UTF-8 text (byte {exc.start})") from None
 
 
+def parse_json(text: str | bytes, where: str) -> Any:
+    """Strict JSON (no NaN or Infinity) from text or UTF-8 bytes; SogtError naming `where`."""
+    try:
+        return json.loads(text, parse_constant=_refuse_constant)
+    except json.JSONDecodeError as exc:
+        raise SogtError(f"malformed JSON in {where} (line {exc.lineno}: {exc.msg}); is it truncated?") from None
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise SogtError(f"malformed JSON in {where}: {exc}") from None
+    except RecursionError:
+        raise SogtError(f"malformed JSON in {where}: nested too deeply") from None
+
+
 def read_json(path: str | os.PathLike) -> Any:
     """Read a strict JSON file (no NaN or Infinity); a missing, non-UTF-8 or malformed file
     raises SogtError naming it."""
     path = Path(path)
-    text = read_text(path)
-    try:
-        return json.loads(text, parse_constant=_refuse_constant)
-    except json.JSONDecodeError as exc:
-        raise SogtError(f"malformed JSON in {path} (line {exc.lineno}: {exc.msg}); is it truncated?") from None
-    except ValueError as exc:
-        raise SogtError(f"malformed JSON in {path}: {exc}") from None
-    except RecursionError:
-        raise SogtError(f"malformed JSON in {path}: nested too deeply") from None
+    return parse_json(read_text(path), str(path))
 
 
 def is_number(x) -> bool:
@@ -171,7 +175,8 @@ def ensure_writable_dir(path: str | os.PathLike) -> Path:
             break
     try:
         path.mkdir(parents=True, exist_ok=True)
-        fd, probe = tempfile.mkstemp(prefix=".sogt-write-probe.", suffix=".tmp", dir=path)
+        # Not *.tmp: another run's cleaning of temporaries must not take it away.
+        fd, probe = tempfile.mkstemp(prefix=".sogt-write-probe.", suffix=".probe", dir=path)
         os.close(fd)
         os.unlink(probe)
     except OSError as exc:
@@ -179,10 +184,12 @@ def ensure_writable_dir(path: str | os.PathLike) -> Path:
     return path
 
 
-def remove_stale_temporaries(folder: str | os.PathLike) -> int:
-    """Delete the `.name.*.tmp` files a killed run left in `folder`; returns how many."""
+def remove_stale_temporaries(folder: str | os.PathLike, name: str = "*") -> int:
+    """Delete the `.NAME.*.tmp` files that killed writes of files called NAME (a glob; all by
+    default) left in `folder`; returns how many. Only for folders, or names, that no live
+    run is writing."""
     removed = 0
-    for tmp in Path(folder).glob(".*.tmp"):
+    for tmp in Path(folder).glob(f".{name}.*.tmp"):
         with contextlib.suppress(OSError):
             tmp.unlink()
             removed += 1

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import time
 from pathlib import Path
 from typing import Iterator
 
@@ -20,17 +21,22 @@ except ImportError:  # not POSIX: runs are not locked
     fcntl = None
 
 
-def _try_lock(path: Path) -> int | None:
+def _try_lock(path: Path, tries: int = 10, wait: bool = False) -> int | None:
     """A descriptor holding an exclusive flock on `path` (created if needed), or None while
-    another process holds it."""
+    another process holds it (wait: block until it lets go instead). A few tries, since
+    another run's `holder` probe holds the lock shared for an instant."""
     while True:
         try:
             fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
         except OSError as exc:
             raise SogtError(f"cannot create the lock {path}: {exc.strerror or exc}") from None
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
+        for attempt in range(tries):
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX if wait else fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except BlockingIOError:
+                time.sleep(0.02 * (attempt + 1))
+        else:
             os.close(fd)
             return None
         # The previous holder removes the file as it lets go; a lock on a removed file
@@ -65,14 +71,14 @@ def holder(path: str | os.PathLike) -> str | None:
 
 
 @contextlib.contextmanager
-def hold(path: str | os.PathLike, busy: str) -> Iterator[None]:
+def hold(path: str | os.PathLike, busy: str = "", wait: bool = False) -> Iterator[None]:
     """Hold the lock at `path` for the block; if a live process holds it, raise SogtError
-    with `busy` (which may name the holder's {pid})."""
+    with `busy` (which may name the holder's {pid}), or with `wait`, wait for it."""
     if fcntl is None:
         yield
         return
     path = Path(path)
-    fd = _try_lock(path)
+    fd = _try_lock(path, wait=wait)
     if fd is None:
         raise SogtError(busy.format(pid=holder(path) or "?"))
     try:

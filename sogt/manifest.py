@@ -24,12 +24,21 @@ def _short(value) -> str:
     return text if len(text) <= 40 else text[:39] + "…"
 
 
+def _is_digest(value) -> bool:
+    return isinstance(value, str) and len(value) == 64 and all(c in "0123456789abcdef" for c in value)
+
+
 def differences(recorded: dict, wanted: dict) -> list[str]:
-    """'key: recorded there, wanted now' for every setting (dotted key) in which they differ."""
+    """'key: recorded there, wanted now' for every setting (dotted key) in which they differ
+    ('key: changed' for two content digests)."""
     a = dict(_flat(recorded)) if isinstance(recorded, dict) else {}
     b = dict(_flat(wanted))
-    return [f"{key}: {_short(a.get(key))} there, {_short(b.get(key))} now"
-            for key in sorted(set(a) | set(b)) if a.get(key) != b.get(key)]
+    out = []
+    for key in sorted(set(a) | set(b)):
+        if a.get(key) != b.get(key):
+            digests = _is_digest(a.get(key)) and _is_digest(b.get(key))
+            out.append(f"{key}: changed" if digests else f"{key}: {_short(a.get(key))} there, {_short(b.get(key))} now")
+    return out
 
 
 def summary(found: list[str], most: int = 3) -> str:

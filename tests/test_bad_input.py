@@ -233,7 +233,7 @@ CASES = [
     ("targets --scale -1", ["targets", DS, "--scale", "-1"], None, r"--scale must be a positive number"),
     ("targets --variant bogus", ["targets", DS, "--variant", "bogus"], None, r"unknown variant 'bogus'"),
     ("targets --silhouette-every -1", ["targets", DS, "--silhouette-every", "-1"], None, r"--silhouette-every"),
-    ("targets --resume with another dtype", ["targets", DS, "--resume", "--dtype", "float16"], targets_then(None), r"targets_report|other settings: exr_dtype: 'float32' there, 'float16' now"),
+    ("targets --resume with another dtype", ["targets", DS, "--resume", "--dtype", "float16"], targets_then(None), r"other settings: exr_dtype: 'float32' there, 'float16' now"),
     ("targets --resume, report truncated", ["targets", DS, "--resume"], targets_then(lambda t: (t / "ds/train_pbr/targets_report.json").write_text("{")), r"malformed JSON in .*targets_report\.json"),
     # --- render ------------------------------------------------------------------------------
     ("render --variant bogus", ["render", "--out", OUT, "--variant", "bogus"], None, r"unknown variant 'bogus'"),
@@ -284,7 +284,7 @@ CASES = [
     # --- train -------------------------------------------------------------------------------------
     ("train on an empty folder", ["train", "--data", "{t}/empty", "--out", "{t}/run"], lambda t: (t / "empty").mkdir(), r"models folder not found: .*empty/models"),
     ("train --resume a crafted checkpoint", ["train", "--data", DS, "--out", "{t}/run", "--resume", "--preset", "cpu-mini"], evil_checkpoint("run/last.pt"), r"cannot read checkpoint .*run/last\.pt"),
-    ("train crafted backbone weights", ["train", "--data", DS, "--out", "{t}/run", "--backbone-weights", "{t}/w.pt", "--preset", "cpu-mini"], evil_checkpoint("w.pt"), r"w\.pt"),
+    ("train crafted backbone weights", ["train", "--data", DS, "--out", "{t}/run", "--backbone-weights", "{t}/w.pt", "--preset", "cpu-mini"], evil_checkpoint("w.pt"), r"cannot read backbone weights .*w\.pt"),
     ("train a shard member ../x", ["train", "--data", "{t}/wds", "--out", "{t}/run", "--preset", "cpu-mini"], shard([("../x", tarfile.REGTYPE, b"abc")]), r"shard-000000\.tar: member name '\.\./x' is a path"),
     ("train a shard member /abs", ["train", "--data", "{t}/wds", "--out", "{t}/run", "--preset", "cpu-mini"], shard([("/etc/cron.d/x", tarfile.REGTYPE, b"abc")]), r"shard-000000\.tar: member name '/etc/cron\.d/x' is a path"),
     ("train a shard member that is a link", ["train", "--data", "{t}/wds", "--out", "{t}/run", "--preset", "cpu-mini"], shard([("000000_000000.rgb.png", tarfile.SYMTYPE, b"")]), r"shard-000000\.tar: member '000000_000000\.rgb\.png' is not a plain file"),

@@ -77,10 +77,10 @@ def test_every_drop_of_a_10000_image_plan_draws_usable_assets():
     drawn = {}
     for g in range(10000 // recipe["cameras"]["per_scene"]):
         keys, specs = draw_objects(recipe, objset, np.random.default_rng([0, g]), pool)
-        assert all(objset[k] for k in keys)
+        assert set(keys) <= set(objset.objects)
         for spec in specs:
-            assert spec[0] not in pool.broken, (g, spec[0])
             drawn.setdefault(spec[0], spec)
+    assert len(drawn) > 900  # nearly the whole pool, and every one of them loads
     for index, spec in sorted(drawn.items()):
         model = pool.load(*spec)
         assert np.isfinite(model.vertices).all() and model.diameter > 0

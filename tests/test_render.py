@@ -32,6 +32,10 @@ def test_rendered_gt_passes_check(base):
     # No warning either: px_count_all equals the cast silhouette, margin included.
     assert not report.warnings, report.warnings[:3]
     assert report.targets > 5 and min(report.iou) == 1.0
+    # Every instance without a target file casts no pixel in the image, and the summary says so.
+    assert report.targets_missing == 0 and report.targets + report.no_pixels == report.instances
+    if report.no_pixels:
+        assert f"{report.no_pixels} cast no pixel in the image" in report.summary()
 
 
 def test_visible_pixels_are_first_hits_and_depth_is_exact(base):
@@ -321,6 +325,25 @@ def test_workers_draw_tasks_lazily():
     assert [next(results) for _ in range(20)] == [k * k for k in range(20)]
     results.close()  # stops the pool; its feeder must not hang
     assert len(drawn) < 20 + 4 * 2 + 2
+
+
+def _die_on_three(x):
+    import os
+    import signal
+
+    if x == 3:
+        os.kill(os.getpid(), signal.SIGKILL)  # as the kernel's OOM killer would
+    return x
+
+
+def test_a_worker_that_dies_stops_the_map_with_one_error():
+    from sogt.errors import SogtError
+    from sogt.jobs.pool import ordered_map
+
+    for per_process in (None, 1):
+        results = ordered_map(_die_on_three, range(8), 2, _no_init, (), tasks_per_process=per_process)
+        with pytest.raises(SogtError, match="a worker process died"):
+            list(results)
 
 
 def test_a_plan_of_twenty_million_images_starts_at_once(tmp_path, monkeypatch):

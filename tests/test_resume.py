@@ -184,3 +184,20 @@ def test_a_second_run_into_the_same_output_fails_at_once_while_the_first_lives(t
     while time.time() < deadline and holder(out / paths.render_lock(0, 2)) is not None:
         time.sleep(0.1)
     assert holder(out / paths.render_lock(0, 2)) is None
+
+
+def test_two_shards_started_together_into_one_folder_make_one_run(rendered, tmp_path):
+    """Shards 0/2 and 1/2 of one run, started at the same moment into the same --out, both
+    finish and leave the bytes of a single run (they share models/, camera.json, the manifest
+    and key_to_shard.json, and neither clears the other's temporaries)."""
+    out = tmp_path / "shared"
+    code = ("import sys; from sogt.jobs.render import run_render; "
+            f"run_render(sys.argv[1], n=4, seed=3, fmt='both', layout='both', show_progress=False, "
+            f"recipe_overrides={FAST!r}, images_per_scene=2, shard=(int(sys.argv[2]), 2))")
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    runs = [subprocess.Popen([sys.executable, "-c", code, str(out), str(k)], env=env, stdout=subprocess.DEVNULL,
+                             stderr=subprocess.PIPE, text=True) for k in (0, 1)]
+    for run in runs:
+        _, err = run.communicate(timeout=600)
+        assert run.returncode == 0, err[-2000:]
+    assert digest(out) == digest(rendered)

@@ -201,6 +201,34 @@ def test_resume_keeps_the_earlier_report_and_does_not_redo_empty_instances(demo_
     assert [(e["im_id"], e["gt_id"]) for e in again.no_pixels] == [(2, 1)]
     report = json.loads((root / "train_pbr" / "targets_report.json").read_text())
     assert report["low_iou"] == first.as_dict()["low_iou"] and report["no_pixels"] == first.as_dict()["no_pixels"]
+    # A kill after image 0's files but before the report's next rewrite: the report does not
+    # hold image 0, so --resume does it again and its entry comes back.
+    path = root / "train_pbr" / "targets_report.json"
+    report["done"]["0"].remove(0)
+    report["low_iou"] = []
+    path.write_text(json.dumps(report))
+    third = run_targets(root, "train_pbr", layout="sogt", show_progress=False, silhouette_every=1, resume=True)
+    assert third.images == 1 and [(e["im_id"], e["gt_id"]) for e in third.low_iou] == [(0, 0)]
+    # --max-images stops early; what earlier runs found for the images after it stays.
+    fourth = run_targets(root, "train_pbr", layout="sogt", show_progress=False, resume=True, max_images=1)
+    assert fourth.images == 0 and fourth.as_dict()["no_pixels"] == first.as_dict()["no_pixels"]
+    assert fourth.as_dict()["low_iou"] == first.as_dict()["low_iou"]
+
+
+def test_a_mask_broken_past_its_header_is_an_error_and_the_run_goes_on(demo_dataset, tmp_path, capsys):
+    from sogt.cli import main
+
+    root = tmp_path / "ds"
+    shutil.copytree(demo_dataset, root)
+    mask = root / "train_pbr" / "000000" / "mask_visib" / "000001_000000.png"
+    data = mask.read_bytes()
+    mask.write_bytes(data[:33] + b"\0" * (len(data) - 33))  # the header survives, the pixels do not
+    with pytest.raises(SystemExit) as exc:
+        main(["targets", str(root)])
+    assert exc.value.code == 1
+    report = json.loads((root / "train_pbr" / "targets_report.json").read_text())
+    assert {e["im_id"] for e in report["errors"]} == {1} and "cannot read mask" in report["errors"][0]["problem"]
+    assert report["images"] == 6 and report["instances"] > 20
 
 
 def test_silhouette_check_sampling(demo_dataset, tmp_path):

@@ -3,6 +3,7 @@ samples are deterministic under a seed and the same for any worker count, and sh
 the same samples as the scene folders."""
 
 import glob
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -130,3 +131,33 @@ def test_shards_give_the_same_samples_as_scene_folders(rendered, table):
     for s in scene:
         t = by_key[key(s)]
         assert all(np.array_equal(s[k], t[k]) for k in ("rgb", "xyz", "q", "mask_visib", "region"))
+
+
+def test_shards_of_the_sopose_layout_give_the_same_samples(rendered, table, tmp_path):
+    """A shard whose targets are SO-Pose's pickles (--layout sopose) trains like one with
+    EXRs: the same instances, the same masks, P0 to float16's precision."""
+    import io
+    import tarfile
+
+    from sogt.bop.wds import read_shard
+
+    sources = sorted(glob.glob(str(rendered / "wds" / "shard-*.tar")))
+    stripped = []
+    for src in sources:
+        dst = tmp_path / Path(src).name
+        with tarfile.open(dst, "w") as tar:
+            for key, record in read_shard(src):
+                for suffix, data in record.items():
+                    if not suffix.startswith("target_"):
+                        info = tarfile.TarInfo(f"{key}.{suffix}")
+                        info.size = len(data)
+                        tar.addfile(info, io.BytesIO(data))
+        stripped.append(str(dst))
+    cfg = SampleConfig(in_res=128, out_res=32, augment=False)
+    exr = {tuple(s["ids"]): s for item in ShardDataset(sources, table, cfg, seed=2) for s in item}
+    pkl = {tuple(s["ids"]): s for item in ShardDataset(stripped, table, cfg, seed=2) for s in item}
+    assert exr.keys() == pkl.keys() and len(exr) > 5
+    for key, s in exr.items():
+        t = pkl[key]
+        assert np.array_equal(s["mask_visib"], t["mask_visib"]) and np.array_equal(s["rgb"], t["rgb"])
+        assert np.abs(s["xyz"] - t["xyz"]).max() < 2e-3  # box units: float16 metres in the pickles

@@ -19,6 +19,7 @@ from pathlib import Path
 
 CAMERA = "camera.json"
 MODELS = "models"
+MODELS_EVAL = "models_eval"  # BOP's models for evaluation (bop_toolkit scores with these)
 MODELS_INFO = "models_info.json"
 MESH_SUFFIXES = (".ply", ".obj")
 
@@ -45,6 +46,9 @@ KEY_TO_SHARD = "key_to_shard.json"
 # OUT/sogt_render.json: the settings that decide a render's bytes (docs/reliability.md).
 RENDER_MANIFEST = "sogt_render.json"
 _RENDER_LOCK = ".sogt-render-{k}-of-{n}.lock"
+# Held by a shard while it writes OUT's shared files (the manifest, models/, camera.json,
+# key_to_shard.json), which every shard writes alike.
+SHARED_LOCK = ".sogt-render-shared.lock"
 TARGETS_LOCK = ".sogt-targets.lock"
 
 # Target layouts: sogt's EXRs, SO-Pose's/GDR-Net's pickles, or both.
@@ -92,6 +96,12 @@ def scene_dir(split_path: str | Path, scene_id: int) -> Path:
 
 def is_scene_name(name: str) -> bool:
     return len(name) == 6 and name.isdigit()
+
+
+def eval_models_dir(dataset_dir: str | Path) -> Path:
+    """The models a dataset's scores are computed with: models_eval/ where BOP ships it, else models/."""
+    evaluation = Path(dataset_dir) / MODELS_EVAL
+    return evaluation if evaluation.is_dir() else Path(dataset_dir) / MODELS
 
 
 def mesh_path(models_dir: str | Path, obj_id: int, suffix: str = ".ply") -> Path:

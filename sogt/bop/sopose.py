@@ -88,31 +88,42 @@ class _ArrayUnpickler(pickle.Unpickler):
         return getattr(importlib.import_module(module), name)
 
 
-def read_pickle(path: Path) -> object:
-    """Unpickle a file that may hold only numpy arrays, numbers, strings and containers."""
+def read_pickle(source: Path | bytes, name: str = "") -> object:
+    """Unpickle a file (or its bytes, called `name` in errors) that may hold only numpy
+    arrays, numbers, strings and containers."""
+    name = name or str(source)
     try:
-        with open(path, "rb") as f:
+        if isinstance(source, bytes):
+            return _ArrayUnpickler(io.BytesIO(source)).load()
+        with open(source, "rb") as f:
             return _ArrayUnpickler(f).load()
     except FileNotFoundError:
-        raise SogtError(f"missing {path}") from None
+        raise SogtError(f"missing {name}") from None
     except pickle.UnpicklingError as exc:
-        raise SogtError(f"refused pickle {path}: {exc}") from None
+        raise SogtError(f"refused pickle {name}: {exc}") from None
     except Exception:
-        raise SogtError(f"cannot read pickle {path}") from None
+        raise SogtError(f"cannot read pickle {name}") from None
 
 
-def read_crop(path: Path, kind: str) -> tuple[list[int], np.ndarray]:
-    """(xyxy, crop (h, w, C) in metres) of an xyz (kind 'xyz') or Q0 ('q0') target pickle,
-    with its keys, shape and box checked."""
-    data = read_pickle(path)
+def read_crop(source: Path | bytes, kind: str, image_size: tuple[int, int] | None = None,
+              name: str = "") -> tuple[list[int], np.ndarray]:
+    """(xyxy, crop (h, w, C) in metres) of an xyz (kind 'xyz') or Q0 ('q0') target pickle (a
+    path, or its bytes called `name`), with its keys, dtype, shape and box checked (inside an
+    image of image_size = (width, height) when given)."""
+    name = name or str(source)
+    data = read_pickle(source, name)
     key = CROP_KEYS[kind]
     crop = data.get(key) if isinstance(data, dict) else None
     xyxy = data.get("xyxy") if isinstance(data, dict) else None
-    if not (isinstance(crop, np.ndarray) and crop.ndim == 3 and crop.shape[2] == CROP_CHANNELS[kind]
-            and isinstance(xyxy, (list, tuple)) and len(xyxy) == 4
+    if not (isinstance(crop, np.ndarray) and crop.dtype.kind == "f" and crop.ndim == 3
+            and crop.shape[2] == CROP_CHANNELS[kind] and isinstance(xyxy, (list, tuple)) and len(xyxy) == 4
             and all(isinstance(a, (int, np.integer)) and not isinstance(a, bool) for a in xyxy)):
-        raise SogtError(f"{path} is not a {kind} target pickle ({{'{key}': (h, w, {CROP_CHANNELS[kind]}), 'xyxy'}})")
+        raise SogtError(f"{name} is not a {kind} target pickle ({{'{key}': float (h, w, {CROP_CHANNELS[kind]}), "
+                        f"'xyxy'}})")
     x1, y1, x2, y2 = (int(a) for a in xyxy)
+    width, height = image_size or (x2 + 1, y2 + 1)
+    if not (0 <= x1 <= x2 < width and 0 <= y1 <= y2 < height):
+        raise SogtError(f"{name}: its box {[x1, y1, x2, y2]} is not inside the {width}x{height} image")
     if crop.shape[:2] != (y2 - y1 + 1, x2 - x1 + 1) or not np.isfinite(crop).all():
-        raise SogtError(f"{path}: its crop does not fill its xyxy box or holds NaN/inf")
+        raise SogtError(f"{name}: its crop does not fill its xyxy box or holds NaN/inf")
     return [x1, y1, x2, y2], crop

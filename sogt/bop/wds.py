@@ -89,7 +89,7 @@ def _check_member(shard: Path, member: tarfile.TarInfo) -> tuple[str, str]:
     name = member.name
     if not member.isfile():
         raise SogtError(f"{shard}: member '{name}' is not a plain file (links and folders are refused)")
-    if name.startswith(("/", "\\")) or "/" in name or "\\" in name or ".." in name.split("."):
+    if "/" in name or "\\" in name or ".." in name:
         raise SogtError(f"{shard}: member name '{name}' is a path, not KEY.SUFFIX (refused)")
     key, suffix = paths.split_member(name)
     if paths.parse_key(key) is None or not suffix:

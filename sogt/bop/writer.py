@@ -106,9 +106,10 @@ def missing_drops(scene_dir: Path, n_drops: int) -> list[int]:
 
 
 def clear_killed_writes(scene_dir: Path) -> None:
-    """Remove what a killed run leaves in a scene folder: temporaries and retired fragments."""
+    """Remove what a killed run leaves of a scene: temporaries (in the scene folder and in its
+    target folders of either layout) and retired fragments."""
     scene_dir = Path(scene_dir)
-    for folder in paths.scene_subdirs(scene_dir):
+    for folder in paths.scene_subdirs(scene_dir) + paths.target_dirs(scene_dir.parent, int(scene_dir.name), "both"):
         if folder.is_dir():
             remove_stale_temporaries(folder)
     shutil.rmtree(scene_dir / RETIRED_PARTS, ignore_errors=True)

@@ -13,12 +13,16 @@ seen, as in BOP's own models_info for untextured objects.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
-from scipy.spatial.transform import Rotation
 
-ALGORITHM = 1  # bump when the search changes, so that cached results are redone
+from ..linalg import matvec
+
+ALGORITHM = 2  # bump when the search changes, so that cached results are redone
+DIGITS = 9  # decimals of the numbers written (mm for offsets)
 TOLERANCE = 0.01  # of the diameter: BOP's finest MSSD threshold is 0.05 d
 ORDERS = (2, 3, 4, 5, 6, 8)
 # Fractions of a turn that no finite symmetry group of order <= 8 holds together.
@@ -58,8 +62,25 @@ class _Surface:
 
 
 def _motion(axis: np.ndarray, angle: float, centre: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    R = Rotation.from_rotvec(axis * angle).as_matrix()
-    return R, centre - R @ centre
+    """The turn by `angle` about `axis` (unit) through `centre`: (R, t = c - R c). Rodrigues'
+    formula with libm's cos and sin, which round alike on every CPU (numpy's SIMD ones may not)."""
+    x, y, z = (float(a) for a in axis)
+    c, s = math.cos(angle), math.sin(angle)
+    k = 1.0 - c
+    R = np.array([[c + x * x * k, x * y * k - z * s, x * z * k + y * s],
+                  [y * x * k + z * s, c + y * y * k, y * z * k - x * s],
+                  [z * x * k - y * s, z * y * k + x * s, c + z * z * k]])
+    return R, centre - matvec(R, centre)
+
+
+def _canonical(axis: np.ndarray) -> np.ndarray:
+    """A unit axis written the same way on every machine: its largest component positive and
+    every component rounded to DIGITS (LAPACK's eigenvectors differ between CPUs in sign and
+    in their last bits)."""
+    axis = np.asarray(axis, np.float64)
+    axis = axis * (1.0 if axis[np.argmax(np.abs(axis))] > 0 else -1.0)
+    axis = np.round(axis / math.sqrt(float((axis * axis).sum())), DIGITS) + 0.0
+    return axis / math.sqrt(float((axis * axis).sum()))
 
 
 def _candidate_axes(mesh: trimesh.Trimesh) -> list[np.ndarray]:
@@ -67,7 +88,7 @@ def _candidate_axes(mesh: trimesh.Trimesh) -> list[np.ndarray]:
     _, vectors = np.linalg.eigh(np.cov(samples.T))
     axes: list[np.ndarray] = []
     for a in list(np.eye(3)) + list(vectors.T):
-        a = a / np.linalg.norm(a)
+        a = _canonical(a)
         if all(abs(a @ b) < 0.999 for b in axes):
             axes.append(a)
     return axes
@@ -128,10 +149,14 @@ def find_symmetries(vertices: np.ndarray, faces: np.ndarray, diameter: float, to
 
 
 def _fields(continuous: list, discrete: list, centre: np.ndarray) -> dict:
+    """BOP's fields, every number rounded to DIGITS (mm for offsets and translations), so
+    that the bytes of models_info.json do not depend on the CPU that found them."""
+    def numbers(values) -> list[float]:
+        return [float(x) for x in np.round(np.asarray(values, np.float64).ravel(), DIGITS) + 0.0]
+
     out: dict = {}
     if continuous:
-        out["symmetries_continuous"] = [{"axis": [float(x) for x in a], "offset": [float(x) for x in centre]}
-                                        for a in continuous]
+        out["symmetries_continuous"] = [{"axis": numbers(a), "offset": numbers(centre)} for a in continuous]
     if discrete:
-        out["symmetries_discrete"] = [np.vstack([np.c_[R, t], [0, 0, 0, 1]]).ravel().tolist() for R, t in discrete]
+        out["symmetries_discrete"] = [numbers(np.vstack([np.c_[R, t], [0, 0, 0, 1]])) for R, t in discrete]
     return out

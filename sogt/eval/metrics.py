@@ -61,8 +61,8 @@ def symmetry_transformations(info: dict, max_step: float = 0.01) -> list[tuple[n
     return [(Rc @ Rd, Rc @ td + tc) for Rd, td in discrete for Rc, tc in continuous]
 
 
-# Points x symmetries held at once by MSSD/MSPD (a few tens of MB of float64).
-CHUNK = 1 << 20
+# Points x symmetries x 3 values held at once by MSSD/MSPD (8 bytes each).
+CHUNK = 1 << 21
 
 
 def _symmetric_poses(R_g, t_g, syms) -> tuple[np.ndarray, np.ndarray]:
@@ -73,35 +73,72 @@ def _symmetric_poses(R_g, t_g, syms) -> tuple[np.ndarray, np.ndarray]:
     return np.einsum("ij,sjk->sik", R_g, Rs), np.einsum("ij,sj->si", R_g, ts) + t_g
 
 
-def _max_over_points(pts: np.ndarray, Rs: np.ndarray, ts: np.ndarray, distance) -> float:
-    """min over poses s of max over points p of distance(s, R_s p + t_s), in chunks of poses."""
+def _worst_per_pose(pts: np.ndarray, A: np.ndarray, b: np.ndarray, distance, probe: int = 256) -> float:
+    """min over poses s of max over points p of distance(X, Y, Z, rows), where X, Y, Z (n, s)
+    are the coordinates of A_s p + b_s of the points `rows` for a chunk of poses.
+
+    Exact, and pruned: the max over a probe of the points bounds each pose's max from below,
+    so poses whose bound is not under the best full max so far are never measured in full.
+    """
+    pts = np.ascontiguousarray(pts, np.float64)
+
+    def worst(rows, poses):
+        xyz = [pts[rows] @ A[poses, c, :].T + b[poses, c] for c in range(3)]
+        return distance(*xyz, rows).max(axis=0)
+
+    probe_rows = np.arange(0, len(pts), max(1, len(pts) // probe))
+    bound = worst(probe_rows, slice(None))
     best = np.inf
-    step = max(1, CHUNK // max(len(pts), 1))
-    for a in range(0, len(Rs), step):
-        moved = np.einsum("sij,nj->sni", Rs[a:a + step], pts) + ts[a:a + step, None, :]
-        best = min(best, float(distance(moved).max(axis=1).min()))
+    step = max(1, CHUNK // (3 * max(len(pts), 1)))
+    order = np.argsort(bound, kind="stable")
+    for a in range(0, len(order), step):
+        poses = order[a:a + step]
+        poses = poses[bound[poses] < best]
+        if not len(poses):
+            break  # sorted: every later bound is at least as large
+        best = min(best, float(worst(slice(None), poses).min()))
     return best
 
 
 def mssd(R_e, t_e, R_g, t_g, pts, syms) -> float:
     """MSSD: min over symmetries S of the max distance (mm) between R_e p + t_e and the
-    GT pose applied to S p, over all of `pts` (bop_toolkit uses every model vertex)."""
-    est = transform(R_e, t_e, pts)
-    Rs, ts = _symmetric_poses(R_g, t_g, syms)
-    return _max_over_points(pts, Rs, ts, lambda moved: np.sqrt(((moved - est) ** 2).sum(axis=-1)))
+    GT pose applied to S p, over all of `pts` (bop_toolkit uses every model vertex).
+
+    |D p + c|² with D = R_e - R_g S_R and c = t_e - (R_g S_t + t_g) is a quadratic in p, so the
+    squared distances of all points under all symmetries are one matrix product of the
+    points' monomials (N, 10) with each symmetry's coefficients (10, S). Its rounding error
+    is about 1e-16 × |c|², far below any MSSD threshold (0.05 diameters and up).
+    """
+    pts = np.asarray(pts, np.float64)
+    A, b = _symmetric_poses(R_g, t_g, syms)
+    D = np.asarray(R_e, np.float64)[None] - A
+    c = np.asarray(t_e, np.float64).ravel()[None] - b
+    M = np.einsum("sji,sjk->sik", D, D)
+    w = 2.0 * np.einsum("sji,sj->si", D, c)
+    coef = np.column_stack([M[:, 0, 0], M[:, 1, 1], M[:, 2, 2], 2 * M[:, 0, 1], 2 * M[:, 0, 2], 2 * M[:, 1, 2],
+                            w, (c * c).sum(axis=1)])
+    x, y, z = pts.T
+    monomials = np.column_stack([x * x, y * y, z * z, x * y, x * z, y * z, x, y, z, np.ones(len(pts))])
+    step = max(1, CHUNK // max(len(pts), 1))
+    worst = min(float((monomials @ coef[a:a + step].T).max(axis=0).min()) for a in range(0, len(coef), step))
+    return float(np.sqrt(max(worst, 0.0)))
 
 
 def mspd(R_e, t_e, R_g, t_g, K, pts, syms) -> float:
-    """MSPD: min over symmetries of the max 2D distance (pixels) between projections."""
+    """MSPD: min over symmetries of the max 2D distance (pixels) between projections, over
+    all of `pts`."""
     K = np.asarray(K, np.float64)
     est = project(K, transform(R_e, t_e, pts))
-    Rs, ts = _symmetric_poses(R_g, t_g, syms)
+    A, b = _symmetric_poses(R_g, t_g, syms)
 
-    def pixel_distance(moved):
-        uvw = np.einsum("ij,snj->sni", K, moved)
-        return np.sqrt(((uvw[..., :2] / uvw[..., 2:3] - est) ** 2).sum(axis=-1))
+    def distance(u, v, w, rows):  # homogeneous pixel coordinates: K is folded into the poses
+        u /= w
+        v /= w
+        u -= est[rows, 0:1]
+        v -= est[rows, 1:2]
+        return np.sqrt(u * u + v * v)
 
-    return _max_over_points(pts, Rs, ts, pixel_distance)
+    return _worst_per_pose(pts, np.einsum("ij,sjk->sik", K, A), np.einsum("ij,sj->si", K, b), distance)
 
 
 @functools.lru_cache(maxsize=8)

@@ -4,7 +4,8 @@ computed as bop_toolkit's official scripts/eval_bop19_pose.py computes them.
 GT instances count when their visib_fract is at least 0.1 (BOP). Within an image, the
 estimates of an object are matched to its GT instances as bop_toolkit does: in decreasing
 score, each estimate takes the not-yet-matched GT instance with the lowest error among those
-it gets right, separately for each metric and threshold. MSSD, MSPD and ADD use every model
+it gets right, separately for each metric and threshold. The models are DATASET/models_eval
+where BOP ships it (as for bop_toolkit), else DATASET/models; MSSD, MSPD and ADD use every
 vertex. VSD renders the model's depth where bop_toolkit's renderer samples each pixel, at
 (u + 0.5, v + 0.5) of K's frame (`pixel_centres="bop"`, the default, so that scores equal the
 published ones); "opencv" samples at (u, v), the convention of the images themselves.
@@ -18,15 +19,21 @@ from pathlib import Path
 
 import numpy as np
 
+from ..bop import paths
 from ..bop.scenewise import SceneReader, image_size, list_scene_dirs, split_dir
 from ..catalog.objectset import load_models_dir
 from ..errors import SogtError
+from ..camera import project, transform
+from ..linalg import matvec
 from . import metrics as M
 from .results import Estimate
 
 KEYS = ["ADD(-S)_0.02d", "ADD(-S)_0.05d", "ADD(-S)_0.1d", "2deg2cm", "5deg5cm", "AUC_ADD-S", "AUC_ADD(-S)",
         "AR_VSD", "AR_MSSD", "AR_MSPD", "AR"]
 PIXEL_CENTRES = {"bop": 0.5, "opencv": 0.0}  # where VSD's depth renders sample pixel (u, v), + (u, v)
+# OpenGL rasterizers (bop_toolkit renders with one) snap projected vertices to a grid of
+# 1/2^8 pixel before they test pixel centres: emulated in the "bop" convention.
+SUBPIXEL_BITS = 8
 
 
 @dataclass
@@ -83,13 +90,20 @@ class Scorer:
     def depth(self, obj_id, K, R, t, width, height) -> np.ndarray:
         """(H, W) float32 depth (mm) of the object alone at (R, t), pixel (u, v) sampled at
         (u + offset, v + offset): a ray through K⁻¹ [u + o, v + o, 1] is one through K'⁻¹ [u, v, 1]
-        for K' with its principal point moved by -o."""
+        for K' with its principal point moved by -o. In the "bop" convention the projected
+        vertices are first snapped to the rasterizer's subpixel grid (`snapped_model`)."""
         out = np.zeros((height, width), np.float32)
-        if np.asarray(t).ravel()[2] <= 0:
+        R, t = np.asarray(R, np.float64), np.asarray(t, np.float64).ravel()
+        if t[2] <= 0:
             return out
         shifted = np.array(K, np.float64)
         shifted[:2, 2] -= self.offset
-        hits = self.caster.cast_frame(shifted, [(R, t)], [obj_id], width, height)
+        caster = self.caster
+        if self.offset:
+            from ..render.raycast import RayCaster
+
+            caster = RayCaster({obj_id: snapped_model(self.objset[obj_id], K, R, t)}, self.caster.variant)
+        hits = caster.cast_frame(shifted, [(R, t)], [obj_id], width, height)
         out[hits.v, hits.u] = hits.z
         return out
 
@@ -118,6 +132,21 @@ class Scorer:
                         gt_depth[j] = self.depth(obj_id, K, g.R, g.t, width, height)
                     err["vsd"][i, j] = M.vsd(est_depth, gt_depth[j], depth_test, K, self.objset[obj_id].diameter)
         return err
+
+
+def snapped_model(obj, K, R, t, bits: int = SUBPIXEL_BITS):
+    """The object with its vertices moved so that, at pose (R, t), each projects (with K) onto
+    the nearest point of a 1/2^bits-pixel grid, at its own depth: what an OpenGL rasterizer
+    sees. Vertices behind the camera stay as they are."""
+    from dataclasses import replace
+
+    cam = transform(R, t, obj.vertices)
+    ahead = cam[:, 2] > 0
+    uv = project(K, cam[ahead])
+    grid = float(2 ** bits)
+    uv1 = np.c_[np.round(uv * grid) / grid, np.ones(len(uv))]
+    cam[ahead] = matvec(np.linalg.inv(K), uv1) * cam[ahead, 2:3]
+    return replace(obj, vertices=matvec(R.T, cam - t), _hull=None)
 
 
 def add_s(err: dict, symmetric: bool) -> np.ndarray:
@@ -190,7 +219,8 @@ def score_results(estimates: list[Estimate], data_dir, split: str, obj_ids=None,
     if not gts_by_image:
         raise SogtError(f"no GT instance with visib_fract >= {visib_min} in {split_path} (scenes {wanted_scenes or 'all'})")
     used = sorted({k[2] for k in gts_by_image})
-    scorer = Scorer(load_models_dir(Path(models_dir) if models_dir else data_dir / "models", used), use_vsd,
+    models_dir = Path(models_dir) if models_dir else paths.eval_models_dir(data_dir)
+    scorer = Scorer(load_models_dir(models_dir, used), use_vsd,
                     pixel_centres)
     width, _ = image_size(data_dir, next(iter(scenes.values())))
 

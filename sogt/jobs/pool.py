@@ -5,31 +5,39 @@ from __future__ import annotations
 import collections
 import itertools
 import multiprocessing as mp
-import sys
-import threading
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from typing import Callable, Iterable, Iterator
+
+
+_PRELOAD = ["numpy", "scipy.spatial", "trimesh", "sogt.jobs.render", "sogt.jobs.targets"]
 
 
 def pool_context():
     """The multiprocessing context of `ordered_map`'s workers (objects shared with them, such
-    as a progress count, must come from it). Forking is only safe before drjit has started
-    threads in this process."""
-    forkable = "drjit" not in sys.modules and "fork" in mp.get_all_start_methods()
-    return mp.get_context("fork" if forkable else "spawn")
+    as a progress count, must come from it): a fork server where there is one, else spawn.
+    Forking the calling process is unsafe once drjit has started threads in it, and the
+    executor's replacement of workers needs a context that does not fork it."""
+    if "forkserver" in mp.get_all_start_methods():
+        ctx = mp.get_context("forkserver")
+        ctx.set_forkserver_preload(_PRELOAD)
+        return ctx
+    return mp.get_context("spawn")
 
 
 def ordered_map(func: Callable, tasks: Iterable, workers: int, init: Callable, initargs: tuple,
                 shared: tuple = (), chunksize: int = 1, tasks_per_process: int | None = None) -> Iterator:
     """func over tasks, in order, in `workers` processes (or here when workers <= 1).
 
-    tasks may be a lazy iterable: at most a few chunks per worker are drawn ahead of the
+    tasks may be a lazy iterable: only a few tasks per worker are handed out ahead of the
     results taken, so a plan of millions of tasks never sits in memory.
-    init(*initargs, *shared) runs once per process. `shared` holds large objects that
-    forked workers inherit for free; started interpreters get `None`s and load their own.
-    chunksize: tasks sent to a worker at a time (more for many short tasks).
+    init(*initargs, *shared) runs once per process; `shared` holds the large objects (sent to
+    each worker once). chunksize: how many tasks per worker may wait ahead of it.
     tasks_per_process: replace each worker process after this many tasks, so that what native
     libraries keep (caches, heap fragments) cannot pile up over a long run; with it, even one
     worker runs in a child process once there are more tasks than that.
+    A worker that dies (killed for memory, a crash in native code) stops the map with a
+    SogtError instead of a wait without end.
     """
     tasks = iter(tasks)
     first = list(itertools.islice(tasks, (tasks_per_process or 0) + 1))
@@ -39,26 +47,36 @@ def ordered_map(func: Callable, tasks: Iterable, workers: int, init: Callable, i
         init(*initargs, *shared)
         yield from map(func, tasks)
         return
-    ctx = pool_context()
-    passed = shared if ctx.get_start_method() == "fork" else tuple(None for _ in shared)
-    ahead, stop = threading.Semaphore(4 * max(workers, 1) * chunksize), threading.Event()
-
-    def paced():
+    executor = ProcessPoolExecutor(max(workers, 1), mp_context=pool_context(), initializer=init,
+                                   initargs=(*initargs, *shared),
+                                   max_tasks_per_child=tasks_per_process if recycle else None)
+    pending: collections.deque = collections.deque()
+    finished = False
+    try:
         for task in tasks:
-            ahead.acquire()  # the pool's feeder thread waits here until results are taken
-            if stop.is_set():
-                return
-            yield task
+            pending.append(executor.submit(func, task))
+            if len(pending) >= 2 * max(workers, 1) * chunksize:
+                yield _result(pending.popleft())
+        while pending:
+            yield _result(pending.popleft())
+        finished = True
+    finally:
+        if not finished:  # an error or an abandoned map: stop the workers now
+            for future in pending:
+                future.cancel()
+            for process in list(getattr(executor, "_processes", {}).values()):
+                process.terminate()
+        executor.shutdown(wait=True, cancel_futures=True)
 
-    with ctx.Pool(max(workers, 1), initializer=init, initargs=(*initargs, *passed),
-                  maxtasksperchild=tasks_per_process) as pool:
-        try:
-            for result in pool.imap(func, paced(), chunksize=chunksize):
-                ahead.release()
-                yield result
-        finally:
-            stop.set()  # a feeder left waiting would hang the pool's shutdown
-            ahead.release()
+
+def _result(future):
+    try:
+        return future.result()
+    except BrokenProcessPool:
+        from ..errors import SogtError
+
+        raise SogtError("a worker process died (killed, perhaps for lack of memory, or crashed); "
+                        "--resume continues the run") from None
 
 
 def _ray_call(func: Callable, init: Callable, initargs: tuple, task):

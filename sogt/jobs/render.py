@@ -123,8 +123,10 @@ def _init_worker(config: dict, threads=None, ticks: SharedCount | None = None, o
         dr.set_thread_count(threads)
     _worker["config"] = config
     _worker["ticks"] = ticks
-    _worker["objset"] = objset if objset is not None else load_object_set(
-        config["objects"], config["bop_root"], config["obj_ids"], config["scale"])
+    if objset is None:  # a started interpreter (spawn, Ray) loads its own, with the run's camera
+        objset = load_object_set(config["objects"], config["bop_root"], config["obj_ids"], config["scale"])
+        objset.K, objset.width, objset.height = np.array(config["K"]), config["width"], config["height"]
+    _worker["objset"] = objset
 
 
 def render_drop(g: int) -> dict:
@@ -367,6 +369,7 @@ def prepare_render(
         "recipe": rec, "radius": tuple(radius), "split_path": str(out / split), "layout": layout,
         "rgb_format": rgb_format, "variant": variant, "variant_name": variant_name, "objects": objects,
         "bop_root": bop_root, "obj_ids": obj_ids, "scale": scale, "pool": pool,
+        "K": objset.K.tolist(), "width": objset.width, "height": objset.height,
     }
     settings = {
         "sogt_version": __version__, "n": plan.n, "seed": int(seed), "images_per_scene": plan.images_per_scene,
@@ -398,7 +401,9 @@ def run_render(out: str | Path, workers: int = 1, resume: bool = False, show_pro
                     f"another `sogt render` (pid {{pid}}) is writing shard {k}/{n_shards} of {out}; "
                     f"wait for it to end, or stop it"):
         _refuse_overlapping_shards(out, job.shard)
-        _claim(job, resume)
+        with locks.hold(out / paths.SHARED_LOCK, wait=True):
+            _claim(job, resume)
+            _write_shared(job)
         return _render(job, workers, executor, address, show_progress)
 
 
@@ -436,12 +441,11 @@ def _claim(job: RenderJob, resume: bool) -> None:
                                 f"or a new --out")
 
 
-def _render(job: RenderJob, workers: int, executor: str, address: str | None, show_progress: bool) -> RenderReport:
+def _write_shared(job: RenderJob) -> None:
+    """The files every shard writes alike: models/, camera.json, wds/key_to_shard.json. Held
+    under the shared lock, so that clearing their killed writes cannot touch a live one's."""
     out, plan = job.out, job.plan
-    pool = job.config["pool"]
-    if pool is not None and pool.warning():  # after the checks, so that an error stays one line
-        warnings.warn(pool.warning(), SogtWarning, stacklevel=3)
-    for folder in (out, out / paths.MODELS, out / paths.WDS_DIR):
+    for folder in (out, out / paths.MODELS):
         if folder.is_dir():
             remove_stale_temporaries(folder)
     write_models(out / paths.MODELS, job.models)
@@ -449,7 +453,17 @@ def _render(job: RenderJob, workers: int, executor: str, address: str | None, sh
     write_json(out / paths.CAMERA, {"cx": K[0, 2], "cy": K[1, 2], "fx": K[0, 0], "fy": K[1, 1],
                                     "width": job.objset.width, "height": job.objset.height, "depth_scale": 0.1})
     if job.fmt in ("wds", "both"):
-        write_key_to_shard(out / paths.WDS_DIR / paths.KEY_TO_SHARD, range(plan.n_scenes), plan.keys)
+        wds = out / paths.WDS_DIR
+        if wds.is_dir():
+            remove_stale_temporaries(wds, paths.KEY_TO_SHARD)
+        write_key_to_shard(wds / paths.KEY_TO_SHARD, range(plan.n_scenes), plan.keys)
+
+
+def _render(job: RenderJob, workers: int, executor: str, address: str | None, show_progress: bool) -> RenderReport:
+    plan = job.plan
+    pool = job.config["pool"]
+    if pool is not None and pool.warning():  # after the checks, so that an error stays one line
+        warnings.warn(pool.warning(), SogtWarning, stacklevel=3)
     report = RenderReport()
     names = {i: m.name for i, m in job.models.items()}
     finish = lambda s: _finish_scene(job, s, names)  # noqa: E731
@@ -505,6 +519,10 @@ def _unfinished(job: RenderJob, clear: bool = False):
     for s in job.scenes:
         sdir = paths.scene_dir(job.split_path, s)
         drops = job.plan.drops(s)
+        if clear:  # this shard's own files: its lock keeps every other writer out
+            shard = job.out / paths.WDS_DIR / paths.shard_name(s)
+            if shard.parent.is_dir():
+                remove_stale_temporaries(shard.parent, shard.name)
         if sdir.is_dir():
             if clear:
                 clear_killed_writes(sdir)

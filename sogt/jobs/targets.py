@@ -37,7 +37,9 @@ SILHOUETTE_IOU_MIN = 0.9
 # Wrong poses, models or units are systematic, so checking every 10th image finds them while
 # sparing 90% of the full-mask PNG decodes (a fifth of the time per image).
 SILHOUETTE_EVERY = 10
-REPORT_EVERY_S = 30.0  # how often the report is rewritten during a run
+# How often the report is rewritten during a run (and after its first image): images done
+# since the last rewrite are done again after a kill.
+REPORT_EVERY_S = 30.0
 ENTRY_KINDS = ("errors", "low_iou", "no_pixels")
 
 
@@ -103,6 +105,7 @@ class TargetsReport:
     errors: list = field(default_factory=list)
     low_iou: list = field(default_factory=list)
     no_pixels: list = field(default_factory=list)
+    done: set = field(default_factory=set)  # (scene_id, im_id) whose outcome the report holds
 
     @property
     def images_per_s(self) -> float:
@@ -123,6 +126,7 @@ class TargetsReport:
             "visibility": self.visibility, "silhouette_iou_min": SILHOUETTE_IOU_MIN,
             "silhouettes_checked": self.silhouettes_checked,
             **{kind: sorted(getattr(self, kind), key=_entry_order) for kind in ENTRY_KINDS},
+            "done": {str(s): sorted(i for t, i in self.done if t == s) for s in sorted({t for t, _ in self.done})},
         }
 
 
@@ -154,12 +158,19 @@ def _process(task) -> dict:
     visib = full = None
     known = set(_worker["caster"].obj_ids)
     sel = [i for i in frame.instances if i.obj_id in known and (obj_ids is None or i.obj_id in obj_ids)]
-    if use_masks:
-        visib = {i.gt_id: scene.mask(im_id, i.gt_id, "mask_visib", image_wh) for i in sel}
-        if check_silhouettes and scene.has_masks("mask"):
-            full = {i.gt_id: scene.mask(im_id, i.gt_id, "mask", image_wh) for i in sel}
     result = {"scene_id": frame.scene_id, "im_id": im_id, "written": 0, "checked": 0,
               **{kind: [] for kind in ENTRY_KINDS}}
+    if use_masks:
+        try:
+            visib = {i.gt_id: scene.mask(im_id, i.gt_id, "mask_visib", image_wh) for i in sel}
+            if check_silhouettes and scene.has_masks("mask"):
+                full = {i.gt_id: scene.mask(im_id, i.gt_id, "mask", image_wh) for i in sel}
+        except SogtError as exc:
+            # A mask whose header read well but whose data is broken: the image's instances
+            # are errors, the run goes on (their targets are left as they were).
+            result["errors"] = [{"scene_id": frame.scene_id, "im_id": im_id, "gt_id": i.gt_id, "obj_id": i.obj_id,
+                                 "problem": str(exc)} for i in sel]
+            return result
     keep = []
     for ins, tg in frame_targets(_worker["caster"], frame, obj_ids, *image_wh, visib, full):
         ids = {"scene_id": frame.scene_id, "im_id": im_id, "gt_id": ins.gt_id, "obj_id": ins.obj_id}
@@ -222,9 +233,9 @@ def _check_masks(scenes, tasks, image_wh, workers: int, show_progress: bool) -> 
         bar.close()
 
 
-def _previous_report(path: Path, settings: dict) -> dict:
-    """The entries of an earlier run's report, keyed by (scene_id, im_id), if its settings
-    are this run's; SogtError if they are not."""
+def _previous_report(path: Path, settings: dict) -> tuple[dict, set]:
+    """The entries of an earlier run's report, keyed by (scene_id, im_id), and the images it
+    holds the outcome of, if its settings are this run's; SogtError if they are not."""
     recorded = read_json(path)
     if not isinstance(recorded, dict):
         raise SogtError(f"{path} is not a targets report")
@@ -241,7 +252,11 @@ def _previous_report(path: Path, settings: dict) -> dict:
             if not (isinstance(e, dict) and all(type(e.get(k)) is int for k in ("scene_id", "im_id", "gt_id", "obj_id"))):
                 raise SogtError(f"{path}: malformed '{kind}' entry {e!r}"[:200])
             entries.setdefault((e["scene_id"], e["im_id"]), {k: [] for k in ENTRY_KINDS})[kind].append(e)
-    return entries
+    done = recorded.get("done", {})
+    if not (isinstance(done, dict) and all(k.isdigit() and isinstance(v, list) and all(type(i) is int for i in v)
+                                           for k, v in done.items())):
+        raise SogtError(f"{path}: 'done' is not a map of scene ids to image ids")
+    return entries, {(int(k), i) for k, v in done.items() for i in v}
 
 
 def run_targets(
@@ -313,21 +328,31 @@ def run_targets(
         **({"exr_dtype": dtype} if paths.has_exr(layout) else {}),
     })
     report_path = split_path / paths.TARGETS_REPORT
-    earlier = _previous_report(report_path, settings) if resume and report_path.exists() else {}
+    earlier, earlier_done = ({}, set())
+    if resume and report_path.exists():
+        earlier, earlier_done = _previous_report(report_path, settings)
 
     report = TargetsReport(settings=settings, visibility=visibility)
-    tasks = []
+    tasks, processed = [], set()
     for scene in scenes.values():
         for index, im_id in enumerate(scene.im_ids):
             if max_images is not None and len(tasks) + report.skipped >= max_images:
                 break
-            if resume and _done(split_path, scene, im_id, layout, wanted, earlier.get((scene.scene_id, im_id))):
+            key = (scene.scene_id, im_id)
+            # Done only if the report holds its outcome too: a kill between an image's files
+            # and the next rewrite of the report has it done again.
+            if key in earlier_done and _done(split_path, scene, im_id, layout, wanted, earlier.get(key)):
                 report.skipped += 1
-                for kind, entries in earlier.get((scene.scene_id, im_id), {}).items():
-                    getattr(report, kind).extend(entries)
                 continue
             check = silhouette_every > 0 and index % silhouette_every == 0
             tasks.append((str(split_path), str(scene.path), im_id, wanted, layout, image_wh, dtype, use_masks, check))
+            processed.add(key)
+    # What earlier runs found for every image this run does not redo stays in the report.
+    for key, kinds in earlier.items():
+        if key not in processed:
+            for kind, entries in kinds.items():
+                getattr(report, kind).extend(entries)
+    report.done = earlier_done - processed
     _check_masks(scenes, [(t[1], t[2], t[3], t[7], t[8]) for t in tasks], image_wh, workers, show_progress)
     ensure_writable_dir(split_path)
 
@@ -346,7 +371,7 @@ def run_targets(
                                    (str(models_dir), model_ids, scale, variant, threads), (objects,), chunksize=8):
                 _collect(report, res, start)
                 bar.update(1)
-                if time.perf_counter() - last_write > REPORT_EVERY_S:
+                if report.images == 1 or time.perf_counter() - last_write > REPORT_EVERY_S:
                     report.seconds = time.perf_counter() - start
                     write_json(report_path, report.as_dict())
                     last_write = time.perf_counter()
@@ -359,7 +384,9 @@ def run_targets(
 
 def _done(split_path, scene, im_id, layout, wanted, earlier: dict | None) -> bool:
     """Whether an image needs no work: each selected instance has all its target files, or an
-    earlier run found it has no pixel in the image. Instances with errors are done again."""
+    earlier run found it has no pixel in the image. Images with errors are done again."""
+    if (earlier or {}).get("errors"):
+        return False
     settled = {e["gt_id"] for e in (earlier or {}).get("no_pixels", [])}
     for ins in scene.frame(im_id).instances:
         if (wanted is None or ins.obj_id in wanted) and ins.gt_id not in settled:
@@ -372,6 +399,7 @@ def _collect(report: TargetsReport, res: dict, start: float) -> None:
     if report.images == 0:
         report.first_image_s = time.perf_counter() - start
     report.images += 1
+    report.done.add((res["scene_id"], res["im_id"]))
     report.instances += res["written"]
     report.silhouettes_checked += res["checked"]
     for kind in ENTRY_KINDS:

@@ -9,7 +9,6 @@ however many workers there are.
 from __future__ import annotations
 
 import io
-import json
 import os
 import tempfile
 from dataclasses import dataclass
@@ -27,6 +26,7 @@ from ..bop.wds import check_shard, read_shard
 from ..camera import check_intrinsics, check_pose
 from ..catalog.objectset import load_models_dir
 from ..errors import SogtError
+from ..fileio import parse_json
 from ..gt.targets import InstanceTargets
 from .sample import SampleConfig, make_sample, region_centers
 
@@ -114,20 +114,27 @@ def exr_target(path: Path, with_q: bool = False) -> InstanceTargets:
     return read_target_exr(path, ("p0", "mask_full", "mask_visib") + (("q6", "valid") if with_q else ()))
 
 
-def sopose_target(split_path: Path, scene: SceneReader, im_id: int, gt_id: int, obj_id: int) -> InstanceTargets:
-    """Targets from SO-Pose/GDR-Net pickles; the visible mask from the dataset's mask_visib."""
-    xyxy, xyz = read_crop(paths.xyz_pkl_path(split_path, scene.scene_id, im_id, gt_id), "xyz")
-    q0_path = paths.q0_pkl_path(split_path, scene.scene_id, im_id, gt_id)
-    q0_xyxy, occ = read_crop(q0_path, "q0")
+def pickle_targets(xyz, q0, visible: np.ndarray, gt_id: int, obj_id: int, names=("", "")) -> InstanceTargets:
+    """Targets from an instance's SO-Pose/GDR-Net pickles (paths, or their bytes called
+    `names`) and its whole-image visible mask (H, W) bool."""
+    height, width = visible.shape
+    xyxy, xyz = read_crop(xyz, "xyz", (width, height), names[0])
+    q0_xyxy, occ = read_crop(q0, "q0", (width, height), names[1])
     if q0_xyxy != xyxy:
-        raise SogtError(f"{q0_path}: its box {q0_xyxy} is not the xyz crop's {xyxy}")
+        raise SogtError(f"{names[1] or q0}: its box {q0_xyxy} is not the xyz crop's {xyxy}")
     x1, y1, x2, y2 = xyxy
     p0 = np.asarray(xyz, np.float64) / MM_TO_M
     full = np.any(p0 != 0, axis=-1)
-    visib = scene.mask(im_id, gt_id, "mask_visib")[y1:y2 + 1, x1:x2 + 1] & full
     q6 = np.asarray(occ, np.float64) / MM_TO_M
-    return InstanceTargets(gt_id, obj_id, xyxy, p0, full, visib, q6=q6,
-                           valid=(q6 != 0).reshape(q6.shape[:2] + (3, 2)).any(-1))
+    return InstanceTargets(gt_id, obj_id, xyxy, p0, full, visible[y1:y2 + 1, x1:x2 + 1] & full, q6=q6,
+                           valid=(q6 != 0).reshape(q6.shape[:2] + (3, 2)).any(-1), image_size=(width, height))
+
+
+def sopose_target(split_path: Path, scene: SceneReader, im_id: int, gt_id: int, obj_id: int) -> InstanceTargets:
+    """Targets from the split's SO-Pose/GDR-Net pickles; the visible mask from mask_visib."""
+    return pickle_targets(paths.xyz_pkl_path(split_path, scene.scene_id, im_id, gt_id),
+                          paths.q0_pkl_path(split_path, scene.scene_id, im_id, gt_id),
+                          scene.mask(im_id, gt_id, "mask_visib"), gt_id, obj_id)
 
 
 class SceneDataset(torch.utils.data.Dataset):
@@ -243,29 +250,46 @@ class ShardDataset(torch.utils.data.IterableDataset):
         if rgb_member is None or any(m not in record for m in needed):
             raise SogtError(f"{where}: the image lacks one of rgb.*, {', '.join(needed)}")
         try:
-            cam, gts, infos = (json.loads(record[m]) for m in needed)
+            cam, gts, infos = (parse_json(record[m], f"{where} {m}") for m in needed)
             K = check_intrinsics(cam["cam_K"])
-            rows = [(int(gt["obj_id"]), gt["cam_R_m2c"], gt["cam_t_m2c"], float(info["visib_fract"]), info["bbox_visib"])
-                    for gt, info in zip(gts, infos)]
+            rows = [(int(gt["obj_id"]), *check_pose(gt["cam_R_m2c"], gt["cam_t_m2c"]), float(info["visib_fract"]),
+                     info["bbox_visib"]) for gt, info in zip(gts, infos)]
         except SogtError as exc:
             raise SogtError(f"{where}: {exc}") from None
-        except (ValueError, KeyError, TypeError):
+        except (ValueError, KeyError, TypeError, AttributeError):
             raise SogtError(f"{where}: malformed camera, gt or gt_info member") from None
         if len(gts) != len(infos):
             raise SogtError(f"{where}: gt and gt_info list different numbers of instances")
-        rgb = None
+        rgb, visible = None, None
         for gt_id, (obj_id, R, t, visib_fract, bbox) in enumerate(rows):
-            member = paths.target_member(gt_id)
-            if obj_id not in self.table.obj_ids or visib_fract < self.visib_min or member not in record:
+            if obj_id not in self.table.obj_ids or visib_fract < self.visib_min:
+                continue
+            exr, xyz, q0 = (paths.target_member(gt_id), paths.xyz_member(gt_id), paths.q0_member(gt_id))
+            if exr in record:
+                # OpenEXR reads from files only.
+                path = tmp / f"{os.getpid()}.exr"
+                path.write_bytes(record[exr])
+                target = exr_target(path, self.cfg.stored_q)
+            elif xyz in record and q0 in record:  # a shard of --layout sopose
+                if visible is None:
+                    visible = _rle_masks(record.get(paths.MASK_MEMBERS["mask_visib"]), f"{where} mask_visib")
+                if str(gt_id) not in visible:
+                    raise SogtError(f"{where}: mask_visib has no mask of gt {gt_id}")
+                target = pickle_targets(record[xyz], record[q0], visible[str(gt_id)], gt_id, obj_id,
+                                        (f"{where} {xyz}", f"{where} {q0}"))
+            else:
                 continue
             if rgb is None:
                 rgb = read_rgb(record[rgb_member], f"{where} {rgb_member}")
-            # OpenEXR reads from files only.
-            path = tmp / f"{os.getpid()}.exr"
-            path.write_bytes(record[member])
-            try:
-                R, t = check_pose(R, t)
-            except SogtError as exc:
-                raise SogtError(f"{where} gt {gt_id}: {exc}") from None
-            yield self.table.sample(rgb, K, R, t, bbox, exr_target(path, self.cfg.stored_q),
-                                    (scene_id, im_id, gt_id, obj_id), self.seed, self.epoch, self.cfg)
+            yield self.table.sample(rgb, K, R, t, bbox, target, (scene_id, im_id, gt_id, obj_id), self.seed,
+                                    self.epoch, self.cfg)
+
+
+def _rle_masks(data: bytes | None, where: str) -> dict[str, np.ndarray]:
+    """{gt_id: (H, W) bool} of a shard's KEY.mask_visib.json (COCO RLE per instance)."""
+    from ..bop.rle import rle_to_binary_mask
+
+    try:
+        return {g: rle_to_binary_mask(rle) for g, rle in parse_json(data or b"{}", where).items()}
+    except (ValueError, KeyError, TypeError, AttributeError):
+        raise SogtError(f"{where}: malformed RLE masks") from None
