@@ -114,7 +114,7 @@ def bench_step(data: Path, preset: str, device: str, steps: int, batch: int = 24
         start = time.perf_counter()
         with torch.autocast(device.split(":")[0], dtype=torch.float16, enabled=amp):
             out = net(b["rgb"], b["obj_index"], crop_coords(b))
-        loss, _ = total_loss({k: v.float() for k, v in out.items()}, b, points, net.cfg.out_res, LossWeights(), 1.0)
+        loss, _ = total_loss({k: v.float() for k, v in out.items()}, b, points, LossWeights(), 1.0)
         opt.zero_grad()
         scaler.scale(loss).backward()
         scaler.step(opt)

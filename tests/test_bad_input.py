@@ -118,6 +118,12 @@ def evil_checkpoint(rel: str):
     return setup
 
 
+def unfitting_weights(t: Path):
+    import torch
+
+    torch.save({"head.weight": torch.zeros(3)}, t / "w.pt")
+
+
 def shard(members: list[tuple[str, bytes, bytes]]):
     """A shard at t/wds/shard-000000.tar beside a copy of the models: (name, type, data)."""
     def setup(t: Path):
@@ -285,6 +291,7 @@ CASES = [
     ("train on an empty folder", ["train", "--data", "{t}/empty", "--out", "{t}/run"], lambda t: (t / "empty").mkdir(), r"models folder not found: .*empty/models"),
     ("train --resume a crafted checkpoint", ["train", "--data", DS, "--out", "{t}/run", "--resume", "--preset", "cpu-mini"], evil_checkpoint("run/last.pt"), r"cannot read checkpoint .*run/last\.pt"),
     ("train crafted backbone weights", ["train", "--data", DS, "--out", "{t}/run", "--backbone-weights", "{t}/w.pt", "--preset", "cpu-mini"], evil_checkpoint("w.pt"), r"cannot read backbone weights .*w\.pt"),
+    ("train backbone weights of another network", ["train", "--data", DS, "--out", "{t}/run", "--backbone-weights", "{t}/w.pt", "--preset", "cpu-mini"], unfitting_weights, r"backbone weights .*w\.pt do not fit the network: \d+ missing \(bn1\.bias"),
     ("train a shard member ../x", ["train", "--data", "{t}/wds", "--out", "{t}/run", "--preset", "cpu-mini"], shard([("../x", tarfile.REGTYPE, b"abc")]), r"shard-000000\.tar: member name '\.\./x' is a path"),
     ("train a shard member /abs", ["train", "--data", "{t}/wds", "--out", "{t}/run", "--preset", "cpu-mini"], shard([("/etc/cron.d/x", tarfile.REGTYPE, b"abc")]), r"shard-000000\.tar: member name '/etc/cron\.d/x' is a path"),
     ("train a shard member that is a link", ["train", "--data", "{t}/wds", "--out", "{t}/run", "--preset", "cpu-mini"], shard([("000000_000000.rgb.png", tarfile.SYMTYPE, b"")]), r"shard-000000\.tar: member '000000_000000\.rgb\.png' is not a plain file"),

@@ -65,7 +65,7 @@ def test_site_round_trip_and_meaning():
     uv = uvw[:, :2] / uvw[:, 2:]
     center = uv + torch.randn(32, 2, dtype=torch.float64) * 10
     scale = torch.rand(32, dtype=torch.float64) * 200 + 50
-    site = site_encode(t, K, center, scale, 64)
+    site = site_encode(t, K, center, scale)
     assert torch.allclose(site[:, :2], (uv - center) / scale[:, None])
     assert torch.allclose(site[:, 2], t[:, 2] * scale / 64)
-    assert torch.allclose(site_decode(site, K, center, scale, 64), t, atol=1e-9)
+    assert torch.allclose(site_decode(site, K, center, scale), t, atol=1e-9)

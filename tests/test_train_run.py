@@ -22,41 +22,59 @@ MINI = dict(preset="cpu-mini", batch=8, workers=0, augment=False, checkpoint_eve
 
 
 def test_overfit_two_images(rendered, tmp_path):
-    """Scene 0 holds 2 images; the loss must fall by >= 90% and the pose error with it."""
+    """A small gate 2 (issue 14): on scene 0's 2 images the loss falls by >= 90% and the
+    network learns their poses, scored in the GT boxes: median rotation error <= 10 deg and
+    translation error <= 20 mm (from 127 deg and 164 mm after 5 steps). SO-Pose's loss
+    scales get there (0.1 deg, 1.9 mm here); sogt's earlier ones stayed at 92 deg."""
     torch.manual_seed(0)
     run = tmp_path / "run"
     # RAdam warms up over its first few hundred steps, so a short run needs a higher lr.
     cfg = TrainConfig(data=str(rendered), out=str(run), scenes=[0], steps=5, lr=1e-2, **MINI)
     train(cfg, show_progress=False, log_every=1)
-    before = pred_error(run, rendered)
+    t_before, r_before = pose_errors(run, rendered, tmp_path)
     report = train(TrainConfig(**{**cfg.__dict__, "steps": 300}), resume=True, show_progress=False, log_every=1)
-    after = pred_error(run, rendered)
+    t_after, r_after = pose_errors(run, rendered, tmp_path)
     rows = list(csv.DictReader(open(run / "log.csv")))
     first = np.mean([float(r["loss"]) for r in rows[:3]])
     last = np.mean([float(r["loss"]) for r in rows[-3:]])
     assert report["steps"] == 300 and len(rows) == 300
     assert last <= 0.1 * first, (first, last)
-    assert after < 0.5 * before, (before, after)
+    assert r_before > 60.0 and t_before > 50.0, (t_before, r_before)
+    assert r_after <= 10.0 and t_after <= 20.0, (t_after, r_after)
 
 
-def pred_error(run, data):
-    """Mean translation error (mm) plus mean rotation error (deg) on scene 0's instances."""
+def pose_errors(run, data, tmp_path) -> tuple[float, float]:
+    """Median translation error (mm) and rotation error (deg) of the network on scene 0's
+    instances with visib_fract >= 0.1, each in its exact visible box (a detections file, so
+    no box noise), each matched to its own instance."""
+    import json
+
     from sogt.bop.scenewise import SceneReader
     from sogt.eval.metrics import rotation_error_deg, translation_error_mm
 
     scene = SceneReader(data / "train_pbr" / "000000")
-    gts = {(scene.scene_id, i, ins.obj_id): ins for i in scene.im_ids for ins in scene.frame(i).instances}
-    errs = []
-    for e in predict(run / "last.pt", data, "train_pbr", show_progress=False):
-        g = gts.get((e.scene_id, e.im_id, e.obj_id))
-        if g is not None and e.scene_id == 0:
-            errs.append(translation_error_mm(e.t, g.t) + rotation_error_deg(e.R, g.R))
-    return float(np.mean(errs))
+    boxes = {}
+    for i in scene.im_ids:
+        for ins, info in zip(scene.frame(i).instances, scene.gt_info(i)):
+            if info["visib_fract"] >= 0.1:
+                boxes[(i, ins.obj_id, tuple(info["bbox_visib"]))] = ins
+    detections = tmp_path / "detections.json"
+    detections.write_text(json.dumps([{"scene_id": 0, "image_id": i, "category_id": obj, "bbox": list(box),
+                                       "score": 1.0} for i, obj, box in boxes]))
+    estimates = predict(run / "last.pt", data, "train_pbr", detections=detections, show_progress=False)
+    assert len(estimates) == len(boxes)
+    t_err, r_err = [], []
+    for e, g in zip(estimates, boxes.values()):  # predict keeps the order of an image's boxes
+        t_err.append(translation_error_mm(e.t, g.t))
+        r_err.append(rotation_error_deg(e.R, g.R))
+    return float(np.median(t_err)), float(np.median(r_err))
 
 
 def test_existing_run_needs_resume_and_matching_config(rendered, tmp_path):
     cfg = TrainConfig(data=str(rendered), out=str(tmp_path / "r"), scenes=[0], steps=1, **MINI)
     train(cfg, show_progress=False)
+    # AMP's loss scale travels with the checkpoint (empty while AMP is off, on the CPU).
+    assert "scaler" in torch.load(tmp_path / "r" / "last.pt", weights_only=True)
     with pytest.raises(SogtError, match="--resume"):
         train(cfg, show_progress=False)
     with pytest.raises(SogtError, match="another preset"):

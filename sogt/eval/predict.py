@@ -2,7 +2,9 @@
 
 Boxes come from a detections file (BOP's JSON: scene_id, image_id, category_id, bbox
 [x, y, w, h], score) or, without one, from the GT visible boxes with noise (shift and scale
-jitter of BOX_NOISE, a stand-in for a detector).
+jitter of BOX_NOISE, a stand-in for a detector). A GT box's score is its instance's
+visib_fract, so that the scorer, which keeps an object's best-scored estimates up to the
+count of its instances with visib_fract >= 0.1 (BOP), keeps those of exactly these.
 """
 
 from __future__ import annotations
@@ -42,9 +44,10 @@ def read_detections(path) -> list[tuple[tuple[int, int], int, list, float]]:
     return out
 
 
-def _boxes(scenes: dict, obj_ids: list[int], detections, seed: int):
+def detection_boxes(scenes: dict, obj_ids: list[int], detections, seed: int):
     """{(scene_id, im_id): [(obj_id, bbox_xywh, score), ...]} from read_detections' list, or
-    from the GT visible boxes with noise when it is None."""
+    when it is None from the GT visible boxes with noise, in instance order, scored by their
+    visib_fract."""
     boxes: dict = {}
     if detections is not None:
         for key, obj_id, box, score in detections:
@@ -62,7 +65,7 @@ def _boxes(scenes: dict, obj_ids: list[int], detections, seed: int):
                     s = 1.0 + BOX_NOISE * (2 * rng.random() - 1)
                     dx, dy = BOX_NOISE * (2 * rng.random(2) - 1) * np.array([w, h])
                     box = [x + dx + w * (1 - s) / 2, y + dy + h * (1 - s) / 2, w * s, h * s]
-                    boxes.setdefault((scene_id, im_id), []).append((ins.obj_id, box, 1.0))
+                    boxes.setdefault((scene_id, im_id), []).append((ins.obj_id, box, float(info["visib_fract"])))
     return boxes
 
 
@@ -77,7 +80,7 @@ def predict(checkpoint, data_dir, split: str, detections=None, seed: int = 0, de
     split_path = split_dir(data_dir, split)
     scenes = {int(p.name): SceneReader(p) for p in list_scene_dirs(split_path)
               if scenes is None or int(p.name) in scenes}
-    boxes = _boxes(scenes, obj_ids, listed, seed)
+    boxes = detection_boxes(scenes, obj_ids, listed, seed)
     res_in, res_out = net.cfg.in_res, net.cfg.out_res
     out: list[Estimate] = []
     bar = progress(len(boxes), f"predict {split}", show_progress)
@@ -104,7 +107,7 @@ def predict(checkpoint, data_dir, split: str, detections=None, seed: int = 0, de
             "K": torch.as_tensor(np.repeat(K[None], len(items), 0), dtype=torch.float32, device=device),
         }
         outputs = net(b["rgb"], torch.as_tensor(idx, device=device), crop_coords(b))
-        R, t = decode_pose(outputs, b, res_out)
+        R, t = decode_pose(outputs, b)
         elapsed = (time.perf_counter() - start) / len(items)
         for k, (obj_id, _, score) in enumerate(items):
             out.append(Estimate(scene_id, im_id, obj_id, score, R[k].double().cpu().numpy(),

@@ -143,9 +143,12 @@ def _distributed() -> tuple[int, int, int]:
 
 
 def _device(cfg: TrainConfig, local_rank: int) -> torch.device:
-    if cfg.device:
-        return torch.device(cfg.device)
-    return torch.device(f"cuda:{local_rank}") if torch.cuda.is_available() else torch.device("cpu")
+    device = torch.device(cfg.device) if cfg.device else (
+        torch.device(f"cuda:{local_rank}") if torch.cuda.is_available() else torch.device("cpu"))
+    if device.type == "cuda":
+        # NCCL and the caching allocator use the current device, not the tensors' one.
+        torch.cuda.set_device(device)
+    return device
 
 
 def shard_paths(data: Path) -> list[str] | None:
@@ -208,6 +211,8 @@ def train(cfg: TrainConfig, resume: bool = False, show_progress: bool = True, lo
             net.load_state_dict(state["model"])
             opt.load_state_dict(state["optimizer"])
             sched.load_state_dict(state["scheduler"])
+            if "scaler" in state:  # checkpoints before 2026-12-16 lack it
+                scaler.load_state_dict(state["scaler"])
         except (RuntimeError, ValueError, KeyError) as exc:
             raise SogtError(f"{ckpt_path} does not fit this run (other objects or settings?): "
                             f"{str(exc).splitlines()[0][:160]}") from None
@@ -246,7 +251,7 @@ def train(cfg: TrainConfig, resume: bool = False, show_progress: bool = True, lo
                 with torch.autocast(device.type, dtype=torch.float16, enabled=amp):
                     outputs = ddp(batch["rgb"], batch["obj_index"], crop_coords(batch))
                 outputs = {k: v.float() for k, v in outputs.items()}
-                loss, terms = total_loss(outputs, batch, points, net.cfg.out_res, weights, step / cfg.steps)
+                loss, terms = total_loss(outputs, batch, points, weights, step / cfg.steps)
                 if not torch.isfinite(loss):
                     raise SogtError(f"the loss became {loss.item()} at step {step}; lower --lr")
                 opt.zero_grad()
@@ -259,7 +264,7 @@ def train(cfg: TrainConfig, resume: bool = False, show_progress: bool = True, lo
                 if log_file is not None and (step % log_every == 0 or step == cfg.steps):
                     row = {"step": step, "epoch": epoch, "lr": sched.get_last_lr()[0], **last}
                     if writer is None:
-                        names = list(row) + [k for k in ("q1", "q2", "cl2d", "cl3d") if k not in row]
+                        names = list(row) + [k for k in ("q1", "q_def", "cl2d", "cl3d") if k not in row]
                         writer = csv.DictWriter(log_file, fieldnames=names,
                                                 extrasaction="ignore", restval="")
                         if log_path.stat().st_size == 0:
@@ -270,7 +275,7 @@ def train(cfg: TrainConfig, resume: bool = False, show_progress: bool = True, lo
                 bar.set_postfix(loss=f"{last['loss']:.3f}", samples_s=f"{(step - step0) * cfg.batch / (time.perf_counter() - t0):.1f}", refresh=False)
                 if rank == 0 and (step % cfg.checkpoint_every == 0 or step == cfg.steps):
                     save_checkpoint(ckpt_path, model=net.state_dict(), optimizer=opt.state_dict(),
-                                    scheduler=sched.state_dict(), step=step, epoch=epoch, in_epoch=consumed[0],
+                                    scheduler=sched.state_dict(), scaler=scaler.state_dict(), step=step, epoch=epoch, in_epoch=consumed[0],
                                     config=asdict(cfg), net_config=asdict(net.cfg), obj_ids=table.obj_ids)
                 if step >= cfg.steps:
                     break

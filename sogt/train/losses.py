@@ -1,8 +1,10 @@
-"""SO-Pose's losses (paper §3.3; DESIGN.md): L = L_pose + λ1 L_cl-2D + λ2 L_cl-3D + λ3 (L_Q1 + L_Q2).
+"""SO-Pose's losses (paper §3.3; DESIGN.md): L = L_pose + λ1 L_cl-2D + λ2 L_cl-3D + λ3 L_Q1 + λ4 L_Q-def.
 
-Each term is a pure function of tensors. Masked means divide by the mask's count (at least 1),
-so an empty mask gives 0 rather than NaN. Lengths are in metres unless noted; the normalised
-maps are in [0, 1] box units (sample.normalise).
+Each term is a pure function of tensors, scaled as SO-Pose's and GDR-Net's code scale them
+(docs/training.md): map losses are summed over their channels (xyz) or planes (Q0), each a
+mean over its own mask. Masked means divide by the mask's count (at least 1), so an empty
+mask gives 0 rather than NaN. Lengths are in metres unless noted; the normalised maps are
+in [0, 1] box units (sample.normalise).
 """
 
 from __future__ import annotations
@@ -23,8 +25,8 @@ def masked_mean(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
 
 
 def xyz_loss(pred: torch.Tensor, gt: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """L1 of the normalised xyz maps (B, 3, H, W) over the mask (B, H, W)."""
-    return masked_mean((pred - gt).abs(), mask)
+    """L1 of the normalised xyz maps (B, 3, H, W) over the mask (B, H, W), summed over x, y, z."""
+    return masked_mean((pred - gt).abs().sum(1), mask)
 
 
 def mask_loss(logits: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
@@ -37,10 +39,13 @@ def region_loss(logits: torch.Tensor, labels: torch.Tensor, mask: torch.Tensor) 
     return masked_mean(F.cross_entropy(logits, labels, reduction="none"), mask)
 
 
-def point_matching_loss(R_pred: torch.Tensor, R_gt: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
-    """Mean L1 distance (m) of model points (B, P, 3) in metres rotated by R_pred and R_gt (B, 3, 3)."""
+def point_matching_loss(R_pred: torch.Tensor, R_gt: torch.Tensor, points: torch.Tensor,
+                        extent: torch.Tensor) -> torch.Tensor:
+    """Mean L1 distance of model points (B, P, 3) rotated by R_pred and R_gt (B, 3, 3), each
+    sample's in units of its model's largest extent (B,), in the points' unit (GDR-Net's
+    PM_NORM_BY_EXTENT): objects of every size weigh alike."""
     diff = points @ (R_pred - R_gt).transpose(1, 2)
-    return diff.abs().sum(-1).mean()
+    return (diff.abs().sum(-1).mean(-1) / extent).mean()
 
 
 def centroid_loss(site_pred: torch.Tensor, site_gt: torch.Tensor) -> torch.Tensor:
@@ -54,8 +59,10 @@ def z_loss(site_pred: torch.Tensor, site_gt: torch.Tensor) -> torch.Tensor:
 
 
 def q_loss(pred: torch.Tensor, gt: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
-    """L_Q1: L1 of the normalised Q0 maps (B, 6, H, W) over the valid, visible channels."""
-    return masked_mean((pred - gt).abs(), valid)
+    """L_Q1: L1 of the normalised Q0 maps (B, 6, H, W): for each plane, its two channels'
+    errors over its valid, visible pixels; summed over the three planes."""
+    err = (pred - gt).abs()
+    return sum(masked_mean(err[:, 2 * a] + err[:, 2 * a + 1], valid[:, 2 * a]) for a in range(3))
 
 
 def denormalise_p(xyz: torch.Tensor, box_min: torch.Tensor, box_size: torch.Tensor) -> torch.Tensor:
@@ -75,15 +82,16 @@ def denormalise_q(q: torch.Tensor, box_min: torch.Tensor, box_size: torch.Tensor
     return out
 
 
-def q_rotated_loss(pred_q, gt_q, valid, R_pred, R_gt, box_min, box_size) -> torch.Tensor:
-    """L_Q2: L1 (m) of the Q0 points rotated into the camera's orientation, R_pred Q0_pred
-    against R_gt Q0_gt, over the valid, visible planes; it ties the Q layer to the rotation."""
-    qp = denormalise_q(pred_q, box_min, box_size)
-    qg = denormalise_q(gt_q, box_min, box_size)
-    rp = torch.einsum("bij,bajhw->baihw", R_pred, qp)
-    rg = torch.einsum("bij,bajhw->baihw", R_gt, qg)
-    plane_valid = valid[:, 0::2]  # (B, 3, H, W): both channels of a plane share validity
-    return masked_mean((rp - rg).abs().sum(2), plane_valid)
+def q_def_loss(K, R_gt, t_gt, pred_q, uv, valid, box_min, box_size) -> torch.Tensor:
+    """L_Q-def (SO-Pose's Q_def loss): the predicted Q0_a placed with the GT pose,
+    Q_a = R Q0_a + t, projects onto the pixel u whose ray it lies on. For each plane a, the mean
+    over its valid, visible pixels (those in front of the camera) of |π(Q_a) − u| per image
+    axis, in pixels; summed over the planes (divide by f for normalised units)."""
+    Q = _camera(R_gt, t_gt, denormalise_q(pred_q, box_min, box_size))  # (B, 3 planes, 3, H, W)
+    q_uv, in_front = _project(K, Q)
+    err = (q_uv - uv[:, None]).abs().sum(2) / 2.0  # the mean of the two axes, as the reference
+    keep = valid[:, 0::2] * in_front
+    return sum(masked_mean(err[:, a], keep[:, a]) for a in range(3))
 
 
 def _camera(R: torch.Tensor, t: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
@@ -107,21 +115,28 @@ def cl3d_loss(R, t, pred_xyz, pred_q, valid, box_min, box_size) -> torch.Tensor:
     return masked_mean(resid.norm(dim=2), valid[:, 0::2])
 
 
-def _project(K: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
-    """Camera points (B, ..., 3, H, W) -> pixels (B, ..., 2, H, W)."""
+MIN_DEPTH = 1e-4  # m: points nearer the camera plane, or behind it, do not project
+
+
+def _project(K: torch.Tensor, pts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Camera points (B, ..., 3, H, W) -> pixels (B, ..., 2, H, W), and whether each point lies
+    in front of the camera (B, ..., H, W) as 0/1; the pixels of the others are meaningless."""
     shape = pts.shape
     flat = pts.reshape(shape[0], -1, 3, shape[-2] * shape[-1])
     uvw = torch.einsum("bij,bkjn->bkin", K, flat)
-    uv = uvw[:, :, :2] / uvw[:, :, 2:3].clamp_min(1e-6)
-    return uv.reshape(shape[:-3] + (2,) + shape[-2:])
+    z = uvw[:, :, 2:3]
+    in_front = z > MIN_DEPTH
+    uv = uvw[:, :, :2] / torch.where(in_front, z, torch.ones_like(z))
+    return uv.reshape(shape[:-3] + (2,) + shape[-2:]), in_front[:, :, 0].reshape(shape[:-3] + shape[-2:]).to(pts.dtype)
 
 
 def cl2d_loss(K, R, t, pred_xyz, pred_q, uv, valid, box_min, box_size) -> torch.Tensor:
     """L_cl-2D: P and each Q_a project to one pixel, the pixel u whose ray they lie on:
-    |π(P) − π(Q_a)| + |π(Q_a) − u|, in pixels (λ1 = 1/f brings it to normalised units)."""
+    |π(P) − π(Q_a)| + |π(Q_a) − u|, in pixels (λ1 = 1/f brings it to normalised units), over
+    the valid, visible planes whose P and Q_a lie in front of the camera."""
     P = _camera(R, t, denormalise_p(pred_xyz, box_min, box_size))
     Q = _camera(R, t, denormalise_q(pred_q, box_min, box_size))
-    p_uv = _project(K, P)[:, None]  # (B, 1, 2, H, W)
-    q_uv = _project(K, Q)  # (B, 3, 2, H, W)
-    err = (p_uv - q_uv).abs().sum(2) + (q_uv - uv[:, None]).abs().sum(2)
-    return masked_mean(err, valid[:, 0::2])
+    p_uv, p_front = _project(K, P)  # (B, 2, H, W), (B, H, W)
+    q_uv, q_front = _project(K, Q)  # (B, 3, 2, H, W), (B, 3, H, W)
+    err = (p_uv[:, None] - q_uv).abs().sum(2) + (q_uv - uv[:, None]).abs().sum(2)
+    return masked_mean(err, valid[:, 0::2] * q_front * p_front[:, None])

@@ -87,6 +87,60 @@ class PatchPnP(nn.Module):
         return self.rot(h), self.trans(h)
 
 
+# Where checkpoints keep the weights (torchvision's files are the state_dict itself), and the
+# prefixes that wrappers (DataParallel, detectron2, mmcv, timm-style models) put before keys.
+STATE_KEYS = ("state_dict", "model", "model_state_dict", "net")
+KEY_PREFIXES = ("module.", "backbone.body.", "backbone.", "encoder.", "model.", "resnet.", "body.")
+
+
+def backbone_state(state: dict, wanted: dict, source: str) -> dict:
+    """The tensors of `state` (a loaded checkpoint) renamed to the keys of `wanted` (a ResNet's
+    state_dict without its classifier and BatchNorm counters): unwrapped from STATE_KEYS, with
+    the KEY_PREFIXES that make every wanted key present stripped. SogtError naming the missing,
+    unexpected or misshapen keys otherwise; `fc.*` and the counters may be present or not."""
+    for key in STATE_KEYS:
+        if isinstance(state.get(key), dict):
+            state = state[key]
+            break
+    state = {k: v for k, v in state.items() if isinstance(k, str) and torch.is_tensor(v)}
+    renamed = state
+    for prefix in ("",) + KEY_PREFIXES:
+        candidate = {k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)}
+        if set(wanted) <= set(candidate):
+            renamed = candidate
+            break
+    missing = sorted(set(wanted) - set(renamed))
+    unexpected = sorted(k for k in set(renamed) - set(wanted)
+                        if not (k.startswith("fc.") or k.endswith("num_batches_tracked")))
+    if missing or unexpected:
+        def few(keys):
+            return ", ".join(keys[:4]) + (f" and {len(keys) - 4} more" if len(keys) > 4 else "")
+        found = [f"{len(missing)} missing ({few(missing)})"] if missing else []
+        found += [f"{len(unexpected)} unexpected ({few(unexpected)})"] if unexpected else []
+        raise SogtError(f"backbone weights {source} do not fit the network: {'; '.join(found)} keys")
+    misshapen = [k for k, v in wanted.items() if renamed[k].shape != v.shape]
+    if misshapen:
+        k = misshapen[0]
+        raise SogtError(f"backbone weights {source}: {k} is {tuple(renamed[k].shape)}, the network's is "
+                        f"{tuple(wanted[k].shape)} (another backbone?)")
+    return {k: renamed[k] for k in wanted}
+
+
+def load_backbone(resnet: nn.Module, path: str) -> None:
+    """Load a local ImageNet checkpoint into a torchvision ResNet, strictly (backbone_state),
+    with torch's weights_only unpickler."""
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception:
+        raise SogtError(f"cannot read backbone weights {path} (only tensors and plain data are loaded)") from None
+    if not isinstance(state, dict):
+        raise SogtError(f"{path} is not a state_dict")
+    # torchvision's ImageNet files predate BatchNorm's num_batches_tracked counters.
+    wanted = {k: v for k, v in resnet.state_dict().items()
+              if not (k.startswith("fc.") or k.endswith("num_batches_tracked"))}
+    resnet.load_state_dict(backbone_state(state, wanted, path), strict=False)
+
+
 class SOPoseNet(nn.Module):
     """forward(rgb (B, 3, in, in) uint8 or float in [0, 1], obj_index (B,), coord (B, 2, out, out)) -> dict:
     mask (B, out, out) logits, xyz (B, 3, out, out) in [0, 1] box units, region (B, R+1, out, out)
@@ -100,14 +154,7 @@ class SOPoseNet(nn.Module):
             raise ValueError(f"unknown backbone {cfg.backbone} (choose from {', '.join(BACKBONES)})")
         resnet = getattr(torchvision.models, cfg.backbone)(weights=None)
         if backbone_weights:
-            try:
-                state = torch.load(backbone_weights, map_location="cpu", weights_only=True)
-            except Exception:
-                raise SogtError(f"cannot read backbone weights {backbone_weights} (only tensors and plain "
-                                f"data are loaded)") from None
-            if not isinstance(state, dict):
-                raise SogtError(f"{backbone_weights} is not a state_dict")
-            resnet.load_state_dict(state.get("state_dict", state), strict=False)
+            load_backbone(resnet, backbone_weights)
         self.encoder = nn.Sequential(*list(resnet.children())[:-2])
         feat = BACKBONES[cfg.backbone]
         n, r = cfg.n_objects, cfg.n_regions + 1

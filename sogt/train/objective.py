@@ -13,12 +13,15 @@ from .site import site_decode, site_encode
 
 @dataclass(frozen=True)
 class LossWeights:
-    """λ1 = 1/f (f the batch's mean focal length), λ2 = 10, λ3 = 1; cl_start: fraction of training after
-    which L_cl joins (20%). use_q / use_cl switch the Q and consistency terms off (ablations)."""
+    """SO-Pose's LMO weights: λ1 = 1/f for L_cl-2D (f the batch's mean focal length), λ2 = 10
+    for L_cl-3D, λ3 = 1 for L_Q1, λ4 = 10/f for L_Q-def, 1 for each term of L_pose;
+    cl_start: the fraction of training after which L_cl joins (20%). use_q / use_cl switch the
+    Q and consistency terms off (ablations)."""
 
     cl_2d: float = 1.0
     cl_3d: float = 10.0
     q: float = 1.0
+    q_def: float = 10.0
     cl_start: float = 0.2
     use_q: bool = True
     use_cl: bool = True
@@ -30,41 +33,53 @@ def crop_coords(batch: dict) -> torch.Tensor:
     return (batch["uv"] - batch["center"][:, :, None, None]) / batch["scale"][:, None, None, None] + 0.5
 
 
-def decode_pose(out: dict, batch: dict, out_res: int) -> tuple[torch.Tensor, torch.Tensor]:
+def decode_pose(out: dict, batch: dict) -> tuple[torch.Tensor, torch.Tensor]:
     """Egocentric R (B, 3, 3) and t (B, 3) metres from the network's rot6d and SITE."""
-    t = site_decode(out["site"], batch["K"], batch["center"], batch["scale"], out_res)
+    t = site_decode(out["site"], batch["K"], batch["center"], batch["scale"])
     return allo_to_ego(rot6d_to_matrix(out["rot6d"]), t), t
 
 
-def gt_pose_params(batch: dict, out_res: int) -> tuple[torch.Tensor, torch.Tensor]:
+def gt_pose_params(batch: dict) -> tuple[torch.Tensor, torch.Tensor]:
     """The GT's allocentric rot6d (B, 6) and SITE (B, 3): what a perfect network outputs."""
-    site = site_encode(batch["t"], batch["K"], batch["center"], batch["scale"], out_res)
+    site = site_encode(batch["t"], batch["K"], batch["center"], batch["scale"])
     return matrix_to_rot6d(ego_to_allo(batch["R"], batch["t"])), site
 
 
-def total_loss(out: dict, batch: dict, points: torch.Tensor, out_res: int, weights: LossWeights,
+def pose_terms(out: dict, batch: dict, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, dict]:
+    """L_pose's terms (pm, centroid, z) of the network's rot6d and SITE, with the decoded R
+    (B, 3, 3) and t (B, 3) metres. points (O, P, 3) model points in metres."""
+    R, t = decode_pose(out, batch)
+    _, site_gt = gt_pose_params(batch)
+    terms = {
+        "pm": losses.point_matching_loss(R, batch["R"], points[batch["obj_index"]],
+                                         batch["box_size"].amax(1) * losses.MM),
+        "centroid": losses.centroid_loss(out["site"], site_gt),
+        "z": losses.z_loss(out["site"], site_gt),
+    }
+    return R, t, terms
+
+
+def total_loss(out: dict, batch: dict, points: torch.Tensor, weights: LossWeights,
                progress: float) -> tuple[torch.Tensor, dict]:
     """(scalar loss, {term: float}) for one batch. points (O, P, 3) model points in metres;
     progress: the fraction of training done (for L_cl's start)."""
-    R, t = decode_pose(out, batch, out_res)
-    _, site_gt = gt_pose_params(batch, out_res)
+    R, t, pose = pose_terms(out, batch, points)
+    focal = batch["K"][:, 0, 0].mean()
     mask, loss_mask = batch["mask_visib"], batch["loss_mask"]
     terms = {
         "xyz": losses.xyz_loss(out["xyz"], batch["xyz"], loss_mask),
         "mask": losses.mask_loss(out["mask"], mask),
         "region": losses.region_loss(out["region"], batch["region"], loss_mask),
-        "pm": losses.point_matching_loss(R, batch["R"], points[batch["obj_index"]]),
-        "centroid": losses.centroid_loss(out["site"], site_gt),
-        "z": losses.z_loss(out["site"], site_gt),
+        **pose,
     }
     total = sum(terms.values())
     if weights.use_q and "q" in out:
         valid = batch["q_valid"] * loss_mask[:, None]
         terms["q1"] = losses.q_loss(out["q"], batch["q"], valid)
-        terms["q2"] = losses.q_rotated_loss(out["q"], batch["q"], valid, R, batch["R"], batch["box_min"], batch["box_size"])
-        total = total + weights.q * (terms["q1"] + terms["q2"])
+        terms["q_def"] = losses.q_def_loss(batch["K"], batch["R"], batch["t"], out["q"], batch["uv"], valid,
+                                           batch["box_min"], batch["box_size"])
+        total = total + weights.q * terms["q1"] + weights.q_def / focal * terms["q_def"]
         if weights.use_cl and progress >= weights.cl_start:
-            focal = batch["K"][:, 0, 0].mean()
             terms["cl2d"] = losses.cl2d_loss(batch["K"], R, t, out["xyz"], out["q"], batch["uv"], valid,
                                              batch["box_min"], batch["box_size"])
             terms["cl3d"] = losses.cl3d_loss(R, t, out["xyz"], out["q"], valid, batch["box_min"], batch["box_size"])

@@ -1,0 +1,136 @@
+"""Gate 1 of issue 14, the geometry chain: Patch-PnP trained alone on ground-truth geometry.
+
+Patch-PnP gets the GT maps a perfect geometry head would give (xyz and Q0 normalised, region
+one-hot, all zero outside the visible mask, and the crop coordinates), is trained with
+L_pose alone (sogt.train.objective.pose_terms: point matching, centroid, z), and its poses,
+decoded by sogt's own decode_pose, are scored on held-out scenes. It passes when the median
+rotation error is <= 10 deg and ADD(-S) 0.1d >= 50% there.
+
+The RGB is no input of this chain, so the scenes are sogt.testing's ray-cast ones (random
+poses of demo objects 1-3, exact masks and depth) with `sogt targets`' targets. The chance
+level, a random rotation, is 126.5 deg median.
+
+Run: python3 benchmarks/gate_geometry.py [--train-images 600] [--steps 3000] [--preset cpu-mini]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from sogt.catalog import load_object_set  # noqa: E402
+from sogt.catalog.objectset import ObjectSet, load_models_dir  # noqa: E402
+from sogt.eval.metrics import add, rotation_error_deg  # noqa: E402
+from sogt.jobs.targets import run_targets  # noqa: E402
+from sogt.testing import make_bop_dataset  # noqa: E402
+from sogt.train.dataset import ObjectTable, SceneDataset  # noqa: E402
+from sogt.train.loop import collate  # noqa: E402
+from sogt.train.model import PRESETS, PatchPnP  # noqa: E402
+from sogt.train.objective import crop_coords, pose_terms  # noqa: E402
+from sogt.train.ranger import ranger  # noqa: E402
+from sogt.train.sample import SampleConfig  # noqa: E402
+
+OBJECTS = [1, 2, 3]  # duck, bunny, teddy: asymmetric, so ADD and the rotation error are plain
+
+
+def make_split(root: Path, n_images: int, seed: int) -> Path:
+    demo = load_object_set("demo")
+    objset = ObjectSet("gate", {i: demo[i] for i in OBJECTS}, K=demo.K, width=demo.width, height=demo.height)
+    make_bop_dataset(root, objset, n_images=n_images, per_image=(3, 6), seed=seed, z_range=(600.0, 1200.0))
+    run_targets(root, "train_pbr", show_progress=False)
+    return root
+
+
+def geometry_inputs(batch: dict, n_regions: int) -> torch.Tensor:
+    """(B, 3 + 6 + R + 2, S, S): what a perfect geometry head feeds Patch-PnP."""
+    mask = batch["mask_visib"][:, None]
+    regions = torch.nn.functional.one_hot(batch["region"], n_regions + 1).permute(0, 3, 1, 2)[:, 1:].float()
+    return torch.cat([batch["xyz"] * mask, batch["q"] * batch["q_valid"] * mask, regions * mask, crop_coords(batch)], 1)
+
+
+def load_all(root: Path, table: ObjectTable, cfg: SampleConfig) -> dict:
+    ds = SceneDataset(root, "train_pbr", table, cfg)
+    return collate([s for i in range(len(ds)) for s in ds[i]])
+
+
+def evaluate(net, data: dict, table: ObjectTable, n_regions: int, models) -> dict:
+    net.eval()
+    with torch.no_grad():
+        rot6d, site = net(geometry_inputs(data, n_regions))
+        R, t, _ = pose_terms({"rot6d": rot6d, "site": site}, data, torch.as_tensor(table.points * 1e-3).float())
+    rot, add_ok = [], []
+    for k in range(len(R)):
+        obj = models[table.obj_ids[int(data["obj_index"][k])]]
+        Re, te = R[k].double().numpy(), t[k].double().numpy() * 1000.0
+        Rg, tg = data["R"][k].double().numpy(), data["t"][k].double().numpy() * 1000.0
+        rot.append(rotation_error_deg(Re, Rg))
+        err = add(Re, te, Rg, tg, obj.vertices)  # OBJECTS are asymmetric: ADD, not ADD-S
+        add_ok.append(err < 0.1 * obj.diameter)
+    net.train()
+    return {"median_rot_deg": float(np.median(rot)), "add_0.1d": float(np.mean(add_ok)), "instances": len(rot)}
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--train-images", type=int, default=600)
+    ap.add_argument("--test-images", type=int, default=150)
+    ap.add_argument("--steps", type=int, default=3000)
+    ap.add_argument("--batch", type=int, default=32)
+    ap.add_argument("--lr", type=float, default=3e-4)
+    ap.add_argument("--preset", default="cpu-mini", choices=sorted(PRESETS))
+    args = ap.parse_args()
+    torch.manual_seed(0)
+    torch.set_num_threads(os.cpu_count() or 1)
+    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}")
+    preset = PRESETS[args.preset]
+    out_res, n_regions = preset["in_res"] // 4, preset.get("n_regions", 64)
+    cfg = SampleConfig(in_res=preset["in_res"], out_res=out_res, augment=False)
+    with tempfile.TemporaryDirectory() as tmp:
+        start = time.perf_counter()
+        train_root = make_split(Path(tmp) / "train", args.train_images, seed=1)
+        test_root = make_split(Path(tmp) / "test", args.test_images, seed=2)
+        table = ObjectTable.from_models(train_root / "models", n_regions=n_regions)
+        models = load_models_dir(train_root / "models").objects
+        train, test = load_all(train_root, table, cfg), load_all(test_root, table, cfg)
+        print(f"data: {len(train['R'])} training / {len(test['R'])} held-out instances of objects {OBJECTS}, "
+              f"{out_res}x{out_res} maps ({time.perf_counter() - start:.0f} s)")
+    net = PatchPnP(3 + 6 + n_regions + 2, out_res)
+    opt = ranger(net.parameters(), lr=args.lr)
+    points = torch.as_tensor(table.points * 1e-3, dtype=torch.float32)
+    gen = torch.Generator().manual_seed(0)
+    n = len(train["R"])
+    start = time.perf_counter()
+    for step in range(1, args.steps + 1):
+        pick = torch.randint(n, (args.batch,), generator=gen)
+        batch = {k: v[pick] for k, v in train.items()}
+        rot6d, site = net(geometry_inputs(batch, n_regions))
+        _, _, terms = pose_terms({"rot6d": rot6d, "site": site}, batch, points)
+        loss = sum(terms.values())
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        if step % max(1, args.steps // 6) == 0 or step == args.steps:
+            held = evaluate(net, test, table, n_regions, models)
+            print(f"  step {step:5d}: loss {loss.item():.4f}  held-out median rotation {held['median_rot_deg']:6.2f} deg, "
+                  f"ADD(-S) 0.1d {100 * held['add_0.1d']:5.1f}%  ({time.perf_counter() - start:.0f} s)")
+    seen, held = evaluate(net, train, table, n_regions, models), evaluate(net, test, table, n_regions, models)
+    ok = held["median_rot_deg"] <= 10.0 and held["add_0.1d"] >= 0.5
+    print(f"[gate 1] training: median rotation {seen['median_rot_deg']:.2f} deg, ADD(-S) 0.1d {100 * seen['add_0.1d']:.1f}%")
+    print(f"[gate 1] held-out: median rotation {held['median_rot_deg']:.2f} deg (chance 126.5), "
+          f"ADD(-S) 0.1d {100 * held['add_0.1d']:.1f}% over {held['instances']} instances -> "
+          f"{'PASS' if ok else 'FAIL'} (<= 10 deg and >= 50%)")
+    print(f"  {args.steps} steps of batch {args.batch} in {time.perf_counter() - start:.0f} s of CPU")
+
+
+if __name__ == "__main__":
+    main()
