@@ -11,6 +11,7 @@ poses of demo objects 1-3, exact masks and depth) with `sogt targets`' targets. 
 level, a random rotation, is 126.5 deg median.
 
 Run: python3 benchmarks/gate_geometry.py [--train-images 600] [--steps 3000] [--preset cpu-mini]
+     [--coords crop|image]
 """
 
 from __future__ import annotations
@@ -51,11 +52,16 @@ def make_split(root: Path, n_images: int, seed: int) -> Path:
     return root
 
 
-def geometry_inputs(batch: dict, n_regions: int) -> torch.Tensor:
-    """(B, 3 + 6 + R + 2, S, S): what a perfect geometry head feeds Patch-PnP."""
+IMAGE_WH = (640.0, 480.0)  # the demo set's camera
+
+
+def geometry_inputs(batch: dict, n_regions: int, coords: str = "crop") -> torch.Tensor:
+    """(B, 3 + 6 + R + 2, S, S): what a perfect geometry head feeds Patch-PnP. coords: the 2D
+    channels, sogt's crop-relative ones or the reference's image coordinates / image size."""
     mask = batch["mask_visib"][:, None]
     regions = torch.nn.functional.one_hot(batch["region"], n_regions + 1).permute(0, 3, 1, 2)[:, 1:].float()
-    return torch.cat([batch["xyz"] * mask, batch["q"] * batch["q_valid"] * mask, regions * mask, crop_coords(batch)], 1)
+    xy = crop_coords(batch) if coords == "crop" else batch["uv"] / torch.tensor(IMAGE_WH)[None, :, None, None]
+    return torch.cat([batch["xyz"] * mask, batch["q"] * batch["q_valid"] * mask, regions * mask, xy], 1)
 
 
 def load_all(root: Path, table: ObjectTable, cfg: SampleConfig) -> dict:
@@ -63,10 +69,10 @@ def load_all(root: Path, table: ObjectTable, cfg: SampleConfig) -> dict:
     return collate([s for i in range(len(ds)) for s in ds[i]])
 
 
-def evaluate(net, data: dict, table: ObjectTable, n_regions: int, models) -> dict:
+def evaluate(net, data: dict, table: ObjectTable, n_regions: int, models, coords: str) -> dict:
     net.eval()
     with torch.no_grad():
-        rot6d, site = net(geometry_inputs(data, n_regions))
+        rot6d, site = net(geometry_inputs(data, n_regions, coords))
         R, t, _ = pose_terms({"rot6d": rot6d, "site": site}, data, torch.as_tensor(table.points * 1e-3).float())
     rot, add_ok = [], []
     for k in range(len(R)):
@@ -88,6 +94,8 @@ def main():
     ap.add_argument("--batch", type=int, default=32)
     ap.add_argument("--lr", type=float, default=3e-4)
     ap.add_argument("--preset", default="cpu-mini", choices=sorted(PRESETS))
+    ap.add_argument("--coords", default="crop", choices=("crop", "image"),
+                    help="Patch-PnP's 2D input: crop-relative (sogt) or image coordinates (SO-Pose)")
     args = ap.parse_args()
     torch.manual_seed(0)
     torch.set_num_threads(os.cpu_count() or 1)
@@ -113,17 +121,17 @@ def main():
     for step in range(1, args.steps + 1):
         pick = torch.randint(n, (args.batch,), generator=gen)
         batch = {k: v[pick] for k, v in train.items()}
-        rot6d, site = net(geometry_inputs(batch, n_regions))
+        rot6d, site = net(geometry_inputs(batch, n_regions, args.coords))
         _, _, terms = pose_terms({"rot6d": rot6d, "site": site}, batch, points)
         loss = sum(terms.values())
         opt.zero_grad()
         loss.backward()
         opt.step()
         if step % max(1, args.steps // 6) == 0 or step == args.steps:
-            held = evaluate(net, test, table, n_regions, models)
+            held = evaluate(net, test, table, n_regions, models, args.coords)
             print(f"  step {step:5d}: loss {loss.item():.4f}  held-out median rotation {held['median_rot_deg']:6.2f} deg, "
                   f"ADD(-S) 0.1d {100 * held['add_0.1d']:5.1f}%  ({time.perf_counter() - start:.0f} s)")
-    seen, held = evaluate(net, train, table, n_regions, models), evaluate(net, test, table, n_regions, models)
+    seen, held = (evaluate(net, data, table, n_regions, models, args.coords) for data in (train, test))
     ok = held["median_rot_deg"] <= 10.0 and held["add_0.1d"] >= 0.5
     print(f"[gate 1] training: median rotation {seen['median_rot_deg']:.2f} deg, ADD(-S) 0.1d {100 * seen['add_0.1d']:.1f}%")
     print(f"[gate 1] held-out: median rotation {held['median_rot_deg']:.2f} deg (chance 126.5), "
