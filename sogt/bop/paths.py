@@ -189,8 +189,7 @@ def shard_name(scene_id: int) -> str:
     return f"shard-{int(scene_id):06d}.tar"
 
 
-def shard_glob() -> str:
-    return "shard-*.tar"
+SHARD_GLOB = "shard-*.tar"  # matches every shard_name
 
 
 def image_key(scene_id: int, im_id: int) -> str:

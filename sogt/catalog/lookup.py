@@ -6,6 +6,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from ..bop import paths
 from ..errors import SogtError
 from .demo import demo_object_set
 from .objectset import ObjectSet, check_scale, id_list, available_obj_ids, load_models_dir
@@ -41,7 +42,7 @@ def load_object_set(
             f"unknown object set '{spec}': use demo, {', '.join(PRESETS)} or a models folder"
         )
     root = bop_root_from(bop_root)
-    models_dir = Path(root, preset.dataset, "models") if root else None
+    models_dir = Path(root, preset.dataset, paths.MODELS) if root else None
     if models_dir is None or not models_dir.is_dir():
         found = f"no {models_dir}" if models_dir else "no BOP root given"
         raise SogtError(f"{preset.name} models not found ({found}): {preset.download_hint(root)}")

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from ..bop import paths
+
 
 def _torch_line() -> str:
     import importlib.util
@@ -42,7 +44,7 @@ def info_lines(bop_root: str | None = None) -> list[str]:
         f"  demo: {len(DEMO_OBJECTS)} objects (embedded, from pybullet_data)",
     ]
     for name, preset in PRESETS.items():
-        models = Path(root, preset.dataset, "models") if root else None
+        models = Path(root, preset.dataset, paths.MODELS) if root else None
         where = f"found at {models}" if models and models.is_dir() else "models not found (--bop-root or SOGT_BOP_ROOT)"
         lines.append(f"  {name}: {len(preset.obj_ids)} objects, {where}")
     return lines

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..bop import paths
 from ..errors import SogtError, check_at_least
 from ..fileio import atomic_path, ensure_writable_dir, write_json
 from ..progress import progress
@@ -155,8 +156,8 @@ def shard_paths(data: Path) -> list[str] | None:
     """The webdataset shards `data` names (a .tar, or a folder of shard-*.tar), else None."""
     if data.is_file() and data.suffix == ".tar":
         return [str(data)]
-    if data.is_dir() and not (data / "models").is_dir():
-        shards = sorted(str(p) for p in data.glob("shard-*.tar"))
+    if data.is_dir() and not (data / paths.MODELS).is_dir():
+        shards = sorted(str(p) for p in data.glob(paths.SHARD_GLOB))
         return shards or None
     return None
 
@@ -165,7 +166,7 @@ def make_dataset(cfg: TrainConfig, sample_cfg: SampleConfig, n_regions: int):
     """(ObjectTable, dataset) for --data: scene-wise folders, or shards beside ../models."""
     data = Path(cfg.data)
     shards = shard_paths(data)
-    models_dir = (data.parent if data.is_file() else data.parent if shards else data) / "models"
+    models_dir = (data.parent if data.is_file() or shards else data) / paths.MODELS
     table = ObjectTable.from_models(models_dir, cfg.objects, n_regions=n_regions)
     if shards:
         return table, ShardDataset(shards, table, sample_cfg, seed=cfg.seed)
