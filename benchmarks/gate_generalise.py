@@ -9,7 +9,7 @@ and 0.05d, median rotation and translation errors, against the chance level (a r
 rotation: 126.5 deg median).
 
 Run: python3 benchmarks/gate_generalise.py [--images 600] [--images-per-scene 100] [--steps 2000]
-     [--data DIR (reuse a render of this script)] [--threads 2]
+     [--data DIR (reuse a render of this script)] [--run DIR (keep the run)] [--threads 2]
 """
 
 from __future__ import annotations
@@ -47,6 +47,7 @@ def main():
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--threads", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--data", type=Path)
+    ap.add_argument("--run", type=Path, help="train here and keep the run (default: a temporary folder)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}")
@@ -61,7 +62,7 @@ def main():
             run_render(data, n=args.images, seed=0, obj_ids=[OBJECT], spp=args.spp,
                        images_per_scene=args.images_per_scene, workers=args.workers, show_progress=False)
         print(f"data: {data}, scenes {train_scenes} to train, {test_scenes} held out ({time.perf_counter() - start:.0f} s)")
-        run = tmp / "run"
+        run = args.run or tmp / "run"
         cfg = TrainConfig(data=str(data), out=str(run), scenes=train_scenes, preset="cpu-mini", batch=args.batch,
                           lr=args.lr, steps=args.steps, workers=1, augment=True, checkpoint_every=10**9)
         start = time.perf_counter()
@@ -69,8 +70,12 @@ def main():
         minutes = (time.perf_counter() - start) / 60
         held = gt_box_pose_errors(run / "last.pt", data, "train_pbr", test_scenes, tmp / "held.json")
         seen = gt_box_pose_errors(run / "last.pt", data, "train_pbr", train_scenes[:1], tmp / "seen.json")
-        losses = [float(r["loss"]) for r in csv.DictReader(open(run / "log.csv"))]
-    print(f"  loss {np.mean(losses[:5]):.3f} (first 50 steps) -> {np.mean(losses[-5:]):.3f} (last 50)")
+        log = list(csv.DictReader(open(run / "log.csv")))
+    for term in [k for k in log[0] if k not in ("step", "epoch", "lr")]:
+        values = np.array([float(r[term] or "nan") for r in log])  # a row every 10 steps; L_cl starts late
+        curve = "  ".join(f"{np.nanmean(part):.3f}" if np.isfinite(part).any() else "-"
+                          for part in np.array_split(values, 5))
+        print(f"  {term:>8s} by fifths of the run: {curve}")
     print(f"[gate 3] training scene {train_scenes[0]}: {pose_summary(seen)}")
     print(f"[gate 3] held-out scenes {test_scenes}: {pose_summary(held)} -> "
           f"{'meets' if np.mean(held['add_d'] < 0.1) >= 0.3 else 'below'} the 30% aim at 0.1d")

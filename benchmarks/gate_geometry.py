@@ -6,13 +6,15 @@ L_pose alone (sogt.train.objective.pose_terms: point matching, centroid, z) with
 flat-then-cosine lr, on `--crops` dynamic zoom-in crops of each training instance (GDR-Net's
 DZI, as the trainer draws them), and its poses, decoded by sogt's own decode_pose, are scored
 on held-out scenes in their exact boxes. It passes when the median
-rotation error is <= 10 deg and ADD(-S) 0.1d >= 50% there.
+rotation error is <= 10 deg and ADD(-S) 0.1d >= 50% there (with the defaults, about 47 minutes
+on one core and 5 GB). Each pose is also scored with the GT translation and with the GT
+rotation in its place, which shows the half that limits ADD.
 
 The RGB is no input of this chain, so the scenes are sogt.testing's ray-cast ones (random
 poses of demo objects 1-3, exact masks and depth) with `sogt targets`' targets. The chance
 level, a random rotation, is 126.5 deg median.
 
-Run: python3 benchmarks/gate_geometry.py [--train-images 2000] [--crops 3] [--steps 10000]
+Run: python3 benchmarks/gate_geometry.py [--train-images 6000] [--crops 3] [--steps 30000]
      [--preset cpu-mini] [--coords crop|image] [--threads N] [--keep DIR]
 """
 
@@ -67,13 +69,19 @@ def geometry_inputs(batch: dict, n_regions: int, coords: str = "crop") -> torch.
     return torch.cat([batch["xyz"] * mask, batch["q"] * batch["q_valid"] * mask, regions * mask, xy], 1)
 
 
+# what geometry_inputs, pose_terms and evaluate read: the RGB and the in_res masks stay out of
+# memory, so that tens of thousands of scenes fit
+USED = ("xyz", "q", "q_valid", "mask_visib", "region", "uv", "center", "scale", "K", "R", "t", "obj_index",
+        "box_min", "box_size")
+
+
 def load_all(root: Path, table: ObjectTable, cfg: SampleConfig, epochs: int = 1) -> dict:
     """Every instance's sample, once per epoch (with cfg.augment, each epoch its own DZI crop)."""
     ds = SceneDataset(root, "train_pbr", table, cfg)
     samples = []
     for epoch in range(epochs):
         ds.set_epoch(epoch)
-        samples += [s for i in range(len(ds)) for s in ds[i]]
+        samples += [{k: s[k] for k in USED} for i in range(len(ds)) for s in ds[i]]
     return collate(samples)
 
 
@@ -89,23 +97,30 @@ def evaluate(net, data: dict, table: ObjectTable, n_regions: int, models, coords
             R.append(R_c)
             t.append(t_c)
     R, t = torch.cat(R), torch.cat(t)
-    rot, add_ok = [], []
+    rot, add_ok, add_gt_t, add_gt_r, dz, dxy = [], [], [], [], [], []
     for k in range(len(R)):
         obj = models[table.obj_ids[int(data["obj_index"][k])]]
         Re, te = R[k].double().numpy(), t[k].double().numpy() * 1000.0
         Rg, tg = data["R"][k].double().numpy(), data["t"][k].double().numpy() * 1000.0
         rot.append(rotation_error_deg(Re, Rg))
-        err = add(Re, te, Rg, tg, obj.vertices)  # OBJECTS are asymmetric: ADD, not ADD-S
-        add_ok.append(err < 0.1 * obj.diameter)
+        bound = 0.1 * obj.diameter  # OBJECTS are asymmetric: ADD, not ADD-S
+        add_ok.append(add(Re, te, Rg, tg, obj.vertices) < bound)
+        # which half limits ADD: each scored again with the other half set to the GT
+        add_gt_t.append(add(Re, tg, Rg, tg, obj.vertices) < bound)
+        add_gt_r.append(add(Rg, te, Rg, tg, obj.vertices) < bound)
+        dz.append(abs(te[2] - tg[2]) / obj.diameter)
+        dxy.append(np.linalg.norm(te[:2] - tg[:2]) / obj.diameter)
     net.train()
-    return {"median_rot_deg": float(np.median(rot)), "add_0.1d": float(np.mean(add_ok)), "instances": len(rot)}
+    return {"median_rot_deg": float(np.median(rot)), "add_0.1d": float(np.mean(add_ok)), "instances": len(rot),
+            "add_0.1d_gt_t": float(np.mean(add_gt_t)), "add_0.1d_gt_R": float(np.mean(add_gt_r)),
+            "median_dz_d": float(np.median(dz)), "median_dxy_d": float(np.median(dxy))}
 
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--train-images", type=int, default=2000)
+    ap.add_argument("--train-images", type=int, default=6000)
     ap.add_argument("--test-images", type=int, default=150)
-    ap.add_argument("--steps", type=int, default=10000)
+    ap.add_argument("--steps", type=int, default=30000)
     ap.add_argument("--crops", type=int, default=3, help="dynamic zoom-in crops per training instance")
     ap.add_argument("--batch", type=int, default=32)
     ap.add_argument("--lr", type=float, default=3e-4)
@@ -156,13 +171,17 @@ def main():
         if step % max(1, args.steps // 6) == 0 or step == args.steps:
             held = evaluate(net, test, table, n_regions, models, args.coords)
             print(f"  step {step:5d}: loss {loss.item():.4f}  held-out median rotation {held['median_rot_deg']:6.2f} deg, "
-                  f"ADD(-S) 0.1d {100 * held['add_0.1d']:5.1f}%  ({time.perf_counter() - start:.0f} s)")
+                  f"ADD(-S) 0.1d {100 * held['add_0.1d']:5.1f}% (GT t {100 * held['add_0.1d_gt_t']:5.1f}%, "
+                  f"GT R {100 * held['add_0.1d_gt_R']:5.1f}%)  ({time.perf_counter() - start:.0f} s)")
     seen, held = (evaluate(net, data, table, n_regions, models, args.coords) for data in (train, test))
     ok = held["median_rot_deg"] <= 10.0 and held["add_0.1d"] >= 0.5
     print(f"[gate 1] training: median rotation {seen['median_rot_deg']:.2f} deg, ADD(-S) 0.1d {100 * seen['add_0.1d']:.1f}%")
     print(f"[gate 1] held-out: median rotation {held['median_rot_deg']:.2f} deg (chance 126.5), "
           f"ADD(-S) 0.1d {100 * held['add_0.1d']:.1f}% over {held['instances']} instances -> "
           f"{'PASS' if ok else 'FAIL'} (<= 10 deg and >= 50%)")
+    print(f"[gate 1] held-out ADD 0.1d with the GT translation {100 * held['add_0.1d_gt_t']:.1f}%, with the GT "
+          f"rotation {100 * held['add_0.1d_gt_R']:.1f}%; median |dz| {held['median_dz_d']:.3f} d, "
+          f"|dxy| {held['median_dxy_d']:.3f} d (d: the diameter)")
     print(f"  {args.steps} steps of batch {args.batch} in {time.perf_counter() - start:.0f} s of CPU")
 
 
