@@ -1,19 +1,36 @@
 #!/usr/bin/env bash
-# docs/ablation.md: a CPU mini-reproduction of the ordering of SO-Pose's Table 1 on sogt
-# renders of 3 demo objects: full SO-Pose, Ours(S) (no L_cl) and the single-layer --no-q
-# baseline, trained on scenes 0-4 and tested on the held-out scene 5.
-# Run: benchmarks/ablation.sh OUT_DIR   (about 45 minutes on 2 cores)
+# docs/ablation.md: SO-Pose's Table-1 arms on gate 3's set-up (docs/training.md): full SO-Pose,
+# Ours(S) (no L_cl) and the single-layer --no-q baseline, each with SEEDS, trained on renders of
+# the duck (demo object 1) and scored by `sogt eval` on the held-out last scene folder.
+# Run: benchmarks/ablation.sh OUT_DIR
+#   environment: IMAGES (3000), PER_SCENE (100), STEPS (6000), SEEDS ("0 1 2"), THREADS (torch threads, 2)
+# A finished run (its scores.json) is skipped, so the script resumes where it was stopped;
+# at gate 3's figures it needs about 9 x 75 minutes of two CPU cores.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${1:?usage: benchmarks/ablation.sh OUT_DIR}
+IMAGES=${IMAGES:-3000}; STEPS=${STEPS:-6000}; SEEDS=${SEEDS:-"0 1 2"}
+export OMP_NUM_THREADS=${THREADS:-2}
+PER_SCENE=${PER_SCENE:-100}
 D=$OUT/data
-python3 cli.py render --objects demo --obj-ids 1,2,3 --n 300 --out "$D" --spp 4 --images-per-scene 50 \
-  --workers 2 --seed 1
+if [ ! -f "$OUT/rendered" ]; then
+  resume=(); [ -d "$D" ] && resume=(--resume)
+  python3 cli.py render --obj-ids 1 --n "$IMAGES" --spp 1 --images-per-scene $PER_SCENE --workers 2 --seed 0 \
+    --out "$D" "${resume[@]}"
+  touch "$OUT/rendered"
+fi
+LAST=$(( 10#$(ls "$D/train_pbr" | sort | tail -n 1) ))  # the held-out scene folder
 for cfg in "full:" "ours_s:--no-cl" "no_q:--no-q"; do
-  name=${cfg%%:*}; flags=${cfg#*:}
-  python3 cli.py train --data "$D" --scenes 0-4 --out "$OUT/$name" --preset cpu-mini --steps 500 --lr 1e-2 \
-    --batch 24 --workers 2 --seed 0 --checkpoint-every 100 $flags
-  python3 cli.py eval --checkpoint "$OUT/$name/last.pt" --data "$D" --split train_pbr --scenes 5 \
-    --out "$OUT/$name/scores.json"
+  arm=${cfg%%:*}; flags=${cfg#*:}
+  for seed in $SEEDS; do
+    run=$OUT/$arm/seed$seed
+    [ -f "$run/scores.json" ] && continue
+    resume=(); [ -f "$run/last.pt" ] && resume=(--resume)
+    python3 cli.py train --data "$D" --scenes "0-$((LAST - 1))" --out "$run" --preset cpu-mini --steps "$STEPS" \
+      --lr 1e-2 --batch 16 --workers 1 --seed "$seed" --checkpoint-every 500 $flags "${resume[@]}"
+    python3 cli.py eval --checkpoint "$run/last.pt" --data "$D" --split train_pbr --scenes "$LAST" \
+      --out "$run/scores.tmp.json"
+    mv "$run/scores.tmp.json" "$run/scores.json"
+  done
 done
 python3 benchmarks/ablation_table.py "$OUT"

@@ -1,4 +1,5 @@
-"""Print the ablation table (docs/ablation.md) from the runs of benchmarks/ablation.sh.
+"""Print the ablation table (docs/ablation.md) from the runs of benchmarks/ablation.sh: for each
+arm, the mean ± sample standard deviation over its seeds.
 
 Besides the issue's recalls it prints the AUCs and the median rotation and translation
 errors, which still order the runs when a short CPU training leaves the recalls at 0.
@@ -38,19 +39,33 @@ def median_errors(run: Path, data: Path):
     return float(np.median(re)), float(np.median(te))
 
 
+COLUMNS = [("ADD(-S)_0.02d", "ADD(-S) 0.02d"), ("ADD(-S)_0.05d", "0.05d"), ("ADD(-S)_0.1d", "0.1d"),
+           ("2deg2cm", "2°2cm"), ("AUC_ADD-S", "AUC ADD-S"), ("AUC_ADD(-S)", "AUC ADD(-S)"), ("AR", "AR")]
+
+
+def arm_rows(arm: Path, data: Path) -> list[list[float]]:
+    """One row per finished seed run in arm/seed*/: the COLUMNS in percent, then the median
+    rotation (deg) and translation (mm) errors."""
+    rows = []
+    for run in sorted(arm.glob("seed*")):
+        if (run / "scores.json").exists():
+            s = json.loads((run / "scores.json").read_text())["overall"]
+            rows.append([100 * s[key] for key, _ in COLUMNS] + list(median_errors(run, data)))
+    return rows
+
+
 def main():
     out = Path(sys.argv[1])
-    print("| run | ADD(-S) 0.02d | 0.05d | 0.1d | 2°2cm | AUC ADD-S | AUC ADD(-S) | AR | median R err (°) | median t err (mm) |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    heads = [label for _, label in COLUMNS] + ["median R err (°)", "median t err (mm)"]
+    print("| run | seeds | " + " | ".join(heads) + " |")
+    print("|---|---|" + "---|" * len(heads))
     for name, label in RUNS:
-        path = out / name / "scores.json"
-        if not path.exists():
+        rows = np.array(arm_rows(out / name, out / "data"))
+        if not len(rows):
             continue
-        s = json.loads(path.read_text())["overall"]
-        re, te = median_errors(out / name, out / "data")
-        cells = [s["ADD(-S)_0.02d"], s["ADD(-S)_0.05d"], s["ADD(-S)_0.1d"], s["2deg2cm"], s["AUC_ADD-S"],
-                 s["AUC_ADD(-S)"], s["AR"]]
-        print(f"| {label} | " + " | ".join(f"{100 * c:.1f}" for c in cells) + f" | {re:.1f} | {te:.1f} |")
+        cells = [f"{m:.1f} ± {sd:.1f}" for m, sd in zip(rows.mean(0), rows.std(0, ddof=1) if len(rows) > 1
+                                                          else np.zeros(rows.shape[1]))]
+        print(f"| {label} | {len(rows)} | " + " | ".join(cells) + " |")
 
 
 if __name__ == "__main__":
