@@ -9,7 +9,8 @@ and 0.05d, median rotation and translation errors, against the chance level (a r
 rotation: 126.5 deg median).
 
 Run: python3 benchmarks/gate_generalise.py [--images 600] [--images-per-scene 100] [--steps 2000]
-     [--data DIR (reuse a render of this script)] [--run DIR (keep the run)] [--threads 2]
+     [--data DIR (reuse a render of this script)] [--run DIR (keep the run; a stopped one resumes)]
+     [--threads 2]
 """
 
 from __future__ import annotations
@@ -64,9 +65,10 @@ def main():
         print(f"data: {data}, scenes {train_scenes} to train, {test_scenes} held out ({time.perf_counter() - start:.0f} s)")
         run = args.run or tmp / "run"
         cfg = TrainConfig(data=str(data), out=str(run), scenes=train_scenes, preset="cpu-mini", batch=args.batch,
-                          lr=args.lr, steps=args.steps, workers=1, augment=True, checkpoint_every=10**9)
+                          lr=args.lr, steps=args.steps, workers=1, augment=True, checkpoint_every=500)
         start = time.perf_counter()
-        report = train(cfg, show_progress=True, log_every=10)
+        # a kept run stopped part-way goes on from its checkpoint (exactly, as sogt train --resume)
+        report = train(cfg, resume=(run / "last.pt").is_file(), show_progress=True, log_every=10)
         minutes = (time.perf_counter() - start) / 60
         held = gt_box_pose_errors(run / "last.pt", data, "train_pbr", test_scenes, tmp / "held.json")
         seen = gt_box_pose_errors(run / "last.pt", data, "train_pbr", train_scenes[:1], tmp / "seen.json")
