@@ -5,7 +5,7 @@
 # Run: benchmarks/ablation.sh OUT_DIR
 #   environment: IMAGES (3000), PER_SCENE (100), STEPS (6000), SEEDS ("0 1 2"), THREADS (torch threads, 2)
 # A finished run (its scores.json) is skipped, so the script resumes where it was stopped;
-# at gate 3's figures it needs about 9 x 75 minutes of two CPU cores.
+# at the defaults it needs about 7 hours of two CPU cores (9 runs of 6,000 steps at 2.3 steps/s).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${1:?usage: benchmarks/ablation.sh OUT_DIR}
