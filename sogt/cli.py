@@ -119,7 +119,9 @@ def check(dataset_dir, split, models_dir, scale, max_images, iou_min, variant):
 @click.option("--variant", default=None, help="Force a Mitsuba variant (llvm_ad_rgb, cuda_ad_rgb, scalar_rgb).")
 @click.option("--image-format", type=click.Choice(["jpg", "png"]), default="jpg", show_default=True,
               help="Format of the colour images.")
-@click.option("--images-per-scene", type=int, default=1000, show_default=True, help="Images per scene folder.")
+@click.option("--images-per-scene", type=int, default=1000, show_default=True,
+              help="Images per scene folder, rounded down to whole physics drops of the recipe's "
+                   "[cameras] per_scene views (25 in the shipped recipes); at least one drop.")
 @click.option("--split", default="train_pbr", show_default=True, help="Name of the split folder in --out.")
 @click.option("--executor", type=click.Choice(["local", "ray"]), default="local", show_default=True,
               help="local processes (--workers), or Ray tasks on a cluster (pip install 'sogt[ray]').")
