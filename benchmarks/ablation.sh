@@ -3,13 +3,13 @@
 # Ours(S) (no L_cl) and the single-layer --no-q baseline, each with SEEDS, trained on renders of
 # the duck (demo object 1) and scored by `sogt eval` on the held-out last scene folder.
 # Run: benchmarks/ablation.sh OUT_DIR
-#   environment: IMAGES (3000), PER_SCENE (100), STEPS (6000), SEEDS ("0 1 2"), THREADS (torch threads, 2)
+#   environment: IMAGES (3000), PER_SCENE (100), STEPS (11000), SEEDS ("0 1 2"), THREADS (torch threads, 2)
 # A finished run (its scores.json) is skipped, so the script resumes where it was stopped;
-# at the defaults it needs about 7 hours of two CPU cores (9 runs of 6,000 steps at 2.3 steps/s).
+# at the defaults it needs about 12 hours of two CPU cores (9 runs of 11,000 steps at 2.2 steps/s).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${1:?usage: benchmarks/ablation.sh OUT_DIR}
-IMAGES=${IMAGES:-3000}; STEPS=${STEPS:-6000}; SEEDS=${SEEDS:-"0 1 2"}
+IMAGES=${IMAGES:-3000}; STEPS=${STEPS:-11000}; SEEDS=${SEEDS:-"0 1 2"}
 export OMP_NUM_THREADS=${THREADS:-2}
 PER_SCENE=${PER_SCENE:-100}
 D=$OUT/data
@@ -27,7 +27,7 @@ for cfg in "full:" "ours_s:--no-cl" "no_q:--no-q"; do
     [ -f "$run/scores.json" ] && continue
     resume=(); [ -f "$run/last.pt" ] && resume=(--resume)
     python3 cli.py train --data "$D" --scenes "0-$((LAST - 1))" --out "$run" --preset cpu-mini --steps "$STEPS" \
-      --lr 1e-2 --batch 16 --workers 1 --seed "$seed" --checkpoint-every 500 $flags "${resume[@]}"
+      --lr 3e-3 --batch 16 --workers 1 --seed "$seed" --checkpoint-every 500 $flags "${resume[@]}"
     python3 cli.py eval --checkpoint "$run/last.pt" --data "$D" --split train_pbr --scenes "$LAST" \
       --out "$run/scores.tmp.json"
     mv "$run/scores.tmp.json" "$run/scores.json"

@@ -43,7 +43,8 @@ def main():
     ap.add_argument("--test-scenes", type=int, default=1)
     ap.add_argument("--steps", type=int, default=2000)
     ap.add_argument("--batch", type=int, default=16)
-    ap.add_argument("--lr", type=float, default=1e-2)
+    # 1e-2 (the short runs' lr) diverged at step ~7,300 of a 20,000-step run; 3e-3 learns faster and stays stable
+    ap.add_argument("--lr", type=float, default=3e-3)
     ap.add_argument("--spp", type=int, default=1)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--threads", type=int, default=os.cpu_count() or 1)
