@@ -199,7 +199,8 @@ def _torch_or_exit():
 @click.option("--preset", type=click.Choice(["full", "cpu-mini"]), default="full", show_default=True,
               help="full: ResNet-34 at 256x256; cpu-mini: ResNet-18 at 96x96 for CPU runs.")
 @click.option("--batch", type=int, default=24, show_default=True, help="Instances per optimiser step.")
-@click.option("--lr", type=float, default=1e-4, show_default=True, help="Learning rate (flat, then cosine from 72% of the steps).")
+@click.option("--lr", type=float, default=1e-4, show_default=True, help="Learning rate (flat, then cosine from 72% of the steps); "
+              "--resume follows the new --lr and --steps from the step reached.")
 @click.option("--steps", type=int, default=10000, show_default=True, help="Optimiser steps in all.")
 @click.option("--workers", type=int, default=2, show_default=True, help="DataLoader worker processes.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the weights, the order and the augmentation.")
@@ -207,18 +208,21 @@ def _torch_or_exit():
 @click.option("--no-cl", "no_cl", is_flag=True, help="No cross-layer consistency losses (Ours(S) in Table 1).")
 @click.option("--backbone-weights", type=click.Path(exists=True, dir_okay=False), default=None,
               help="A local torchvision ResNet state_dict (nothing is downloaded).")
-@click.option("--checkpoint-every", type=int, default=500, show_default=True, help="Steps between checkpoints (last.pt).")
+@click.option("--clip-grad", type=float, default=10.0, show_default=True,
+              help="Clip the gradients' global L2 norm to this, as SO-Pose does (0: no clip).")
+@click.option("--checkpoint-every", type=int, default=500, show_default=True, help="Steps between checkpoints (last.pt; the one before stays as previous.pt).")
 @click.option("--device", default=None, help="cpu, cuda, cuda:1 (default: a GPU when present).")
-@click.option("--resume", is_flag=True, help="Continue the run in --out from its last checkpoint.")
+@click.option("--resume", is_flag=True, help="Continue the run in --out from its last checkpoint. A run whose loss "
+              "runs away (its 100-step median 3x its lowest) stops, and keeps a checkpoint from before.")
 def train(data, out, objects, split, scenes, layout, preset, batch, lr, steps, workers, seed, no_q, no_cl,
-          backbone_weights, checkpoint_every, device, resume):
+          backbone_weights, clip_grad, checkpoint_every, device, resume):
     """Train SO-Pose on sogt renders or BOP data with sogt targets (DDP under torchrun)."""
     _torch_or_exit()
     from .train.loop import TrainConfig, train as run_train
 
     cfg = TrainConfig(data=data, out=out, objects=_ids(objects), split=split, scenes=_scene_ids(scenes),
                       layout=layout, preset=preset, batch=batch, lr=lr, steps=steps, workers=workers, seed=seed,
-                      use_q=not no_q, use_cl=not no_cl, backbone_weights=backbone_weights,
+                      use_q=not no_q, use_cl=not no_cl, backbone_weights=backbone_weights, clip_grad=clip_grad,
                       checkpoint_every=checkpoint_every, device=device)
     report = run_train(cfg, resume=resume)
     click.echo(f"{report['steps']} steps in {report['seconds']:.1f} s; last loss {report['last'].get('loss', float('nan')):.4f}; "

@@ -69,6 +69,7 @@ def test_bad_train_settings(capsys, dataset, tmp_path):
     out = tmp_path / "run"
     for args, pattern in ((["--batch", "0"], "--batch must be at least 1"), (["--steps", "0"], "--steps must be"),
                           (["--lr", "-1"], "--lr must be a positive"), (["--lr", "nan"], "--lr must be a positive"),
+                          (["--clip-grad", "-1"], "--clip-grad must be"), (["--clip-grad", "inf"], "--clip-grad must be"),
                           (["--workers", "-1"], "--workers must be at least 0"), (["--seed", "-1"], "--seed must be"),
                           (["--scenes", "5-2"], "ascending ranges")):
         code, err = run_cli(capsys, "train", "--data", str(dataset), "--out", str(out), *args)

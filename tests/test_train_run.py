@@ -84,6 +84,70 @@ def test_a_killed_run_resumes_to_the_same_weights(rendered, tmp_path, monkeypatc
     assert all(torch.equal(straight[k], resumed[k]) for k in straight)
 
 
+def test_a_run_whose_loss_runs_away_stops_and_keeps_a_checkpoint_from_before(rendered, tmp_path, monkeypatch):
+    """The loss made 1000x larger from step 9 on: with a 4-step guard the run stops at step
+    11, and since last.pt (step 10) is inside the suspect window, previous.pt (step 5) takes
+    its place. Resumed with a lower --lr, the run follows the new lr from step 5 on."""
+    from sogt.train import loop
+    from sogt.train.divergence import DivergenceGuard
+
+    class ShortGuard(DivergenceGuard):
+        def __init__(self, window=4, *rest):
+            super().__init__(window, *rest)
+
+    total_loss, cfg = loop.total_loss, None
+
+    def runaway_loss(out, batch, points, weights, progress):
+        loss, terms = total_loss(out, batch, points, weights, progress)
+        return (loss * 1000 if round(progress * cfg.steps) >= 9 else loss), terms
+
+    monkeypatch.setattr(loop, "DivergenceGuard", ShortGuard)
+    monkeypatch.setattr(loop, "total_loss", runaway_loss)
+    run = tmp_path / "run"
+    cfg = TrainConfig(data=str(rendered), out=str(run), steps=30, lr=1e-3, **{**MINI, "batch": 2, "checkpoint_every": 5})
+    with pytest.raises(SogtError, match=r"ran away at step 11: .*last.pt is now step 5's checkpoint"):
+        train(cfg, show_progress=False, log_every=1)
+    state = torch.load(run / "last.pt", weights_only=True)
+    assert state["step"] == 5 and state["previous_step"] is None and not (run / "previous.pt").exists()
+    assert len(state["guard"]["recent"]) == 4 and state["guard"]["window"] == 4
+
+    monkeypatch.setattr(loop, "total_loss", total_loss)
+    cfg = TrainConfig(**{**cfg.__dict__, "steps": 12, "lr": 2e-4})
+    report = train(cfg, resume=True, show_progress=False, log_every=1)
+    assert report["steps"] == 12
+    rows = list(csv.DictReader(open(run / "log.csv")))[-7:]  # steps 6..12 of the resumed run
+    assert [int(r["step"]) for r in rows] == list(range(6, 13))
+    assert np.allclose([float(r["lr"]) for r in rows], [2e-4 * loop.lr_factor(s, 12) for s in range(6, 13)])
+    assert torch.load(run / "last.pt", weights_only=True)["previous_step"] == 10
+    assert torch.load(run / "previous.pt", weights_only=True)["step"] == 10
+
+
+def test_the_gradients_are_clipped_to_their_global_norm(rendered, tmp_path):
+    """RAdam's first step moves the weights by lr x the gradient (its rectification is not on
+    yet; centralisation only shortens it), so one step clipped at c moves them by at most
+    lr * c in L2 over all parameters. log.csv's grad_norm is the norm before the clip."""
+    from sogt.train.loop import net_config
+    from sogt.train.model import SOPoseNet
+
+    def one_step(clip):
+        cfg = TrainConfig(data=str(rendered), out=str(tmp_path / f"clip{clip}"), scenes=[0], steps=1, lr=1e-2,
+                          clip_grad=clip, **MINI)
+        train(cfg, show_progress=False, log_every=1)
+        state = torch.load(tmp_path / f"clip{clip}" / "last.pt", weights_only=True)
+        torch.manual_seed(cfg.seed)  # the weights train() started from
+        start = dict(SOPoseNet(net_config(cfg, len(state["obj_ids"]))).named_parameters())
+        end = state["model"]
+        moved = sum(float((end[n] - p.detach()).double().pow(2).sum()) for n, p in start.items()) ** 0.5
+        (row,) = csv.DictReader(open(tmp_path / f"clip{clip}" / "log.csv"))
+        return moved, float(row["grad_norm"])
+
+    clipped, norm = one_step(1e-3)
+    free, norm_free = one_step(0.0)
+    assert norm == pytest.approx(norm_free, rel=1e-5) and norm > 0.1, (norm, norm_free)
+    assert 0 < clipped <= 1e-2 * 1e-3 * (1 + 1e-4), clipped
+    assert free > 100 * clipped, (free, clipped)
+
+
 def test_existing_run_needs_resume_and_matching_config(rendered, tmp_path):
     cfg = TrainConfig(data=str(rendered), out=str(tmp_path / "r"), scenes=[0], steps=1, **MINI)
     train(cfg, show_progress=False)

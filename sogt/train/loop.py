@@ -16,18 +16,20 @@ import torch
 
 from ..bop import paths
 from ..errors import SogtError, check_at_least
-from ..fileio import atomic_path, ensure_writable_dir, write_json
+from ..fileio import atomic_path, ensure_writable_dir, keep_copy, write_json
 from ..progress import progress
 from .augment import augment_batch
 from .dataset import ObjectTable, SceneDataset, ShardDataset
+from .divergence import DivergenceGuard
 from .model import PRESETS, NetConfig, SOPoseNet
 from .objective import LossWeights, crop_coords, total_loss
 from .ranger import ranger
 from .sample import SampleConfig
 
 COSINE_FROM = 0.72  # SO-Pose/GDR-Net: flat lr, then cosine annealing over the last 28%
+CLIP_GRAD = 10.0  # SO-Pose's global gradient-norm clip (its float32 path)
 WARMUP, WARMUP_FACTOR = 1000, 0.001  # GDR-Net's linear warm-up: 1,000 iterations from 0.1% of the lr
-CHECKPOINT = "last.pt"
+CHECKPOINT, PREVIOUS = "last.pt", "previous.pt"  # PREVIOUS: the checkpoint CHECKPOINT replaced
 
 
 @dataclass
@@ -48,6 +50,7 @@ class TrainConfig:
     use_cl: bool = True
     augment: bool = True
     backbone_weights: str | None = None
+    clip_grad: float = CLIP_GRAD
     checkpoint_every: int = 500
     device: str | None = None
     net: dict = field(default_factory=dict)
@@ -58,6 +61,8 @@ class TrainConfig:
                        checkpoint_every=(self.checkpoint_every, 1), seed=(self.seed, 0))
         if not (math.isfinite(self.lr) and self.lr > 0):
             raise SogtError(f"--lr must be a positive number, not {self.lr}")
+        if not (math.isfinite(self.clip_grad) and self.clip_grad >= 0):
+            raise SogtError(f"--clip-grad must be a number >= 0 (0: no clip), not {self.clip_grad}")
 
 
 def warmup_steps(total: int) -> int:
@@ -216,8 +221,35 @@ def make_dataset(cfg: TrainConfig, sample_cfg: SampleConfig, n_regions: int):
 
 
 def save_checkpoint(path: Path, **state) -> None:
+    """Write `path` atomically; the checkpoint it replaces stays beside it as PREVIOUS."""
     with atomic_path(path) as tmp:
         torch.save(state, tmp)
+        if path.exists():
+            keep_copy(path, path.with_name(PREVIOUS))
+
+
+def set_lr(opt, sched, lr: float, total: int) -> None:
+    """Point a restored optimiser and schedule at `lr` over `total` steps, from the step
+    reached: a resumed run follows the --lr and --steps of the current call."""
+    sched.base_lrs = [lr] * len(opt.param_groups)
+    for group in opt.param_groups:
+        group["initial_lr"] = lr
+        group["lr"] = lr * lr_factor(sched.last_epoch, total)
+
+
+def roll_back(out: Path, suspect_from: int, saved: dict) -> str:
+    """After a divergence that began no earlier than step `suspect_from`, make CHECKPOINT one
+    from before it if PREVIOUS is; saved: {"last": step, "previous": step} (None: none).
+    Returns what the run folder now holds, for the error."""
+    last, previous = saved["last"], saved["previous"]
+    if last is None:
+        return "no checkpoint was written before it"
+    if last <= suspect_from:
+        return f"{CHECKPOINT} is from step {last}, before it"
+    if previous is not None and previous <= suspect_from:
+        os.replace(out / PREVIOUS, out / CHECKPOINT)
+        return f"{CHECKPOINT} is now step {previous}'s checkpoint, from before it"
+    return f"every checkpoint kept is from after step {suspect_from}; start a new --out"
 
 
 def train(cfg: TrainConfig, resume: bool = False, show_progress: bool = True, log_every: int = 10) -> dict:
@@ -263,6 +295,9 @@ def train(cfg: TrainConfig, resume: bool = False, show_progress: bool = True, lo
         # Rank 0's buffer (the one saved; checkpoints before 2026-12-16 lack it); the other
         # ranks start theirs afresh at the same position.
         shuffled = state.get("shuffle") if rank == 0 else None
+        set_lr(opt, sched, cfg.lr, cfg.steps)
+    guard = DivergenceGuard.from_state(state["guard"]) if state is not None and "guard" in state else DivergenceGuard()
+    saved = {"last": state["step"] if state else None, "previous": state.get("previous_step") if state else None}
     ddp = net
     if world > 1:
         ddp = torch.nn.parallel.DistributedDataParallel(net, device_ids=[local_rank] if amp else None)
@@ -301,17 +336,30 @@ def train(cfg: TrainConfig, resume: bool = False, show_progress: bool = True, lo
                     outputs = ddp(batch["rgb"], batch["obj_index"], crop_coords(batch))
                 outputs = {k: v.float() for k, v in outputs.items()}
                 loss, terms = total_loss(outputs, batch, points, weights, step / cfg.steps)
-                if not torch.isfinite(loss):
-                    raise SogtError(f"the loss became {loss.item()} at step {step}; lower --lr")
+                watched = loss.detach().clone()
+                if world > 1:  # every rank sees the same value, so all stop together
+                    torch.distributed.all_reduce(watched)
+                    watched /= world
+                if not torch.isfinite(watched):
+                    raise SogtError(f"the loss became {watched.item()} at step {step}; lower --lr")
                 opt.zero_grad()
                 scaler.scale(loss).backward()
+                scaler.unscale_(opt)  # the clip sees true gradients under AMP too
+                grad_norm = torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.clip_grad or math.inf)
                 scaler.step(opt)
                 scaler.update()
                 sched.step()
                 step += 1
                 last = {"loss": loss.item(), **terms}
+                ratio = guard.update(watched.item())
+                if ratio is not None:
+                    held = roll_back(out, step - guard.window, saved) if rank == 0 else "rank 0 keeps the checkpoints"
+                    raise SogtError(f"the loss ran away at step {step}: its median over the last {guard.window} "
+                                    f"steps is {guard.median():.3g}, {ratio:.1f}x its lowest ({guard.lowest:.3g}); "
+                                    f"{held}; lower --lr and --resume")
                 if log_file is not None and (step % log_every == 0 or step == cfg.steps):
-                    row = {"step": step, "epoch": epoch, "lr": sched.get_last_lr()[0], **last}
+                    row = {"step": step, "epoch": epoch, "lr": sched.get_last_lr()[0], **last,
+                           "grad_norm": float(grad_norm)}
                     if writer is None:
                         names = list(row) + [k for k in ("q1", "q_def", "cl2d", "cl3d") if k not in row]
                         writer = csv.DictWriter(log_file, fieldnames=names,
@@ -325,8 +373,10 @@ def train(cfg: TrainConfig, resume: bool = False, show_progress: bool = True, lo
                 if rank == 0 and (step % cfg.checkpoint_every == 0 or step == cfg.steps):
                     save_checkpoint(ckpt_path, model=net.state_dict(), optimizer=opt.state_dict(),
                                     scheduler=sched.state_dict(), scaler=scaler.state_dict(), shuffle=buffer.state(),
+                                    guard=guard.state(), previous_step=saved["last"],
                                     step=step, epoch=epoch, in_epoch=consumed[0],
                                     config=asdict(cfg), net_config=asdict(net.cfg), obj_ids=table.obj_ids)
+                    saved = {"last": step, "previous": saved["last"]}
                 if step >= cfg.steps:
                     break
             if step == steps_before and step < cfg.steps and start_in_epoch == 0:
