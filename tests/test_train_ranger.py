@@ -46,6 +46,23 @@ def test_ranger_steps_on_centralised_gradients():
     assert not torch.allclose(ours, run(radam(1e-5), False), rtol=0, atol=1e-9)
 
 
+def test_a_restored_ranger_takes_the_lr_set_through_it():
+    """torch's load_state_dict replaces RAdam's param_groups; Lookahead's must follow, or an lr
+    set on the wrapper after a resume never reaches the step."""
+    w = torch.zeros(3, requires_grad=True)
+    saved = ranger([w], lr=1e-3)
+    w.grad = torch.ones(3)
+    saved.step()
+    opt = ranger([w], lr=1e-3)
+    opt.load_state_dict(saved.state_dict())
+    assert opt.param_groups is opt.inner.param_groups and opt.state is opt.inner.state
+    opt.param_groups[0]["lr"] = 0.0
+    before = w.detach().clone()
+    w.grad = torch.ones(3)
+    opt.step()
+    assert torch.equal(w.detach(), before)
+
+
 def test_lr_warms_up_then_stays_flat_then_anneals():
     total = 20000
     warm = warmup_steps(total)

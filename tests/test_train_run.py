@@ -86,8 +86,10 @@ def test_a_killed_run_resumes_to_the_same_weights(rendered, tmp_path, monkeypatc
 
 def test_a_run_whose_loss_runs_away_stops_and_keeps_a_checkpoint_from_before(rendered, tmp_path, monkeypatch):
     """The loss made 1000x larger from step 9 on: with a 4-step guard the run stops at step
-    11, and since last.pt (step 10) is inside the suspect window, previous.pt (step 5) takes
-    its place. Resumed with a lower --lr, the run follows the new lr from step 5 on."""
+    11, and since last.pt (step 10) is inside the alarm's window, previous.pt (step 5) takes
+    its place. Resumed with a lower --lr (and past L_cl's start, which the first call's first
+    row was not), RAdam steps at the new lr from the first step on, and every log.csv column
+    holds its own term."""
     from sogt.train import loop
     from sogt.train.divergence import DivergenceGuard
 
@@ -95,7 +97,7 @@ def test_a_run_whose_loss_runs_away_stops_and_keeps_a_checkpoint_from_before(ren
         def __init__(self, window=4, *rest):
             super().__init__(window, *rest)
 
-    total_loss, cfg = loop.total_loss, None
+    total_loss, clip, radam_step, cfg = loop.total_loss, torch.nn.utils.clip_grad_norm_, torch.optim.RAdam.step, None
 
     def runaway_loss(out, batch, points, weights, progress):
         loss, terms = total_loss(out, batch, points, weights, progress)
@@ -108,18 +110,80 @@ def test_a_run_whose_loss_runs_away_stops_and_keeps_a_checkpoint_from_before(ren
     with pytest.raises(SogtError, match=r"ran away at step 11: .*last.pt is now step 5's checkpoint"):
         train(cfg, show_progress=False, log_every=1)
     state = torch.load(run / "last.pt", weights_only=True)
-    assert state["step"] == 5 and state["previous_step"] is None and not (run / "previous.pt").exists()
+    assert state["step"] == 5 and not (run / "previous.pt").exists()
     assert len(state["guard"]["recent"]) == 4 and state["guard"]["window"] == 4
 
-    monkeypatch.setattr(loop, "total_loss", total_loss)
+    seen = {"terms": [], "norm": [], "lr": []}
+
+    def recorded_loss(*args):
+        loss, terms = total_loss(*args)
+        seen["terms"].append({"loss": loss.item(), **terms})
+        return loss, terms
+
+    def recorded_clip(params, max_norm):
+        seen["norm"].append(float(clip(params, max_norm)))
+        return torch.tensor(seen["norm"][-1])
+
+    def recorded_step(opt, *args, **kwargs):
+        seen["lr"].append(opt.param_groups[0]["lr"])
+        return radam_step(opt, *args, **kwargs)
+
+    monkeypatch.setattr(loop, "total_loss", recorded_loss)
+    monkeypatch.setattr(torch.nn.utils, "clip_grad_norm_", recorded_clip)
+    monkeypatch.setattr(torch.optim.RAdam, "step", recorded_step)
     cfg = TrainConfig(**{**cfg.__dict__, "steps": 12, "lr": 2e-4})
     report = train(cfg, resume=True, show_progress=False, log_every=1)
     assert report["steps"] == 12
+    assert seen["lr"] == pytest.approx([2e-4 * loop.lr_factor(s, 12) for s in range(5, 12)], rel=1e-12)
     rows = list(csv.DictReader(open(run / "log.csv")))[-7:]  # steps 6..12 of the resumed run
     assert [int(r["step"]) for r in rows] == list(range(6, 13))
-    assert np.allclose([float(r["lr"]) for r in rows], [2e-4 * loop.lr_factor(s, 12) for s in range(6, 13)])
-    assert torch.load(run / "last.pt", weights_only=True)["previous_step"] == 10
+    assert all("cl2d" in terms for terms in seen["terms"])
+    assert len(seen["terms"]) == len(seen["norm"]) == len(rows)
+    for row, terms, norm in zip(rows, seen["terms"], seen["norm"]):
+        assert {k: float(row[k]) for k in terms} == terms and float(row["grad_norm"]) == norm, row
     assert torch.load(run / "previous.pt", weights_only=True)["step"] == 10
+
+
+def test_a_checkpoint_keeps_the_one_it_replaces_and_lands_when_that_fails(tmp_path, monkeypatch):
+    """previous.pt is the replaced checkpoint, by hard link or, where links fail, by copy; when
+    the copy fails too (a full disk) the new checkpoint still lands and previous.pt stays."""
+    import errno
+    import os
+    import shutil
+
+    from sogt.errors import SogtWarning
+    from sogt.train.loop import checkpoint_step, save_checkpoint
+
+    last, previous = tmp_path / "last.pt", tmp_path / "previous.pt"
+    save_checkpoint(last, step=1)
+    assert checkpoint_step(last) == 1 and not previous.exists()
+    save_checkpoint(last, step=2)
+    assert checkpoint_step(last) == 2 and checkpoint_step(previous) == 1
+
+    def refuse(*args):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(os, "link", refuse)
+    save_checkpoint(last, step=3)  # the copy fallback
+    assert checkpoint_step(last) == 3 and checkpoint_step(previous) == 2 and not previous.samefile(last)
+    monkeypatch.setattr(shutil, "copyfile", refuse)
+    with pytest.warns(SogtWarning, match="no space left.*previous.pt is left as it was"):
+        save_checkpoint(last, step=4)
+    assert checkpoint_step(last) == 4 and checkpoint_step(previous) == 2
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["last.pt", "previous.pt"]  # no temporaries
+
+
+def test_log_csv_keeps_its_header_across_resumes(tmp_path):
+    """A resumed run appends under the header it finds, whatever its first row holds; a log
+    from before grad_norm was logged keeps its columns."""
+    from sogt.train.loop import log_columns
+
+    row = {"step": 1, "epoch": 0, "lr": 1e-3, "loss": 2.0, "xyz": 0.5, "q1": 0.1, "q_def": 3.0, "grad_norm": 4.0}
+    fresh = log_columns(tmp_path / "log.csv", row)
+    assert fresh == ["step", "epoch", "lr", "loss", "xyz", "q1", "q_def", "cl2d", "cl3d", "grad_norm"]
+    old = "step,epoch,lr,loss,xyz,q1,q_def,cl2d,cl3d\n1,0,0.001,2.0,0.5,0.1,3.0,,\n"
+    (tmp_path / "log.csv").write_text(old)
+    assert log_columns(tmp_path / "log.csv", {**row, "cl2d": 1.0, "cl3d": 2.0}) == old.splitlines()[0].split(",")
 
 
 def test_the_gradients_are_clipped_to_their_global_norm(rendered, tmp_path):

@@ -32,7 +32,7 @@ class DivergenceGuard:
         if len(self.recent) < self.window:
             return None
         median = self.median()
-        if median > self.factor * self.lowest:
+        if median > self.factor * self.lowest and self.lowest > 0:
             return median / self.lowest
         self.lowest = min(self.lowest, median)
         return None

@@ -8,6 +8,7 @@ import itertools
 import math
 import os
 import time
+import warnings
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -15,7 +16,7 @@ import numpy as np
 import torch
 
 from ..bop import paths
-from ..errors import SogtError, check_at_least
+from ..errors import SogtError, SogtWarning, check_at_least
 from ..fileio import atomic_path, ensure_writable_dir, keep_copy, write_json
 from ..progress import progress
 from .augment import augment_batch
@@ -225,7 +226,18 @@ def save_checkpoint(path: Path, **state) -> None:
     with atomic_path(path) as tmp:
         torch.save(state, tmp)
         if path.exists():
-            keep_copy(path, path.with_name(PREVIOUS))
+            try:
+                keep_copy(path, path.with_name(PREVIOUS))
+            except SogtError as exc:  # the new checkpoint matters more than the old one
+                warnings.warn(f"{exc}; {PREVIOUS} is left as it was", SogtWarning, stacklevel=2)
+
+
+def checkpoint_step(path: Path) -> int | None:
+    """The step of the checkpoint at `path`, or None if there is none readable."""
+    try:
+        return int(torch.load(path, map_location="cpu", weights_only=True, mmap=True)["step"])
+    except Exception:
+        return None
 
 
 def set_lr(opt, sched, lr: float, total: int) -> None:
@@ -237,19 +249,33 @@ def set_lr(opt, sched, lr: float, total: int) -> None:
         group["lr"] = lr * lr_factor(sched.last_epoch, total)
 
 
-def roll_back(out: Path, suspect_from: int, saved: dict) -> str:
-    """After a divergence that began no earlier than step `suspect_from`, make CHECKPOINT one
-    from before it if PREVIOUS is; saved: {"last": step, "previous": step} (None: none).
-    Returns what the run folder now holds, for the error."""
-    last, previous = saved["last"], saved["previous"]
+def roll_back(out: Path, window_start: int, last: int | None) -> str:
+    """After an alarm whose window of losses began at step `window_start` (that loss came
+    from the weights after `window_start` steps), make CHECKPOINT weights from before it if
+    PREVIOUS holds such; last: CHECKPOINT's step (None: none yet). Returns what the run folder
+    now holds, for the error."""
     if last is None:
         return "no checkpoint was written before it"
-    if last <= suspect_from:
+    if last < window_start:
         return f"{CHECKPOINT} is from step {last}, before it"
-    if previous is not None and previous <= suspect_from:
+    previous = checkpoint_step(out / PREVIOUS)  # read, not remembered: the file is what counts
+    if previous is not None and previous < window_start:
         os.replace(out / PREVIOUS, out / CHECKPOINT)
         return f"{CHECKPOINT} is now step {previous}'s checkpoint, from before it"
-    return f"every checkpoint kept is from after step {suspect_from}; start a new --out"
+    return f"no checkpoint kept is from before step {window_start}; start a new --out"
+
+
+LATE_TERMS = ("q1", "q_def", "cl2d", "cl3d")  # loss terms that a run's first logged row may lack
+
+
+def log_columns(log_path: Path, row: dict) -> list[str]:
+    """log.csv's columns: an existing log's header (a resumed run appends under it, dropping
+    what it lacks), else row's, with the terms that join later and grad_norm last."""
+    if log_path.is_file() and log_path.stat().st_size > 0:
+        with open(log_path, newline="") as f:
+            return next(csv.reader(f))
+    names = [k for k in row if k != "grad_norm"]
+    return names + [k for k in LATE_TERMS if k not in row] + ["grad_norm"]
 
 
 def train(cfg: TrainConfig, resume: bool = False, show_progress: bool = True, log_every: int = 10) -> dict:
@@ -297,7 +323,7 @@ def train(cfg: TrainConfig, resume: bool = False, show_progress: bool = True, lo
         shuffled = state.get("shuffle") if rank == 0 else None
         set_lr(opt, sched, cfg.lr, cfg.steps)
     guard = DivergenceGuard.from_state(state["guard"]) if state is not None and "guard" in state else DivergenceGuard()
-    saved = {"last": state["step"] if state else None, "previous": state.get("previous_step") if state else None}
+    saved_step = state["step"] if state else None
     ddp = net
     if world > 1:
         ddp = torch.nn.parallel.DistributedDataParallel(net, device_ids=[local_rank] if amp else None)
@@ -341,7 +367,7 @@ def train(cfg: TrainConfig, resume: bool = False, show_progress: bool = True, lo
                     torch.distributed.all_reduce(watched)
                     watched /= world
                 if not torch.isfinite(watched):
-                    raise SogtError(f"the loss became {watched.item()} at step {step}; lower --lr")
+                    raise SogtError(f"the loss became {watched.item()} at step {step + 1}; lower --lr")
                 opt.zero_grad()
                 scaler.scale(loss).backward()
                 scaler.unscale_(opt)  # the clip sees true gradients under AMP too
@@ -353,7 +379,7 @@ def train(cfg: TrainConfig, resume: bool = False, show_progress: bool = True, lo
                 last = {"loss": loss.item(), **terms}
                 ratio = guard.update(watched.item())
                 if ratio is not None:
-                    held = roll_back(out, step - guard.window, saved) if rank == 0 else "rank 0 keeps the checkpoints"
+                    held = roll_back(out, step - guard.window, saved_step) if rank == 0 else "rank 0 keeps the checkpoints"
                     raise SogtError(f"the loss ran away at step {step}: its median over the last {guard.window} "
                                     f"steps is {guard.median():.3g}, {ratio:.1f}x its lowest ({guard.lowest:.3g}); "
                                     f"{held}; lower --lr and --resume")
@@ -361,8 +387,7 @@ def train(cfg: TrainConfig, resume: bool = False, show_progress: bool = True, lo
                     row = {"step": step, "epoch": epoch, "lr": sched.get_last_lr()[0], **last,
                            "grad_norm": float(grad_norm)}
                     if writer is None:
-                        names = list(row) + [k for k in ("q1", "q_def", "cl2d", "cl3d") if k not in row]
-                        writer = csv.DictWriter(log_file, fieldnames=names,
+                        writer = csv.DictWriter(log_file, fieldnames=log_columns(log_path, row),
                                                 extrasaction="ignore", restval="")
                         if log_path.stat().st_size == 0:
                             writer.writeheader()
@@ -373,10 +398,10 @@ def train(cfg: TrainConfig, resume: bool = False, show_progress: bool = True, lo
                 if rank == 0 and (step % cfg.checkpoint_every == 0 or step == cfg.steps):
                     save_checkpoint(ckpt_path, model=net.state_dict(), optimizer=opt.state_dict(),
                                     scheduler=sched.state_dict(), scaler=scaler.state_dict(), shuffle=buffer.state(),
-                                    guard=guard.state(), previous_step=saved["last"],
+                                    guard=guard.state(),
                                     step=step, epoch=epoch, in_epoch=consumed[0],
                                     config=asdict(cfg), net_config=asdict(net.cfg), obj_ids=table.obj_ids)
-                    saved = {"last": step, "previous": saved["last"]}
+                    saved_step = step
                 if step >= cfg.steps:
                     break
             if step == steps_before and step < cfg.steps and start_in_epoch == 0:

@@ -45,6 +45,8 @@ class Lookahead(torch.optim.Optimizer):
 
     def load_state_dict(self, state):
         self.inner.load_state_dict(state["inner"])
+        # torch replaces the inner lists on load; an lr set through the wrapper must reach RAdam
+        self.param_groups, self.state = self.inner.param_groups, self.inner.state
         self._steps = state["steps"]
         for mine, saved in zip(self._slow, state["slow"]):
             for m, s in zip(mine, saved):
