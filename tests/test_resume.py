@@ -99,6 +99,16 @@ def test_a_kill_before_any_change_of_the_merges_then_resume_gives_the_same_bytes
         assert digest(trial) == whole, f"killed before change {k}: {changes[k - 1]}"
 
 
+def test_resuming_a_finished_run_renders_nothing_and_says_all_is_done(runs, tmp_path):
+    root, _ = runs
+    _copy(root / "whole", tmp_path / "copy")
+    from sogt.jobs.render import run_render
+
+    report = run_render(tmp_path / "copy", resume=True, **SETTINGS)
+    assert report.images == 0 and report.skipped_drops == 2, report
+    assert digest(tmp_path / "copy") == digest(root / "whole")
+
+
 def test_a_kill_inside_a_drop_then_resume_gives_the_same_bytes(runs, tmp_path):
     """Between the files of an image of the second drop, and just before its fragment."""
     root, changes = runs

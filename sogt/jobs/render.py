@@ -480,12 +480,14 @@ def _render(job: RenderJob, workers: int, executor: str, address: str | None, sh
     finish = lambda s: _finish_scene(job, s, names)  # noqa: E731
     # One pass to count the work (and to finish the scenes whose drops are all in), then one
     # that hands the drops out lazily: a plan of millions of images never sits in memory.
-    total = 0
+    total, pending = 0, 0
     for s, drops in _unfinished(job, clear=True):
-        report.skipped_drops += len(plan.drops(s)) - len(drops)
+        pending += len(drops)
         total += sum(plan.views(g) for g in drops)
         if not drops:
             finish(s)
+    # complete scene folders are not yielded at all, so count from the whole shard
+    report.skipped_drops = sum(len(plan.drops(s)) for s in job.scenes) - pending
     last_of_scene: dict = {}
 
     def tasks():
