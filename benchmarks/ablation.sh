@@ -3,9 +3,12 @@
 # Ours(S) (no L_cl) and the single-layer --no-q baseline, each with SEEDS, trained on renders of
 # the duck (demo object 1) and scored by `sogt eval` on the held-out last scene folder.
 # Run: benchmarks/ablation.sh OUT_DIR
-#   environment: IMAGES (3000), PER_SCENE (100), STEPS (11000), SEEDS ("0 1 2"), THREADS (torch threads, 2)
-# A finished run (its scores.json) is skipped, so the script resumes where it was stopped;
-# at the defaults it needs about 12 hours of two CPU cores (9 runs of 11,000 steps at 2.2 steps/s).
+#   environment: IMAGES (3000), PER_SCENE (100), STEPS (11000), SEEDS ("0 1 2"), THREADS (torch threads, 2),
+#   ABLATION_RECORDS (docs/ablation/runs; point a trial at another folder)
+# Each finished run is recorded in docs/ablation/runs/ (benchmarks/ablation_table.py record) and
+# skipped from then on, in any sitting, so the 9 runs (about 80 minutes each on two CPU cores)
+# can span sittings and machines; a stopped run resumes from its checkpoint. The render is
+# digested first and refused if the records were made on another one. Commit the records.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${1:?usage: benchmarks/ablation.sh OUT_DIR}
@@ -19,18 +22,25 @@ if [ ! -f "$OUT/rendered" ]; then
     --out "$D" "${resume[@]}"
   touch "$OUT/rendered"
 fi
+python3 benchmarks/ablation_table.py check "$OUT" >/dev/null
 LAST=$(( 10#$(ls "$D/train_pbr" | sort | tail -n 1) ))  # the held-out scene folder
+RECORDS=${ABLATION_RECORDS:-docs/ablation/runs}; export ABLATION_RECORDS=$RECORDS
 for cfg in "full:" "ours_s:--no-cl" "no_q:--no-q"; do
   arm=${cfg%%:*}; flags=${cfg#*:}
   for seed in $SEEDS; do
     run=$OUT/$arm/seed$seed
-    [ -f "$run/scores.json" ] && continue
-    resume=(); [ -f "$run/last.pt" ] && resume=(--resume)
-    python3 cli.py train --data "$D" --scenes "0-$((LAST - 1))" --out "$run" --preset cpu-mini --steps "$STEPS" \
-      --lr 3e-3 --batch 16 --workers 1 --seed "$seed" --checkpoint-every 500 $flags "${resume[@]}"
-    python3 cli.py eval --checkpoint "$run/last.pt" --data "$D" --split train_pbr --scenes "$LAST" \
-      --out "$run/scores.tmp.json"
-    mv "$run/scores.tmp.json" "$run/scores.json"
+    [ -f "$RECORDS/$arm-seed$seed.json" ] && continue
+    if [ ! -f "$run/scores.json" ]; then
+      resume=(); [ -f "$run/last.pt" ] && resume=(--resume)
+      start=$(date +%s)
+      python3 cli.py train --data "$D" --scenes "0-$((LAST - 1))" --out "$run" --preset cpu-mini --steps "$STEPS" \
+        --lr 3e-3 --batch 16 --workers 1 --seed "$seed" --checkpoint-every 500 $flags "${resume[@]}"
+      echo $(( $(date +%s) - start )) >> "$run/train_seconds"  # one line per sitting
+      python3 cli.py eval --checkpoint "$run/last.pt" --data "$D" --split train_pbr --scenes "$LAST" \
+        --out "$run/scores.tmp.json"
+      mv "$run/scores.tmp.json" "$run/scores.json"
+    fi
+    python3 benchmarks/ablation_table.py record "$OUT" "$arm" "$seed"
   done
 done
-python3 benchmarks/ablation_table.py "$OUT"
+python3 benchmarks/ablation_table.py

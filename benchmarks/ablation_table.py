@@ -1,30 +1,62 @@
-"""Print the ablation table (docs/ablation.md) from the runs of benchmarks/ablation.sh: for each
-arm, the mean ± sample standard deviation over its seeds.
+"""The ablation table of docs/ablation.md, built from one record per finished run.
 
-Besides the issue's recalls it prints the AUCs and the median rotation and translation
-errors, which still order the runs when a short CPU training leaves the recalls at 0.
+A run of benchmarks/ablation.sh takes about 80 minutes of two CPU cores, and a machine here
+lasts one sitting, so the nine runs span sittings. Each finished run is therefore recorded in
+the repository (docs/ablation/runs/ARM-seedS.json: its scores, median errors, training
+settings, wall time, commit, machine and the digest of the data it was trained and scored on),
+and the table is made from those records. Runs of different data are never averaged: the
+render is deterministic, so every sitting's render of the same settings must give the same
+digest, and the table refuses records whose digests differ.
 
-Run: python3 benchmarks/ablation_table.py OUT_DIR
+Run: python3 benchmarks/ablation_table.py check OUT             (ablation.sh: after the render)
+     python3 benchmarks/ablation_table.py record OUT ARM SEED   (ablation.sh: after each run)
+     python3 benchmarks/ablation_table.py                        (the table, mean ± sample std)
 """
 
 from __future__ import annotations
 
+import datetime
+import hashlib
 import json
+import os
+import platform
+import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
 
 from sogt.bop.scenewise import SceneReader  # noqa: E402
 from sogt.eval.metrics import rotation_error_deg, translation_error_mm  # noqa: E402
 from sogt.eval.results import read_results  # noqa: E402
+from sogt.fileio import write_bytes, write_json  # noqa: E402
 
-RUNS = [("full", "SO-Pose (full)"), ("ours_s", "Ours(S): no L_cl"), ("no_q", "single layer (--no-q)")]
+RECORDS = Path(os.environ.get("ABLATION_RECORDS", ROOT / "docs" / "ablation" / "runs")).resolve()
+ARMS = [("full", "SO-Pose (full)"), ("ours_s", "Ours(S): no L_cl"), ("no_q", "single layer (--no-q)")]
+
+COLUMNS = [("ADD(-S)_0.02d", "ADD(-S) 0.02d"), ("ADD(-S)_0.05d", "0.05d"), ("ADD(-S)_0.1d", "0.1d"),
+           ("2deg2cm", "2°2cm"), ("AUC_ADD-S", "AUC ADD-S"), ("AUC_ADD(-S)", "AUC ADD(-S)"), ("AR", "AR")]
 
 
-def median_errors(run: Path, data: Path):
+def record_path(arm: str, seed: int) -> Path:
+    return RECORDS / f"{arm}-seed{seed}.json"
+
+
+def data_digest(data: Path) -> str:
+    """sha256 over every file under `data` (relative path and bytes, in sorted order)."""
+    sha = hashlib.sha256()
+    for path in sorted(p for p in data.rglob("*") if p.is_file()):
+        sha.update(str(path.relative_to(data)).encode() + b"\0")
+        with open(path, "rb") as f:
+            while chunk := f.read(1 << 20):
+                sha.update(chunk)
+    return sha.hexdigest()
+
+
+def median_errors(run: Path, data: Path) -> tuple[float, float]:
     """Median rotation (deg) and translation (mm) errors, estimates matched by (scene, im, obj)
     to the GT instance nearest in translation."""
     re, te = [], []
@@ -39,34 +71,99 @@ def median_errors(run: Path, data: Path):
     return float(np.median(re)), float(np.median(te))
 
 
-COLUMNS = [("ADD(-S)_0.02d", "ADD(-S) 0.02d"), ("ADD(-S)_0.05d", "0.05d"), ("ADD(-S)_0.1d", "0.1d"),
-           ("2deg2cm", "2°2cm"), ("AUC_ADD-S", "AUC ADD-S"), ("AUC_ADD(-S)", "AUC ADD(-S)"), ("AR", "AR")]
+def _git(*args: str) -> str:
+    return subprocess.run(["git", *args], cwd=ROOT, capture_output=True, text=True).stdout.strip()
 
 
-def arm_rows(arm: Path, data: Path) -> list[list[float]]:
-    """One row per finished seed run in arm/seed*/: the COLUMNS in percent, then the median
-    rotation (deg) and translation (mm) errors."""
-    rows = []
-    for run in sorted(arm.glob("seed*")):
-        if (run / "scores.json").exists():
-            s = json.loads((run / "scores.json").read_text())["overall"]
-            rows.append([100 * s[key] for key, _ in COLUMNS] + list(median_errors(run, data)))
-    return rows
+def _cpu() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
 
 
-def main():
-    out = Path(sys.argv[1])
+def check(out: Path) -> str:
+    """Digest OUT/data (kept in OUT/data.sha256) and refuse it, exit 2, when the records
+    already made come from another render; returns the digest."""
+    digest_file = out / "data.sha256"
+    if not digest_file.exists():
+        write_bytes(digest_file, (data_digest(out / "data") + "\n").encode())
+    digest = digest_file.read_text().strip()
+    theirs = {r["data"]["sha256"] for r in read_records()} - {digest}
+    if theirs:
+        print(f"ablation: {out / 'data'} (sha256 {digest[:12]}) is not the render the records in "
+              f"{RECORDS} were made on ({', '.join(d[:12] for d in sorted(theirs))}); "
+              "render with the same settings and seed, or start a new table", file=sys.stderr)
+        raise SystemExit(2)
+    return digest
+
+
+def record(out: Path, arm: str, seed: int) -> Path:
+    """Write the record of the finished run OUT/ARM/seedSEED; returns its path."""
+    run, data = out / arm / f"seed{seed}", out / "data"
+    digest = check(out)
+    config = json.loads((run / "config.json").read_text())
+    scores = json.loads((run / "scores.json").read_text())
+    wall = run / "train_seconds"
+    rotation, translation = median_errors(run, data)
+    path = record_path(arm, seed)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_json(path, {
+        "arm": arm, "seed": seed,
+        "overall": scores["overall"],
+        "median_rotation_deg": rotation, "median_translation_mm": translation,
+        "train": {k: config[k] for k in ("preset", "steps", "lr", "batch", "clip_grad", "use_q", "use_cl", "augment",
+                                          "scenes", "seed")},
+        "train_seconds": sum(float(s) for s in wall.read_text().split()) if wall.exists() else None,
+        "data": {"sha256": digest,
+                 "render": json.loads((data / "sogt_render.json").read_text())["n"]},
+        "code": _git("rev-parse", "HEAD") + ("+changes" if _git("status", "--porcelain", "--", "sogt") else ""),
+        "machine": f"{_cpu()}, {os.cpu_count()} cores, torch threads {os.environ.get('OMP_NUM_THREADS', 'default')}",
+        "date": datetime.date.today().isoformat(),
+    })
+    return path
+
+
+def read_records(records: Path = RECORDS) -> list[dict]:
+    return [json.loads(p.read_text()) for p in sorted(records.glob("*.json"))]
+
+
+def table(records: list[dict]) -> str:
+    """The markdown table: one row per arm, the mean ± sample std of its seeds (± 0.0 for one)."""
+    digests = {r["data"]["sha256"] for r in records}
+    setups = {json.dumps({k: v for k, v in r["train"].items() if k not in ("seed", "use_q", "use_cl")},
+                         sort_keys=True) for r in records}
+    if len(digests) > 1 or len(setups) > 1:
+        raise SystemExit(f"ablation_table: the records come from {len(digests)} renders and {len(setups)} "
+                         "training set-ups; they cannot share a table")
     heads = [label for _, label in COLUMNS] + ["median R err (°)", "median t err (mm)"]
-    print("| run | seeds | " + " | ".join(heads) + " |")
-    print("|---|---|" + "---|" * len(heads))
-    for name, label in RUNS:
-        rows = np.array(arm_rows(out / name, out / "data"))
-        if not len(rows):
+    lines = ["| run | seeds | " + " | ".join(heads) + " |", "|---|---|" + "---|" * len(heads)]
+    for arm, label in ARMS:
+        mine = sorted((r for r in records if r["arm"] == arm), key=lambda r: r["seed"])
+        if not mine:
             continue
-        cells = [f"{m:.1f} ± {sd:.1f}" for m, sd in zip(rows.mean(0), rows.std(0, ddof=1) if len(rows) > 1
-                                                          else np.zeros(rows.shape[1]))]
-        print(f"| {label} | {len(rows)} | " + " | ".join(cells) + " |")
+        rows = np.array([[100 * r["overall"][k] for k, _ in COLUMNS]
+                         + [r["median_rotation_deg"], r["median_translation_mm"]] for r in mine])
+        spread = rows.std(0, ddof=1) if len(rows) > 1 else np.zeros(rows.shape[1])
+        cells = [f"{m:.1f} ± {sd:.1f}" for m, sd in zip(rows.mean(0), spread)]
+        seeds = ",".join(str(r["seed"]) for r in mine)
+        lines.append(f"| {label} | {seeds} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str]) -> None:
+    if argv[:1] == ["record"] and len(argv) == 4:
+        print(record(Path(argv[1]), argv[2], int(argv[3])))
+    elif argv[:1] == ["check"] and len(argv) == 2:
+        print(check(Path(argv[1])))
+    elif not argv:
+        print(table(read_records()))
+    else:
+        raise SystemExit(__doc__.split("Run: ", 1)[1])
 
 
 if __name__ == "__main__":
-    main()
+    main(sys.argv[1:])

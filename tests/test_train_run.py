@@ -293,4 +293,7 @@ def test_ddp_under_torchrun_on_cpu(rendered, tmp_path):
     assert r.returncode == 0, r.stderr[-2000:]
     state = torch.load(run / "last.pt", weights_only=False)
     assert state["step"] == 3
-    assert len(list(csv.DictReader(open(run / "log.csv")))) == 1  # step 3 (every 10, and the last)
+    rows = list(csv.DictReader(open(run / "log.csv")))
+    assert len(rows) == 1  # step 3 (every 10, and the last)
+    # log.csv's loss is the mean over the ranks, the value the divergence guard watched
+    assert float(rows[0]["loss"]) == pytest.approx(state["guard"]["recent"][-1], rel=1e-6)

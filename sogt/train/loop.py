@@ -376,8 +376,8 @@ def train(cfg: TrainConfig, resume: bool = False, show_progress: bool = True, lo
                 scaler.update()
                 sched.step()
                 step += 1
-                last = {"loss": loss.item(), **terms}
-                ratio = guard.update(watched.item())
+                last = {"loss": watched.item(), **terms}  # under DDP: the mean over the ranks
+                ratio = guard.update(last["loss"])
                 if ratio is not None:
                     held = roll_back(out, step - guard.window, saved_step) if rank == 0 else "rank 0 keeps the checkpoints"
                     raise SogtError(f"the loss ran away at step {step}: its median over the last {guard.window} "
