@@ -15,6 +15,7 @@ Run: python3 benchmarks/ablation_table.py check OUT             (ablation.sh: af
 
 from __future__ import annotations
 
+import csv
 import datetime
 import hashlib
 import json
@@ -71,6 +72,13 @@ def median_errors(run: Path, data: Path) -> tuple[float, float]:
     return float(np.median(re)), float(np.median(te))
 
 
+def loss_by_fifth(run: Path) -> list[float]:
+    """The mean total loss over each fifth of the run's log.csv (fewer parts for a log of fewer rows)."""
+    with open(run / "log.csv", newline="") as f:
+        losses = [float(row["loss"]) for row in csv.DictReader(f)]
+    return [round(float(np.mean(part)), 4) for part in np.array_split(losses, min(5, len(losses)))]
+
+
 def _git(*args: str) -> str:
     return subprocess.run(["git", *args], cwd=ROOT, capture_output=True, text=True).stdout.strip()
 
@@ -115,6 +123,7 @@ def record(out: Path, arm: str, seed: int) -> Path:
         "arm": arm, "seed": seed,
         "overall": scores["overall"],
         "median_rotation_deg": rotation, "median_translation_mm": translation,
+        "loss_by_fifth": loss_by_fifth(run),
         "train": {k: config[k] for k in ("preset", "steps", "lr", "batch", "clip_grad", "use_q", "use_cl", "augment",
                                           "scenes", "seed")},
         "train_seconds": sum(float(s) for s in wall.read_text().split()) if wall.exists() else None,
