@@ -141,7 +141,8 @@ def read_records(records: Path = RECORDS) -> list[dict]:
 
 
 def table(records: list[dict]) -> str:
-    """The markdown table: one row per arm, the mean ± sample std of its seeds (± 0.0 for one)."""
+    """The markdown table: one row per arm, the mean ± sample std of its seeds (the value alone
+    for one seed)."""
     digests = {r["data"]["sha256"] for r in records}
     setups = {json.dumps({k: v for k, v in r["train"].items() if k not in ("seed", "use_q", "use_cl")},
                          sort_keys=True) for r in records}
@@ -156,8 +157,10 @@ def table(records: list[dict]) -> str:
             continue
         rows = np.array([[100 * r["overall"][k] for k, _ in COLUMNS]
                          + [r["median_rotation_deg"], r["median_translation_mm"]] for r in mine])
-        spread = rows.std(0, ddof=1) if len(rows) > 1 else np.zeros(rows.shape[1])
-        cells = [f"{m:.1f} ± {sd:.1f}" for m, sd in zip(rows.mean(0), spread)]
+        if len(rows) > 1:
+            cells = [f"{m:.1f} ± {sd:.1f}" for m, sd in zip(rows.mean(0), rows.std(0, ddof=1))]
+        else:  # no spread from one seed
+            cells = [f"{m:.1f}" for m in rows[0]]
         seeds = ",".join(str(r["seed"]) for r in mine)
         lines.append(f"| {label} | {seeds} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
