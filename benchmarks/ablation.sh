@@ -6,7 +6,7 @@
 #   environment: IMAGES (3000), PER_SCENE (100), STEPS (11000), SEEDS ("0 1 2"), THREADS (torch threads, 2),
 #   ABLATION_RECORDS (docs/ablation/runs; point a trial at another folder)
 # Each finished run is recorded in docs/ablation/runs/ (benchmarks/ablation_table.py record) and
-# skipped from then on, in any sitting, so the 9 runs (about 80 minutes each on two CPU cores)
+# skipped from then on, in any sitting, so the 9 runs (about 90 minutes each on two CPU cores, scoring included)
 # can span sittings and machines; a stopped run resumes from its checkpoint. The render is
 # digested first and refused if the records were made on another one. Commit the records.
 set -euo pipefail
