@@ -24,12 +24,11 @@ if [ ! -f "$OUT/rendered" ]; then
 fi
 python3 benchmarks/ablation_table.py check "$OUT" >/dev/null
 LAST=$(( 10#$(ls "$D/train_pbr" | sort | tail -n 1) ))  # the held-out scene folder
-RECORDS=${ABLATION_RECORDS:-docs/ablation/runs}; export ABLATION_RECORDS=$RECORDS
 for cfg in "full:" "ours_s:--no-cl" "no_q:--no-q"; do
   arm=${cfg%%:*}; flags=${cfg#*:}
   for seed in $SEEDS; do
     run=$OUT/$arm/seed$seed
-    [ -f "$RECORDS/$arm-seed$seed.json" ] && continue
+    python3 benchmarks/ablation_table.py recorded "$arm" "$seed" && continue
     if [ ! -f "$run/scores.json" ]; then
       resume=(); [ -f "$run/last.pt" ] && resume=(--resume)
       start=$(date +%s)

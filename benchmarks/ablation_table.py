@@ -9,6 +9,7 @@ render is deterministic, so every sitting's render of the same settings must giv
 digest, and the table refuses records whose digests differ.
 
 Run: python3 benchmarks/ablation_table.py check OUT             (ablation.sh: after the render)
+     python3 benchmarks/ablation_table.py recorded ARM SEED     (exit 0 if that run is recorded)
      python3 benchmarks/ablation_table.py record OUT ARM SEED   (ablation.sh: after each run)
      python3 benchmarks/ablation_table.py                        (the table, mean ± sample std)
 """
@@ -136,8 +137,8 @@ def record(out: Path, arm: str, seed: int) -> Path:
     return path
 
 
-def read_records(records: Path = RECORDS) -> list[dict]:
-    return [json.loads(p.read_text()) for p in sorted(records.glob("*.json"))]
+def read_records() -> list[dict]:
+    return [json.loads(p.read_text()) for p in sorted(RECORDS.glob("*.json"))]
 
 
 def table(records: list[dict]) -> str:
@@ -169,6 +170,8 @@ def table(records: list[dict]) -> str:
 def main(argv: list[str]) -> None:
     if argv[:1] == ["record"] and len(argv) == 4:
         print(record(Path(argv[1]), argv[2], int(argv[3])))
+    elif argv[:1] == ["recorded"] and len(argv) == 3:
+        raise SystemExit(0 if record_path(argv[1], int(argv[2])).exists() else 1)
     elif argv[:1] == ["check"] and len(argv) == 2:
         print(check(Path(argv[1])))
     elif not argv:
