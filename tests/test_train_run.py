@@ -84,6 +84,30 @@ def test_a_killed_run_resumes_to_the_same_weights(rendered, tmp_path, monkeypatc
     assert all(torch.equal(straight[k], resumed[k]) for k in straight)
 
 
+def test_a_run_stopped_between_checkpoints_logs_each_step_once(rendered, tmp_path, monkeypatch):
+    """Stopped at step 6 before its checkpoint, with last.pt from step 3: the resumed run logs
+    steps 4 to 6 again, and log.csv keeps one row per step."""
+    from sogt.train import loop
+
+    cfg = TrainConfig(data=str(rendered), out=str(tmp_path / "run"), steps=7,
+                      **{**MINI, "batch": 2, "checkpoint_every": 3})
+    save = loop.save_checkpoint
+
+    def die_at_six(path, **state):
+        if state["step"] == 6:
+            raise KeyboardInterrupt
+        save(path, **state)
+
+    monkeypatch.setattr(loop, "save_checkpoint", die_at_six)
+    with pytest.raises(KeyboardInterrupt):
+        train(cfg, show_progress=False, log_every=1)
+    log = tmp_path / "run" / "log.csv"
+    assert [int(r["step"]) for r in csv.DictReader(open(log))] == [1, 2, 3, 4, 5, 6]
+    monkeypatch.setattr(loop, "save_checkpoint", save)
+    train(cfg, resume=True, show_progress=False, log_every=1)
+    assert [int(r["step"]) for r in csv.DictReader(open(log))] == list(range(1, 8))
+
+
 def test_a_run_whose_loss_runs_away_stops_and_keeps_a_checkpoint_from_before(rendered, tmp_path, monkeypatch):
     """The loss made 1000x larger from step 9 on: with a 4-step guard the run stops at step
     11, and since last.pt (step 10) is inside the alarm's window, previous.pt (step 5) takes

@@ -4,6 +4,7 @@ resume, CSV log of every loss term, DDP under torchrun)."""
 from __future__ import annotations
 
 import csv
+import io
 import itertools
 import math
 import os
@@ -17,7 +18,7 @@ import torch
 
 from ..bop import paths
 from ..errors import SogtError, SogtWarning, check_at_least
-from ..fileio import atomic_path, ensure_writable_dir, keep_copy, write_json
+from ..fileio import atomic_path, ensure_writable_dir, keep_copy, write_bytes, write_json
 from ..progress import progress
 from .augment import augment_batch
 from .dataset import ObjectTable, SceneDataset, ShardDataset
@@ -278,6 +279,20 @@ def log_columns(log_path: Path, row: dict) -> list[str]:
     return names + [k for k in LATE_TERMS if k not in row] + ["grad_norm"]
 
 
+def trim_log(log_path: Path, step: int) -> None:
+    """Drop log.csv's rows past `step`, the checkpoint a resumed run restarts from, so that the
+    steps it logged after that checkpoint and before it was stopped are not logged twice."""
+    if not log_path.is_file():
+        return
+    with open(log_path, newline="") as f:
+        rows = list(csv.reader(f))
+    kept = rows[:1] + [r for r in rows[1:] if r and int(r[0]) <= step]
+    if len(kept) < len(rows):
+        text = io.StringIO(newline="")
+        csv.writer(text, lineterminator="\r\n").writerows(kept)
+        write_bytes(log_path, text.getvalue().encode())
+
+
 def train(cfg: TrainConfig, resume: bool = False, show_progress: bool = True, log_every: int = 10) -> dict:
     """Train; returns {"steps", "seconds", "last": {term: value}, "checkpoint"}. A run folder
     that holds a checkpoint is continued only with resume=True."""
@@ -331,6 +346,8 @@ def train(cfg: TrainConfig, resume: bool = False, show_progress: bool = True, lo
     if rank == 0:
         write_json(out / "config.json", {**asdict(cfg), "net_config": asdict(net.cfg), "obj_ids": table.obj_ids})
     log_path = out / "log.csv"
+    if rank == 0 and state is not None:
+        trim_log(log_path, step)
     log_file = open(log_path, "a", newline="") if rank == 0 else None
     writer = None
     bar = progress(cfg.steps, "train", show_progress and rank == 0, unit="step")
