@@ -212,10 +212,12 @@ def _torch_or_exit():
               help="Clip the gradients' global L2 norm to this, as SO-Pose does (0: no clip).")
 @click.option("--checkpoint-every", type=int, default=500, show_default=True, help="Steps between checkpoints (last.pt; the one before stays as previous.pt).")
 @click.option("--device", default=None, help="cpu, cuda, cuda:1 (default: a GPU when present).")
+@click.option("--amp/--no-amp", default=None, help="float16 autocast with loss scaling (default: on a GPU, not on a CPU, "
+              "where float16 is an order of magnitude slower).")
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its last checkpoint. A run whose loss "
               "runs away (its 100-step median 3x its lowest) stops, and keeps a checkpoint from before.")
 def train(data, out, objects, split, scenes, layout, preset, batch, lr, steps, workers, seed, no_q, no_cl,
-          backbone_weights, clip_grad, checkpoint_every, device, resume):
+          backbone_weights, clip_grad, checkpoint_every, device, amp, resume):
     """Train SO-Pose on sogt renders or BOP data with sogt targets (DDP under torchrun)."""
     _torch_or_exit()
     from .train.loop import TrainConfig, train as run_train
@@ -223,7 +225,7 @@ def train(data, out, objects, split, scenes, layout, preset, batch, lr, steps, w
     cfg = TrainConfig(data=data, out=out, objects=_ids(objects), split=split, scenes=_scene_ids(scenes),
                       layout=layout, preset=preset, batch=batch, lr=lr, steps=steps, workers=workers, seed=seed,
                       use_q=not no_q, use_cl=not no_cl, backbone_weights=backbone_weights, clip_grad=clip_grad,
-                      checkpoint_every=checkpoint_every, device=device)
+                      checkpoint_every=checkpoint_every, device=device, amp=amp)
     report = run_train(cfg, resume=resume)
     click.echo(f"{report['steps']} steps in {report['seconds']:.1f} s; last loss {report['last'].get('loss', float('nan')):.4f}; "
                f"checkpoint {report['checkpoint']}")

@@ -236,6 +236,40 @@ def test_the_gradients_are_clipped_to_their_global_norm(rendered, tmp_path):
     assert free > 100 * clipped, (free, clipped)
 
 
+def test_amp_clips_the_unscaled_gradients(rendered, tmp_path):
+    """Under AMP the clip and log.csv's grad_norm see the true gradients, not ones scaled by
+    the loss scale (65536 at the start). float16 autocast runs on a CPU too, only slowly."""
+    def first_norm(amp):
+        out = tmp_path / f"amp{amp}"
+        train(TrainConfig(data=str(rendered), out=str(out), scenes=[0], steps=1, amp=amp, **MINI),
+              show_progress=False, log_every=1)
+        (row,) = csv.DictReader(open(out / "log.csv"))
+        return float(row["grad_norm"]), torch.load(out / "last.pt", weights_only=True)["scaler"]
+
+    (norm_amp, scaler), (norm, no_scaler) = first_norm(True), first_norm(False)
+    assert norm > 0.1 and norm_amp == pytest.approx(norm, rel=0.05), (norm_amp, norm)
+    assert scaler["scale"] == 65536.0 and no_scaler == {}
+
+
+def test_a_run_resumes_with_amp_switched_on_and_keeps_its_loss_scale(rendered, tmp_path):
+    """A checkpoint saved without AMP (a CPU run) resumes with it (a GPU): before, its empty
+    scaler state made the resume fail. The loss scale a checkpoint holds is the one resumed."""
+    out = tmp_path / "run"
+
+    def run(steps, amp):
+        cfg = TrainConfig(data=str(rendered), out=str(out), scenes=[0], steps=steps, amp=amp,
+                          **{**MINI, "checkpoint_every": 1})
+        train(cfg, resume=steps > 1, show_progress=False)
+        return torch.load(out / "last.pt", weights_only=True)
+
+    assert run(1, amp=False)["scaler"] == {}
+    state = run(2, amp=True)
+    assert state["step"] == 2 and state["scaler"]["scale"] == 65536.0
+    state["scaler"]["scale"] = 1024.0
+    torch.save(state, out / "last.pt")
+    assert run(3, amp=True)["scaler"]["scale"] in (1024.0, 512.0)  # 512: that step overflowed
+
+
 def test_existing_run_needs_resume_and_matching_config(rendered, tmp_path):
     cfg = TrainConfig(data=str(rendered), out=str(tmp_path / "r"), scenes=[0], steps=1, **MINI)
     train(cfg, show_progress=False)

@@ -55,6 +55,7 @@ class TrainConfig:
     clip_grad: float = CLIP_GRAD
     checkpoint_every: int = 500
     device: str | None = None
+    amp: bool | None = None  # float16 autocast and loss scaling; None: on a GPU only
     net: dict = field(default_factory=dict)
 
     def check(self) -> None:
@@ -316,8 +317,8 @@ def train(cfg: TrainConfig, resume: bool = False, show_progress: bool = True, lo
     sched = torch.optim.lr_scheduler.LambdaLR(opt.inner, lambda s: lr_factor(s, cfg.steps))
     weights = LossWeights(use_q=cfg.use_q, use_cl=cfg.use_cl)
     points = torch.as_tensor(table.points * 1e-3, dtype=torch.float32, device=device)
-    amp = device.type == "cuda"
-    scaler = torch.amp.GradScaler("cuda", enabled=amp)
+    amp = device.type == "cuda" if cfg.amp is None else cfg.amp
+    scaler = torch.amp.GradScaler(device.type, enabled=amp)
 
     step, epoch, start_in_epoch, shuffled = 0, 0, 0, None
     if state is not None:
@@ -327,7 +328,7 @@ def train(cfg: TrainConfig, resume: bool = False, show_progress: bool = True, lo
             net.load_state_dict(state["model"])
             opt.load_state_dict(state["optimizer"])
             sched.load_state_dict(state["scheduler"])
-            if "scaler" in state:  # checkpoints before 2026-12-16 lack it
+            if state.get("scaler"):  # empty when saved without AMP; absent before 2026-12-16
                 scaler.load_state_dict(state["scaler"])
         except (RuntimeError, ValueError, KeyError) as exc:
             raise SogtError(f"{ckpt_path} does not fit this run (other objects or settings?): "
@@ -341,7 +342,7 @@ def train(cfg: TrainConfig, resume: bool = False, show_progress: bool = True, lo
     saved_step = state["step"] if state else None
     ddp = net
     if world > 1:
-        ddp = torch.nn.parallel.DistributedDataParallel(net, device_ids=[local_rank] if amp else None)
+        ddp = torch.nn.parallel.DistributedDataParallel(net, device_ids=[local_rank] if device.type == "cuda" else None)
 
     if rank == 0:
         write_json(out / "config.json", {**asdict(cfg), "net_config": asdict(net.cfg), "obj_ids": table.obj_ids})
