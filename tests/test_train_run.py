@@ -281,6 +281,30 @@ def test_existing_run_needs_resume_and_matching_config(rendered, tmp_path):
         train(TrainConfig(**{**cfg.__dict__, "use_q": False}), resume=True, show_progress=False)
 
 
+def test_a_run_folder_takes_one_process_at_a_time(rendered, tmp_path):
+    """While a process trains in a run folder, a second `sogt train` there (fresh or --resume)
+    stops with one line naming it, before it writes anything; once the first lets go, the
+    resume goes on, and no lock is left behind."""
+    from sogt import locks
+    from sogt.train.loop import RUN_LOCK
+
+    busy = r"another `sogt train` \(pid \d+\) is running in"
+    run, starting = tmp_path / "r", tmp_path / "starting"  # starting: no checkpoint yet
+    cfg = TrainConfig(data=str(rendered), out=str(run), scenes=[0], steps=1, **MINI)
+    train(cfg, show_progress=False)
+    before = {p.name: p.read_bytes() for p in run.iterdir()}
+    starting.mkdir()
+    with locks.hold(run / RUN_LOCK, "held by the test"), locks.hold(starting / RUN_LOCK, "held by the test"):
+        with pytest.raises(SogtError, match=busy):
+            train(TrainConfig(**{**cfg.__dict__, "steps": 2}), resume=True, show_progress=False)
+        with pytest.raises(SogtError, match=busy):
+            train(TrainConfig(**{**cfg.__dict__, "out": str(starting)}), show_progress=False)
+        assert {p.name: p.read_bytes() for p in run.iterdir() if p.name != RUN_LOCK} == before
+        assert [p.name for p in starting.iterdir()] == [RUN_LOCK]
+    assert train(TrainConfig(**{**cfg.__dict__, "steps": 2}), resume=True, show_progress=False)["steps"] == 2
+    assert not (run / RUN_LOCK).exists()
+
+
 def test_trains_from_webdataset_shards(rendered, tmp_path):
     """--data DIR/wds finds the shards and ../models, and yields exactly the scene folders'
     instances; a short run on it trains."""

@@ -3,6 +3,7 @@ resume, CSV log of every loss term, DDP under torchrun)."""
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import itertools
@@ -16,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from .. import locks
 from ..bop import paths
 from ..errors import SogtError, SogtWarning, check_at_least
 from ..fileio import atomic_path, ensure_writable_dir, keep_copy, write_bytes, write_json
@@ -32,6 +34,7 @@ COSINE_FROM = 0.72  # SO-Pose/GDR-Net: flat lr, then cosine annealing over the l
 CLIP_GRAD = 10.0  # SO-Pose's global gradient-norm clip (its float32 path)
 WARMUP, WARMUP_FACTOR = 1000, 0.001  # GDR-Net's linear warm-up: 1,000 iterations from 0.1% of the lr
 CHECKPOINT, PREVIOUS = "last.pt", "previous.pt"  # PREVIOUS: the checkpoint CHECKPOINT replaced
+RUN_LOCK = ".sogt-train.lock"  # held by the process that writes the run folder
 
 
 @dataclass
@@ -296,7 +299,12 @@ def trim_log(log_path: Path, step: int) -> None:
 
 def train(cfg: TrainConfig, resume: bool = False, show_progress: bool = True, log_every: int = 10) -> dict:
     """Train; returns {"steps", "seconds", "last": {term: value}, "checkpoint"}. A run folder
-    that holds a checkpoint is continued only with resume=True."""
+    that holds a checkpoint is continued only with resume=True, and by one process at a time."""
+    with contextlib.ExitStack() as held:  # the run folder's lock, taken once the folder exists
+        return _train(cfg, resume, show_progress, log_every, held)
+
+
+def _train(cfg: TrainConfig, resume: bool, show_progress: bool, log_every: int, held: contextlib.ExitStack) -> dict:
     cfg.check()
     rank, world, local_rank = _distributed()
     device = _device(cfg, local_rank)
@@ -313,6 +321,8 @@ def train(cfg: TrainConfig, resume: bool = False, show_progress: bool = True, lo
     state = read_checkpoint(ckpt_path, device) if ckpt_path.exists() else None
     if rank == 0:
         ensure_writable_dir(out)
+        held.enter_context(locks.hold(out / RUN_LOCK, f"another `sogt train` (pid {{pid}}) is running in {out}; "
+                                                      f"wait for it to end, or stop it"))
     opt = ranger(net.parameters(), lr=cfg.lr)
     sched = torch.optim.lr_scheduler.LambdaLR(opt.inner, lambda s: lr_factor(s, cfg.steps))
     weights = LossWeights(use_q=cfg.use_q, use_cl=cfg.use_cl)
