@@ -273,8 +273,6 @@ def test_a_run_resumes_with_amp_switched_on_and_keeps_its_loss_scale(rendered, t
 def test_existing_run_needs_resume_and_matching_config(rendered, tmp_path):
     cfg = TrainConfig(data=str(rendered), out=str(tmp_path / "r"), scenes=[0], steps=1, **MINI)
     train(cfg, show_progress=False)
-    # AMP's loss scale travels with the checkpoint (empty while AMP is off, on the CPU).
-    assert "scaler" in torch.load(tmp_path / "r" / "last.pt", weights_only=True)
     with pytest.raises(SogtError, match="--resume"):
         train(cfg, show_progress=False)
     with pytest.raises(SogtError, match="another preset"):
