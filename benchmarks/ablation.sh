@@ -34,7 +34,7 @@ for cfg in "full:" "ours_s:--no-cl" "no_q:--no-q"; do
       start=$(date +%s)
       python3 cli.py train --data "$D" --scenes "0-$((LAST - 1))" --out "$run" --preset cpu-mini --steps "$STEPS" \
         --lr 3e-3 --batch 16 --workers 1 --seed "$seed" --checkpoint-every 500 $flags "${resume[@]}"
-      echo $(( $(date +%s) - start )) >> "$run/train_seconds"  # one line per sitting
+      echo $(( $(date +%s) - start )) >> "$run/train_seconds"  # one line per sitting; log.csv's seconds, when there, is read first
       python3 cli.py eval --checkpoint "$run/last.pt" --data "$D" --split train_pbr --scenes "$LAST" \
         --out "$run/scores.tmp.json"
       mv "$run/scores.tmp.json" "$run/scores.json"

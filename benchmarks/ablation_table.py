@@ -73,11 +73,25 @@ def median_errors(run: Path, data: Path) -> tuple[float, float]:
     return float(np.median(re)), float(np.median(te))
 
 
-def loss_by_fifth(run: Path) -> list[float]:
-    """The mean total loss over each fifth of the run's log.csv (fewer parts for a log of fewer rows)."""
+def read_log(run: Path) -> list[dict]:
     with open(run / "log.csv", newline="") as f:
-        losses = [float(row["loss"]) for row in csv.DictReader(f)]
+        return list(csv.DictReader(f))
+
+
+def loss_by_fifth(log: list[dict]) -> list[float]:
+    """The mean total loss over each fifth of a run's log.csv rows (fewer parts for fewer rows)."""
+    losses = [float(row["loss"]) for row in log]
     return [round(float(np.mean(part)), 4) for part in np.array_split(losses, min(5, len(losses)))]
+
+
+def train_seconds(run: Path, log: list[dict]) -> float | None:
+    """The run's training seconds: log.csv's last `seconds` (summed over sittings by the trainer,
+    since 2026-12-17), else the sum of ablation.sh's RUN/train_seconds, one line per sitting that
+    finished (a sitting killed mid-run is missing there)."""
+    if log and log[-1].get("seconds"):
+        return float(log[-1]["seconds"])
+    wall = run / "train_seconds"
+    return sum(float(s) for s in wall.read_text().split()) if wall.exists() else None
 
 
 def _git(*args: str) -> str:
@@ -116,7 +130,7 @@ def record(out: Path, arm: str, seed: int) -> Path:
     digest = check(out)
     config = json.loads((run / "config.json").read_text())
     scores = json.loads((run / "scores.json").read_text())
-    wall = run / "train_seconds"
+    log = read_log(run)
     rotation, translation = median_errors(run, data)
     path = record_path(arm, seed)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -124,10 +138,10 @@ def record(out: Path, arm: str, seed: int) -> Path:
         "arm": arm, "seed": seed,
         "overall": scores["overall"],
         "median_rotation_deg": rotation, "median_translation_mm": translation,
-        "loss_by_fifth": loss_by_fifth(run),
+        "loss_by_fifth": loss_by_fifth(log),
         "train": {k: config[k] for k in ("preset", "steps", "lr", "batch", "clip_grad", "use_q", "use_cl", "augment",
                                           "scenes", "seed")},
-        "train_seconds": sum(float(s) for s in wall.read_text().split()) if wall.exists() else None,
+        "train_seconds": train_seconds(run, log),
         "data": {"sha256": digest,
                  "render": json.loads((data / "sogt_render.json").read_text())["n"]},
         "code": _git("rev-parse", "HEAD") + ("+changes" if _git("status", "--porcelain", "--", "sogt") else ""),

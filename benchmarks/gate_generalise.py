@@ -74,7 +74,7 @@ def main():
         held = gt_box_pose_errors(run / "last.pt", data, "train_pbr", test_scenes, tmp / "held.json")
         seen = gt_box_pose_errors(run / "last.pt", data, "train_pbr", train_scenes[:1], tmp / "seen.json")
         log = list(csv.DictReader(open(run / "log.csv")))
-    for term in [k for k in log[0] if k not in ("step", "epoch", "lr")]:
+    for term in [k for k in log[0] if k not in ("step", "epoch", "lr", "seconds")]:
         values = np.array([float(r[term] or "nan") for r in log])  # a row every 10 steps; L_cl starts late
         curve = "  ".join(f"{np.nanmean(part):.3f}" if np.isfinite(part).any() else "-"
                           for part in np.array_split(values, 5))

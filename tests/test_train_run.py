@@ -86,12 +86,22 @@ def test_a_killed_run_resumes_to_the_same_weights(rendered, tmp_path, monkeypatc
 
 def test_a_run_stopped_between_checkpoints_logs_each_step_once(rendered, tmp_path, monkeypatch):
     """Stopped at step 6 before its checkpoint, with last.pt from step 3: the resumed run logs
-    steps 4 to 6 again, and log.csv keeps one row per step."""
+    steps 4 to 6 again, and log.csv keeps one row per step. Its seconds go on from the
+    checkpoint's, so they rise step by step across the two sittings (each step made to take
+    at least 0.1 s)."""
+    import time
+
     from sogt.train import loop
 
     cfg = TrainConfig(data=str(rendered), out=str(tmp_path / "run"), steps=7,
                       **{**MINI, "batch": 2, "checkpoint_every": 3})
-    save = loop.save_checkpoint
+    save, total_loss = loop.save_checkpoint, loop.total_loss
+
+    def slow_loss(*args):
+        time.sleep(0.1)
+        return total_loss(*args)
+
+    monkeypatch.setattr(loop, "total_loss", slow_loss)
 
     def die_at_six(path, **state):
         if state["step"] == 6:
@@ -104,8 +114,13 @@ def test_a_run_stopped_between_checkpoints_logs_each_step_once(rendered, tmp_pat
     log = tmp_path / "run" / "log.csv"
     assert [int(r["step"]) for r in csv.DictReader(open(log))] == [1, 2, 3, 4, 5, 6]
     monkeypatch.setattr(loop, "save_checkpoint", save)
+    checkpoint_seconds = torch.load(tmp_path / "run" / "last.pt", weights_only=True)["seconds"]
     train(cfg, resume=True, show_progress=False, log_every=1)
-    assert [int(r["step"]) for r in csv.DictReader(open(log))] == list(range(1, 8))
+    rows = list(csv.DictReader(open(log)))
+    assert [int(r["step"]) for r in rows] == list(range(1, 8))
+    seconds = [float(r["seconds"]) for r in rows]
+    assert all(b - a >= 0.1 for a, b in zip(seconds, seconds[1:])), seconds
+    assert seconds[2] == pytest.approx(checkpoint_seconds, abs=0.05) and seconds[0] >= 0.1
 
 
 def test_a_run_whose_loss_runs_away_stops_and_keeps_a_checkpoint_from_before(rendered, tmp_path, monkeypatch):

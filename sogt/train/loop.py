@@ -350,6 +350,9 @@ def _train(cfg: TrainConfig, resume: bool, show_progress: bool, log_every: int, 
         set_lr(opt, sched, cfg.lr, cfg.steps)
     guard = DivergenceGuard.from_state(state["guard"]) if state is not None and "guard" in state else DivergenceGuard()
     saved_step = state["step"] if state else None
+    # Training seconds summed over the sittings up to the checkpoint resumed from (the work a
+    # stopped sitting did after its last checkpoint is redone, and counted once).
+    seconds_before = float(state.get("seconds", 0.0)) if state else 0.0  # absent before 2026-12-17
     ddp = net
     if world > 1:
         ddp = torch.nn.parallel.DistributedDataParallel(net, device_ids=[local_rank] if device.type == "cuda" else None)
@@ -407,12 +410,13 @@ def _train(cfg: TrainConfig, resume: bool, show_progress: bool, log_every: int, 
                 last = {"loss": watched.item(), **terms}  # under DDP: the mean over the ranks
                 ratio = guard.update(last["loss"])
                 if ratio is not None:
-                    held = roll_back(out, step - guard.window, saved_step) if rank == 0 else "rank 0 keeps the checkpoints"
+                    kept = roll_back(out, step - guard.window, saved_step) if rank == 0 else "rank 0 keeps the checkpoints"
                     raise SogtError(f"the loss ran away at step {step}: its median over the last {guard.window} "
                                     f"steps is {guard.median():.3g}, {ratio:.1f}x its lowest ({guard.lowest:.3g}); "
-                                    f"{held}; lower --lr and --resume")
+                                    f"{kept}; lower --lr and --resume")
                 if log_file is not None and (step % log_every == 0 or step == cfg.steps):
-                    row = {"step": step, "epoch": epoch, "lr": sched.get_last_lr()[0], **last,
+                    row = {"step": step, "epoch": epoch, "lr": sched.get_last_lr()[0],
+                           "seconds": round(seconds_before + time.perf_counter() - t0, 2), **last,
                            "grad_norm": float(grad_norm)}
                     if writer is None:
                         writer = csv.DictWriter(log_file, fieldnames=log_columns(log_path, row),
@@ -426,7 +430,7 @@ def _train(cfg: TrainConfig, resume: bool, show_progress: bool, log_every: int, 
                 if rank == 0 and (step % cfg.checkpoint_every == 0 or step == cfg.steps):
                     save_checkpoint(ckpt_path, model=net.state_dict(), optimizer=opt.state_dict(),
                                     scheduler=sched.state_dict(), scaler=scaler.state_dict(), shuffle=buffer.state(),
-                                    guard=guard.state(),
+                                    guard=guard.state(), seconds=seconds_before + time.perf_counter() - t0,
                                     step=step, epoch=epoch, in_epoch=consumed[0],
                                     config=asdict(cfg), net_config=asdict(net.cfg), obj_ids=table.obj_ids)
                     saved_step = step
