@@ -11,6 +11,7 @@ digest, and the table refuses records whose digests differ.
 Run: python3 benchmarks/ablation_table.py check OUT             (ablation.sh: after the render)
      python3 benchmarks/ablation_table.py recorded ARM SEED     (exit 0 if that run is recorded)
      python3 benchmarks/ablation_table.py record OUT ARM SEED   (ablation.sh: after each run)
+     python3 benchmarks/ablation_table.py code                   (what sogt/ changed between the records' commits)
      python3 benchmarks/ablation_table.py                        (the table, mean ± sample std)
 """
 
@@ -181,6 +182,19 @@ def table(records: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def code_changes(records: list[dict]) -> str:
+    """What changed under sogt/ between the commits the records were made at, in the order
+    they were recorded: the records name commits, so whether the training code is the same
+    across a table is read here, not assumed."""
+    commits = list(dict.fromkeys(r["code"].removesuffix("+changes") for r in sorted(records, key=lambda r: r["date"])))
+    lines = [f"{r['arm']}-seed{r['seed']}: {r['code'][:12]}{'+changes' if r['code'].endswith('+changes') else ''}"
+             for r in records]
+    for old, new in zip(commits, commits[1:]):
+        changed = _git("diff", "--stat", old, new, "--", "sogt") or " (nothing)"
+        lines.append(f"sogt/ from {old[:12]} to {new[:12]}:\n{changed}")
+    return "\n".join(lines)
+
+
 def main(argv: list[str]) -> None:
     if argv[:1] == ["record"] and len(argv) == 4:
         print(record(Path(argv[1]), argv[2], int(argv[3])))
@@ -188,6 +202,8 @@ def main(argv: list[str]) -> None:
         raise SystemExit(0 if record_path(argv[1], int(argv[2])).exists() else 1)
     elif argv[:1] == ["check"] and len(argv) == 2:
         print(check(Path(argv[1])))
+    elif argv == ["code"]:
+        print(code_changes(read_records()))
     elif not argv:
         print(table(read_records()))
     else:
