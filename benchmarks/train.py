@@ -6,8 +6,10 @@
    Also the cost of the batch-side augmentation that the workers hand to the device.
 2. Train step time at batch 24 on the CPU (forward, backward, Ranger step) for cpu-mini and
    full ResNet-34, and on a GPU when one is present.
+3. (--part radam) Ranger's inner RAdam step: the per-tensor loop the trainer uses against
+   torch's foreach form, and how far their weights drift apart.
 
-Run: python3 benchmarks/train.py [--data DIR] [--images 40] [--steps 3]
+Run: python3 benchmarks/train.py [--data DIR] [--images 40] [--steps 3] [--part radam]
 (without --data, a small demo dataset is rendered first).
 """
 
@@ -125,14 +127,44 @@ def bench_step(data: Path, preset: str, device: str, steps: int, batch: int = 24
     return float(np.median(times[1:]))
 
 
+def bench_radam(preset: str, steps: int = 40) -> tuple[float, float, float]:
+    """Ranger's inner step, torch's RAdam as the trainer builds it (per-tensor loop) against
+    its foreach form, on a preset's parameters with fixed random gradients: (loop s/step,
+    foreach s/step, largest weight difference after `steps` steps)."""
+    torch.manual_seed(0)
+    params = list(SOPoseNet(NetConfig(n_objects=1, **PRESETS[preset])).parameters())
+    grads = [[torch.randn_like(p) * 1e-2 for p in params] for _ in range(8)]
+    seconds, weights = [], []
+    for foreach in (False, True):
+        mine = [p.detach().clone() for p in params]
+        opt = torch.optim.RAdam(mine, lr=3e-3, betas=(0.95, 0.999), eps=1e-5, foreach=foreach)
+        start = time.perf_counter()
+        for s in range(steps):
+            for p, g in zip(mine, grads[s % 8]):
+                p.grad = g
+            opt.step()
+        seconds.append((time.perf_counter() - start) / steps)
+        weights.append(mine)
+    diff = max(float((a - b).abs().max()) for a, b in zip(*weights))
+    return seconds[0], seconds[1], diff
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", type=Path, default=None)
     ap.add_argument("--images", type=int, default=40)
     ap.add_argument("--steps", type=int, default=3)
+    ap.add_argument("--part", choices=("all", "radam"), default="all", help="radam: only the optimiser step")
     args = ap.parse_args()
     torch.set_num_threads(1)
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}")
+    if args.part == "radam":
+        torch.set_num_threads(os.cpu_count())
+        loop, foreach, diff = bench_radam("cpu-mini")
+        print(f"[RAdam step, cpu-mini's parameters, {os.cpu_count()} CPU threads] per-tensor loop (the trainer's) "
+              f"{loop * 1e3:.1f} ms, foreach {foreach * 1e3:.1f} ms -> {loop / foreach:.2f}x; "
+              f"largest weight difference after 40 steps {diff:.2g}")
+        return
     with tempfile.TemporaryDirectory() as tmp:
         data = args.data or render_demo(Path(tmp) / "demo", 10)
         bench_pipeline(data, args.images, "full")
