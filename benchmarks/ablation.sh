@@ -8,7 +8,8 @@
 # Each finished run is recorded in docs/ablation/runs/ (benchmarks/ablation_table.py record) and
 # skipped from then on, in any sitting, so the 9 runs (about 90 minutes each on two CPU cores, scoring included)
 # can span sittings and machines; a stopped run resumes from its checkpoint. The render is
-# digested first and refused if the records were made on another one. Commit the records.
+# digested first and refused if the records were made on one with other GT (its RGB noise
+# differs between CPU instruction sets, docs/cluster.md). Commit the records.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${1:?usage: benchmarks/ablation.sh OUT_DIR}

@@ -3,10 +3,11 @@
 A run of benchmarks/ablation.sh takes about 80 minutes of two CPU cores, and a machine here
 lasts one sitting, so the nine runs span sittings. Each finished run is therefore recorded in
 the repository (docs/ablation/runs/ARM-seedS.json: its scores, median errors, training
-settings, wall time, commit, machine and the digest of the data it was trained and scored on),
-and the table is made from those records. Runs of different data are never averaged: the
-render is deterministic, so every sitting's render of the same settings must give the same
-digest, and the table refuses records whose digests differ.
+settings, wall time, commit, machine and the digests of the data it was trained and scored on),
+and the table is made from those records. Runs of different labels are never averaged. A
+render's GT (masks, depth, coordinates, Q, the JSON files) is the same on every CPU, but its
+path-traced RGB is the same only on one instruction set (docs/cluster.md), so a record keeps a digest
+of the GT and one of the RGB, and the table refuses records whose GT digests differ.
 
 Run: python3 benchmarks/ablation_table.py check OUT             (ablation.sh: after the render)
      python3 benchmarks/ablation_table.py recorded ARM SEED     (exit 0 if that run is recorded)
@@ -35,7 +36,7 @@ sys.path.insert(0, str(ROOT))
 from sogt.bop.scenewise import SceneReader  # noqa: E402
 from sogt.eval.metrics import rotation_error_deg, translation_error_mm  # noqa: E402
 from sogt.eval.results import read_results  # noqa: E402
-from sogt.fileio import write_bytes, write_json  # noqa: E402
+from sogt.fileio import write_json  # noqa: E402
 
 RECORDS = Path(os.environ.get("ABLATION_RECORDS", ROOT / "docs" / "ablation" / "runs")).resolve()
 ARMS = [("full", "SO-Pose (full)"), ("ours_s", "Ours(S): no L_cl"), ("no_q", "single layer (--no-q)")]
@@ -48,15 +49,21 @@ def record_path(arm: str, seed: int) -> Path:
     return RECORDS / f"{arm}-seed{seed}.json"
 
 
-def data_digest(data: Path) -> str:
-    """sha256 over every file under `data` (relative path and bytes, in sorted order)."""
-    sha = hashlib.sha256()
+def data_digests(data: Path) -> dict[str, str]:
+    """sha256 over the files under `data` (relative path and bytes, in sorted order): `sha256`
+    over all of them, `gt_sha256` over all but the images in `rgb/` folders, `rgb_sha256` over
+    those images."""
+    shas = {key: hashlib.sha256() for key in ("sha256", "gt_sha256", "rgb_sha256")}
     for path in sorted(p for p in data.rglob("*") if p.is_file()):
-        sha.update(str(path.relative_to(data)).encode() + b"\0")
+        name = str(path.relative_to(data)).encode() + b"\0"
+        part = shas["rgb_sha256" if path.parent.name == "rgb" else "gt_sha256"]
+        for sha in (shas["sha256"], part):
+            sha.update(name)
         with open(path, "rb") as f:
             while chunk := f.read(1 << 20):
-                sha.update(chunk)
-    return sha.hexdigest()
+                shas["sha256"].update(chunk)
+                part.update(chunk)
+    return {key: sha.hexdigest() for key, sha in shas.items()}
 
 
 def median_errors(run: Path, data: Path) -> tuple[float, float]:
@@ -100,35 +107,58 @@ def _git(*args: str) -> str:
 
 
 def _cpu() -> str:
+    """The CPU's model name and whether it has AVX-512: drjit's LLVM backend compiles a render
+    for the CPU's instruction set, which decides the RGB bytes."""
     try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
+        info = Path("/proc/cpuinfo").read_text().splitlines()
     except OSError:
-        pass
-    return platform.processor() or platform.machine()
+        return platform.processor() or platform.machine()
+    name = next((line.split(":", 1)[1].strip() for line in info if line.startswith("model name")), platform.machine())
+    flags = next((line.split(":", 1)[1].split() for line in info if line.startswith("flags")), [])
+    return f"{name}, {'AVX-512' if 'avx512f' in flags else 'AVX2'}"
 
 
-def check(out: Path) -> str:
-    """Digest OUT/data (kept in OUT/data.sha256) and refuse it, exit 2, when the records
-    already made come from another render; returns the digest."""
-    digest_file = out / "data.sha256"
+# Records made before 2026-12-17 carry only `sha256`, the digest of every file: their GT is
+# taken as this render's when the code that renders is unchanged since their commit.
+RENDER_CODE = ["sogt", ":!sogt/train", ":!sogt/eval", ":!sogt/cli.py"]
+
+
+def render_code_changed(commit: str) -> bool:
+    commit = commit.removesuffix("+changes")
+    return subprocess.run(["git", "diff", "--quiet", commit, "HEAD", "--", *RENDER_CODE], cwd=ROOT).returncode != 0
+
+
+def same_labels(theirs: dict, digests: dict[str, str], commit: str) -> bool:
+    """Whether a record's data (its `data` entry, made at `commit`) has the GT of the render
+    digested as `digests`."""
+    if theirs["sha256"] == digests["sha256"]:
+        return True
+    if "gt_sha256" in theirs and "gt_sha256" in digests:
+        return theirs["gt_sha256"] == digests["gt_sha256"]
+    return "gt_sha256" in digests and not render_code_changed(commit)
+
+
+def check(out: Path) -> dict[str, str]:
+    """Digest OUT/data (kept in OUT/data.digests.json) and refuse it, exit 2, when the records
+    already made come from a render with other GT; returns the digests."""
+    digest_file = out / "data.digests.json"
     if not digest_file.exists():
-        write_bytes(digest_file, (data_digest(out / "data") + "\n").encode())
-    digest = digest_file.read_text().strip()
-    theirs = {r["data"]["sha256"] for r in read_records()} - {digest}
-    if theirs:
-        print(f"ablation: {out / 'data'} (sha256 {digest[:12]}) is not the render the records in "
-              f"{RECORDS} were made on ({', '.join(d[:12] for d in sorted(theirs))}); "
+        write_json(digest_file, data_digests(out / "data"))
+    digests = json.loads(digest_file.read_text())
+    others = sorted({r["data"].get("gt_sha256", r["data"]["sha256"])[:12] for r in read_records()
+                     if not same_labels(r["data"], digests, r["code"])})
+    if others:
+        print(f"ablation: {out / 'data'} (GT sha256 {digests['gt_sha256'][:12]}) is not the render the records in "
+              f"{RECORDS} were made on ({', '.join(others)}); "
               "render with the same settings and seed, or start a new table", file=sys.stderr)
         raise SystemExit(2)
-    return digest
+    return digests
 
 
 def record(out: Path, arm: str, seed: int) -> Path:
     """Write the record of the finished run OUT/ARM/seedSEED; returns its path."""
     run, data = out / arm / f"seed{seed}", out / "data"
-    digest = check(out)
+    digests = check(out)
     config = json.loads((run / "config.json").read_text())
     scores = json.loads((run / "scores.json").read_text())
     log = read_log(run)
@@ -143,8 +173,7 @@ def record(out: Path, arm: str, seed: int) -> Path:
         "train": {k: config[k] for k in ("preset", "steps", "lr", "batch", "clip_grad", "use_q", "use_cl", "augment",
                                           "scenes", "seed")},
         "train_seconds": train_seconds(run, log),
-        "data": {"sha256": digest,
-                 "render": json.loads((data / "sogt_render.json").read_text())["n"]},
+        "data": {**digests, "render": json.loads((data / "sogt_render.json").read_text())["n"]},
         "code": _git("rev-parse", "HEAD") + ("+changes" if _git("status", "--porcelain", "--", "sogt") else ""),
         "machine": f"{_cpu()}, {os.cpu_count()} cores, torch threads {os.environ.get('OMP_NUM_THREADS', 'default')}",
         "date": datetime.date.today().isoformat(),
@@ -159,12 +188,14 @@ def read_records() -> list[dict]:
 def table(records: list[dict]) -> str:
     """The markdown table: one row per arm, the mean ± sample std of its seeds (the value alone
     for one seed)."""
-    digests = {r["data"]["sha256"] for r in records}
+    labels = {r["data"]["gt_sha256"] for r in records if "gt_sha256" in r["data"]}
+    reference = max(records, key=lambda r: "gt_sha256" in r["data"])["data"] if records else {}
+    if len(labels) > 1 or not all(same_labels(r["data"], reference, r["code"]) for r in records):
+        raise SystemExit("ablation_table: the records come from renders with different GT; they cannot share a table")
     setups = {json.dumps({k: v for k, v in r["train"].items() if k not in ("seed", "use_q", "use_cl")},
                          sort_keys=True) for r in records}
-    if len(digests) > 1 or len(setups) > 1:
-        raise SystemExit(f"ablation_table: the records come from {len(digests)} renders and {len(setups)} "
-                         "training set-ups; they cannot share a table")
+    if len(setups) > 1:
+        raise SystemExit(f"ablation_table: the records come from {len(setups)} training set-ups; they cannot share a table")
     heads = [label for _, label in COLUMNS] + ["median R err (°)", "median t err (mm)"]
     lines = ["| run | seeds | " + " | ".join(heads) + " |", "|---|---|" + "---|" * len(heads)]
     for arm, label in ARMS:
@@ -179,7 +210,18 @@ def table(records: list[dict]) -> str:
             cells = [f"{m:.1f}" for m in rows[0]]
         seeds = ",".join(str(r["seed"]) for r in mine)
         lines.append(f"| {label} | {seeds} | " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+    return "\n".join(lines) + "\n\n" + renders(records)
+
+
+def renders(records: list[dict]) -> str:
+    """Which RGB realisation (the digest of every file, and the CPU it was rendered on) each
+    run trained and was scored on."""
+    by_render: dict[str, list[str]] = {}
+    for r in sorted(records, key=lambda r: (r["date"], r["arm"], r["seed"])):
+        key = f"{r['data']['sha256'][:12]} ({r['machine'].split(' cores')[0].rsplit(', ', 1)[0]})"
+        by_render.setdefault(key, []).append(f"{r['arm']} {r['seed']}")
+    return "Renders, by the digest of every file: " + "; ".join(
+        f"{key}: {', '.join(runs)}" for key, runs in by_render.items()) + "."
 
 
 def code_changes(records: list[dict]) -> str:
@@ -201,7 +243,7 @@ def main(argv: list[str]) -> None:
     elif argv[:1] == ["recorded"] and len(argv) == 3:
         raise SystemExit(0 if record_path(argv[1], int(argv[2])).exists() else 1)
     elif argv[:1] == ["check"] and len(argv) == 2:
-        print(check(Path(argv[1])))
+        print(json.dumps(check(Path(argv[1]))))
     elif argv == ["code"]:
         print(code_changes(read_records()))
     elif not argv:

@@ -5,6 +5,7 @@ import json
 import os
 import subprocess
 import sys
+import tarfile
 from pathlib import Path
 
 import numpy as np
@@ -111,6 +112,79 @@ def test_another_cpu_gives_the_same_bytes(base, tmp_path):
     env = dict(os.environ, PYTHONPATH=str(ROOT), **another_cpu())
     subprocess.run([sys.executable, "-c", code, str(out)], env=env, check=True, capture_output=True)
     assert digest(out) == digest(base)
+
+
+# sitecustomize for the render's processes (the render runs in worker processes): after
+# sogt starts the LLVM backend, make drjit compile for the CPU's next lower instruction set
+# and SIMD width, with drjit-core's jit_llvm_set_target (the Python package does not bind it).
+_LOWER_SIMD = """
+import ctypes, os
+import sogt.render.variant as variant
+
+started = variant.set_variant
+lowered = []
+
+
+def set_variant(prefer=None):
+    name = started(prefer)
+    if lowered:
+        return name
+    lowered.append(name)
+    import drjit as dr
+
+    core = ctypes.CDLL(os.path.join(os.path.dirname(dr.__file__), "libdrjit-core.so"))
+    width, features = core._Z21jit_llvm_vector_widthv, core._Z24jit_llvm_target_featuresv
+    width.restype, features.restype = ctypes.c_uint32, ctypes.c_char_p
+    native = width()
+    if name == "llvm_ad_rgb" and native > 4:
+        # AVX2 on an AVX-512 CPU, SSE4.2 on an AVX2 one
+        tier = ("+avx512", "+evex512", "+avx10", "+amx") if native >= 16 else ("+avx", "+fma", "+f16c")
+        lower = ",".join("-" + f[1:] if f.startswith(tier) else f for f in features().decode().split(","))
+        core._Z19jit_llvm_set_targetPKcS0_j(b"x86-64", lower.encode(), ctypes.c_uint32(native // 2))
+        with open(os.environ["SIMD_LOG"], "a") as log:
+            log.write(f"{native} {width()}\\n")
+    return name
+
+
+variant.set_variant = set_variant
+"""
+
+
+def test_another_simd_width_changes_the_rgb_noise_but_no_gt(base, tmp_path):
+    """On a CPU with other SIMD (AVX2 against AVX-512) Mitsuba's LLVM backend compiles other
+    instructions: the path-traced noise changes, the GT must not (docs/cluster.md)."""
+    import platform
+
+    if platform.machine() not in ("x86_64", "AMD64"):
+        pytest.skip("the instruction sets named here are x86's")
+    site, out, log = tmp_path / "site", tmp_path / "lower_simd", tmp_path / "simd.log"
+    site.mkdir()
+    (site / "sitecustomize.py").write_text(_LOWER_SIMD)
+    code = f"import sys; sys.path.insert(0, {str(ROOT / 'tests')!r}); from conftest import render; render(sys.argv[1])"
+    env = dict(os.environ, PYTHONPATH=f"{site}{os.pathsep}{ROOT}", SIMD_LOG=str(log))
+    done = subprocess.run([sys.executable, "-c", code, str(out)], env=env, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr[-2000:]
+    if not log.exists():
+        pytest.skip("no LLVM backend, or one already at its narrowest width")
+    assert {tuple(int(w) for w in line.split()) for line in log.read_text().splitlines()} in \
+        ({(16, 8)}, {(8, 4)})
+    theirs, mine = digest(out), digest(base)
+    assert theirs.keys() == mine.keys()
+    rgb = [name for name in mine if Path(name).parent.name == "rgb"]
+    assert any(theirs[name] != mine[name] for name in rgb), \
+        "the RGB no longer depends on the SIMD: docs/cluster.md and docs/ablation.md can say so"
+    shards = [name for name in mine if name.endswith(".tar")]
+    assert shards
+    keep = set(mine) - set(rgb) - set(shards)
+    assert {k: theirs[k] for k in keep} == {k: mine[k] for k in keep}
+    for name in shards:  # the shards carry the RGB too: compare their other members
+        assert _members_but_rgb(out / name) == _members_but_rgb(base / name)
+
+
+def _members_but_rgb(shard: Path) -> dict:
+    with tarfile.open(shard) as tar:
+        return {m.name: tar.extractfile(m).read() for m in tar.getmembers()
+                if m.isfile() and not m.name.endswith(".rgb.jpg")}
 
 
 def test_webdataset_shards_read_back(base):
