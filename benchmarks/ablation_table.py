@@ -115,7 +115,8 @@ def _cpu() -> str:
         return platform.processor() or platform.machine()
     name = next((line.split(":", 1)[1].strip() for line in info if line.startswith("model name")), platform.machine())
     flags = next((line.split(":", 1)[1].split() for line in info if line.startswith("flags")), [])
-    return f"{name}, {'AVX-512' if 'avx512f' in flags else 'AVX2'}"
+    simd = "AVX-512" if "avx512f" in flags else "AVX2" if "avx2" in flags else "no AVX2"
+    return f"{name}, {simd}"
 
 
 # Records made before 2026-12-17 carry only `sha256`, the digest of every file: their GT is
@@ -188,9 +189,8 @@ def read_records() -> list[dict]:
 def table(records: list[dict]) -> str:
     """The markdown table: one row per arm, the mean ± sample std of its seeds (the value alone
     for one seed)."""
-    labels = {r["data"]["gt_sha256"] for r in records if "gt_sha256" in r["data"]}
     reference = max(records, key=lambda r: "gt_sha256" in r["data"])["data"] if records else {}
-    if len(labels) > 1 or not all(same_labels(r["data"], reference, r["code"]) for r in records):
+    if not all(same_labels(r["data"], reference, r["code"]) for r in records):
         raise SystemExit("ablation_table: the records come from renders with different GT; they cannot share a table")
     setups = {json.dumps({k: v for k, v in r["train"].items() if k not in ("seed", "use_q", "use_cl")},
                          sort_keys=True) for r in records}

@@ -133,14 +133,18 @@ def set_variant(prefer=None):
     import drjit as dr
 
     core = ctypes.CDLL(os.path.join(os.path.dirname(dr.__file__), "libdrjit-core.so"))
-    width, features = core._Z21jit_llvm_vector_widthv, core._Z24jit_llvm_target_featuresv
+    try:
+        width, features = core._Z21jit_llvm_vector_widthv, core._Z24jit_llvm_target_featuresv
+        set_target = core._Z19jit_llvm_set_targetPKcS0_j
+    except AttributeError:  # another drjit-core: the test skips
+        return name
     width.restype, features.restype = ctypes.c_uint32, ctypes.c_char_p
     native = width()
     if name == "llvm_ad_rgb" and native > 4:
         # AVX2 on an AVX-512 CPU, SSE4.2 on an AVX2 one
         tier = ("+avx512", "+evex512", "+avx10", "+amx") if native >= 16 else ("+avx", "+fma", "+f16c")
         lower = ",".join("-" + f[1:] if f.startswith(tier) else f for f in features().decode().split(","))
-        core._Z19jit_llvm_set_targetPKcS0_j(b"x86-64", lower.encode(), ctypes.c_uint32(native // 2))
+        set_target(b"x86-64", lower.encode(), ctypes.c_uint32(native // 2))
         with open(os.environ["SIMD_LOG"], "a") as log:
             log.write(f"{native} {width()}\\n")
     return name
@@ -165,7 +169,7 @@ def test_another_simd_width_changes_the_rgb_noise_but_no_gt(base, tmp_path):
     done = subprocess.run([sys.executable, "-c", code, str(out)], env=env, capture_output=True, text=True)
     assert done.returncode == 0, done.stderr[-2000:]
     if not log.exists():
-        pytest.skip("no LLVM backend, or one already at its narrowest width")
+        pytest.skip("no LLVM backend, a drjit without jit_llvm_set_target, or one at its narrowest width")
     assert {tuple(int(w) for w in line.split()) for line in log.read_text().splitlines()} in \
         ({(16, 8)}, {(8, 4)})
     theirs, mine = digest(out), digest(base)
