@@ -3,7 +3,7 @@
 A run of benchmarks/ablation.sh takes about 80 minutes of two CPU cores, and a machine here
 lasts one sitting, so the nine runs span sittings. Each finished run is therefore recorded in
 the repository (docs/ablation/runs/ARM-seedS.json: its scores, median errors, training
-settings, wall time, commit, machine and the digests of the data it was trained and scored on),
+settings, wall time, commit, machine, package versions and the digests of the data it was trained and scored on),
 and the table is made from those records. Runs of different labels are never averaged. A
 render's GT (masks, depth, coordinates, Q, the JSON files) is the same on every CPU, but its
 path-traced RGB is the same only on one instruction set (docs/cluster.md), so a record keeps a digest
@@ -21,6 +21,7 @@ from __future__ import annotations
 import csv
 import datetime
 import hashlib
+import importlib.metadata
 import json
 import os
 import platform
@@ -102,6 +103,22 @@ def train_seconds(run: Path, log: list[dict]) -> float | None:
     return sum(float(s) for s in wall.read_text().split()) if wall.exists() else None
 
 
+# What decides a run's bytes besides sogt's own code: the renderer (RGB noise), the trainer's
+# kernels and the arrays' maths.
+PACKAGES = ["mitsuba", "drjit", "torch", "torchvision", "numpy", "scipy", "trimesh"]
+
+
+def versions() -> dict[str, str]:
+    """The installed versions of PACKAGES and of Python."""
+    found = {"python": platform.python_version()}
+    for name in PACKAGES:
+        try:
+            found[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            found[name] = "absent"
+    return found
+
+
 def _git(*args: str) -> str:
     return subprocess.run(["git", *args], cwd=ROOT, capture_output=True, text=True).stdout.strip()
 
@@ -177,6 +194,7 @@ def record(out: Path, arm: str, seed: int) -> Path:
         "data": {**digests, "render": json.loads((data / "sogt_render.json").read_text())["n"]},
         "code": _git("rev-parse", "HEAD") + ("+changes" if _git("status", "--porcelain", "--", "sogt") else ""),
         "machine": f"{_cpu()}, {os.cpu_count()} cores, torch threads {os.environ.get('OMP_NUM_THREADS', 'default')}",
+        "versions": versions(),
         "date": datetime.date.today().isoformat(),
     })
     return path
@@ -210,7 +228,7 @@ def table(records: list[dict]) -> str:
             cells = [f"{m:.1f}" for m in rows[0]]
         seeds = ",".join(str(r["seed"]) for r in mine)
         lines.append(f"| {label} | {seeds} | " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n\n" + renders(records)
+    return "\n".join(lines) + "\n\n" + renders(records) + "\n\n" + package_versions(records)
 
 
 def renders(records: list[dict]) -> str:
@@ -222,6 +240,17 @@ def renders(records: list[dict]) -> str:
         by_render.setdefault(key, []).append(f"{r['arm']} {r['seed']}")
     return "Renders, by the digest of every file: " + "; ".join(
         f"{key}: {', '.join(runs)}" for key, runs in by_render.items()) + "."
+
+
+def package_versions(records: list[dict]) -> str:
+    """Which package versions each run was made with (records from before 2026-12-17 do not
+    say)."""
+    by_versions: dict[str, list[str]] = {}
+    for r in sorted(records, key=lambda r: (r["date"], r["arm"], r["seed"])):
+        found = r.get("versions")
+        key = ", ".join(f"{k} {v}" for k, v in found.items()) if found else "not recorded"
+        by_versions.setdefault(key, []).append(f"{r['arm']} {r['seed']}")
+    return "Package versions: " + "; ".join(f"{key}: {', '.join(runs)}" for key, runs in by_versions.items()) + "."
 
 
 def code_changes(records: list[dict]) -> str:
