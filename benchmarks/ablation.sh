@@ -6,7 +6,7 @@
 #   environment: IMAGES (3000), PER_SCENE (100), STEPS (11000), SEEDS ("0 1 2"), THREADS (torch threads, 2),
 #   ABLATION_RECORDS (docs/ablation/runs; point a trial at another folder)
 # Each finished run is recorded in docs/ablation/runs/ (benchmarks/ablation_table.py record) and
-# skipped from then on, in any sitting, so the 9 runs (about 90 minutes each on two CPU cores, scoring included)
+# skipped from then on, in any sitting, so the 9 runs (75–100 minutes each on two CPU cores, scoring included)
 # can span sittings and machines; a stopped run resumes from its checkpoint. The render is
 # digested first and refused if the records were made on one with other GT (its RGB noise
 # differs between CPU instruction sets, docs/cluster.md). Commit the records.
@@ -19,6 +19,7 @@ PER_SCENE=${PER_SCENE:-100}
 D=$OUT/data
 if [ ! -f "$OUT/rendered" ]; then
   resume=(); [ -d "$D" ] && resume=(--resume)
+  rm -f "$OUT/data.digests.json"  # the digests of an earlier render
   python3 cli.py render --obj-ids 1 --n "$IMAGES" --spp 1 --images-per-scene $PER_SCENE --workers 2 --seed 0 \
     --out "$D" "${resume[@]}"
   touch "$OUT/rendered"
@@ -33,6 +34,9 @@ for cfg in "full:" "ours_s:--no-cl" "no_q:--no-q"; do
     if [ ! -f "$run/scores.json" ]; then
       resume=(); [ -f "$run/last.pt" ] && resume=(--resume)
       start=$(date +%s)
+      mkdir -p "$run"
+      dirty=$(git status --porcelain -- sogt benchmarks 2>/dev/null || true)
+      echo "$(git rev-parse HEAD 2>/dev/null || echo unknown)${dirty:++changes}" >> "$run/commits"  # one line per sitting
       python3 cli.py train --data "$D" --scenes "0-$((LAST - 1))" --out "$run" --preset cpu-mini --steps "$STEPS" \
         --lr 3e-3 --batch 16 --workers 1 --seed "$seed" --checkpoint-every 500 $flags "${resume[@]}"
       echo $(( $(date +%s) - start )) >> "$run/train_seconds"  # one line per sitting; log.csv's seconds, when there, is read first

@@ -1,6 +1,6 @@
 """The ablation table of docs/ablation.md, built from one record per finished run.
 
-A run of benchmarks/ablation.sh takes about 80 minutes of two CPU cores, and a machine here
+A run of benchmarks/ablation.sh takes 75–100 minutes of two CPU cores, and a machine here
 lasts one sitting, so the nine runs span sittings. Each finished run is therefore recorded in
 the repository (docs/ablation/runs/ARM-seedS.json: its scores, median errors, training
 settings, wall time, commit, machine, package versions and the digests of the data it was trained and scored on),
@@ -103,9 +103,10 @@ def train_seconds(run: Path, log: list[dict]) -> float | None:
     return sum(float(s) for s in wall.read_text().split()) if wall.exists() else None
 
 
-# What decides a run's bytes besides sogt's own code: the renderer (RGB noise), the trainer's
-# kernels and the arrays' maths.
-PACKAGES = ["mitsuba", "drjit", "torch", "torchvision", "numpy", "scipy", "trimesh"]
+# What decides a run's bytes besides sogt's own code: the renderer and denoiser (RGB), the
+# physics (the poses), the image and EXR encoders, the trainer's kernels and the arrays' maths.
+PACKAGES = ["mitsuba", "drjit", "pyoidn", "pybullet", "imageio", "OpenEXR", "webdataset", "torch", "torchvision",
+            "numpy", "scipy", "trimesh"]
 
 
 def versions() -> dict[str, str]:
@@ -119,8 +120,21 @@ def versions() -> dict[str, str]:
     return found
 
 
-def _git(*args: str) -> str:
-    return subprocess.run(["git", *args], cwd=ROOT, capture_output=True, text=True).stdout.strip()
+def _git(*args: str) -> str | None:
+    """git's output, or None where git fails (a commit missing from a shallow or older clone)."""
+    done = subprocess.run(["git", *args], cwd=ROOT, capture_output=True, text=True)
+    return done.stdout.rstrip() if done.returncode == 0 else None
+
+
+def _commit() -> str:
+    """HEAD, with `+changes` when sogt/ or benchmarks/ differ from it."""
+    return (_git("rev-parse", "HEAD") or "unknown") + ("+changes" if _git("status", "--porcelain", "--", "sogt", "benchmarks") else "")
+
+
+def _gpu() -> str:
+    import torch  # only here: the other commands need no trainer
+
+    return torch.cuda.get_device_name(0) if torch.cuda.is_available() else "no GPU"
 
 
 def _cpu() -> str:
@@ -136,24 +150,18 @@ def _cpu() -> str:
     return f"{name}, {simd}"
 
 
-# Records made before 2026-12-17 carry only `sha256`, the digest of every file: their GT is
-# taken as this render's when the code that renders is unchanged since their commit.
-RENDER_CODE = ["sogt", ":!sogt/train", ":!sogt/eval", ":!sogt/cli.py"]
+# The full arm's three records (AMD EPYC, 2026-12-16/17) predate the GT digest and carry only
+# the digest of every file. Their render's GT is taken to be the one the Xeon's render of the
+# same command has: the code that renders did not change between, and on the Xeon the GT did
+# not change with the instruction set (tests/test_render.py). No EPYC render's GT has been
+# digested; `check` on an EPYC render of this command confirms or refutes it.
+GT_OF_WHOLE = {"171aae3084637e3fdcb6cf8b70eb466750425979b6e02d69b142cc5f3ada4991":
+               "7eb8e6a2916cac171405be22579e08cb5af5addde4d866912616e177fe7be73b"}
 
 
-def render_code_changed(commit: str) -> bool:
-    commit = commit.removesuffix("+changes")
-    return subprocess.run(["git", "diff", "--quiet", commit, "HEAD", "--", *RENDER_CODE], cwd=ROOT).returncode != 0
-
-
-def same_labels(theirs: dict, digests: dict[str, str], commit: str) -> bool:
-    """Whether a record's data (its `data` entry, made at `commit`) has the GT of the render
-    digested as `digests`."""
-    if theirs["sha256"] == digests["sha256"]:
-        return True
-    if "gt_sha256" in theirs and "gt_sha256" in digests:
-        return theirs["gt_sha256"] == digests["gt_sha256"]
-    return "gt_sha256" in digests and not render_code_changed(commit)
+def gt_digest(data: dict) -> str | None:
+    """The GT sha256 of a record's `data` entry (or of `data_digests`), None where unknown."""
+    return data.get("gt_sha256") or GT_OF_WHOLE.get(data["sha256"])
 
 
 def check(out: Path) -> dict[str, str]:
@@ -163,14 +171,36 @@ def check(out: Path) -> dict[str, str]:
     if not digest_file.exists():
         write_json(digest_file, data_digests(out / "data"))
     digests = json.loads(digest_file.read_text())
-    others = sorted({r["data"].get("gt_sha256", r["data"]["sha256"])[:12] for r in read_records()
-                     if not same_labels(r["data"], digests, r["code"])})
+    assumed = GT_OF_WHOLE.get(digests["sha256"])
+    if assumed and assumed != digests["gt_sha256"]:
+        print(f"ablation: {out / 'data'} is the full arm's render, whose GT was taken to be {assumed[:12]}, "
+              f"but its GT digest is {digests['gt_sha256'][:12]}: GT_OF_WHOLE in {Path(__file__).name} is wrong, "
+              "and the full arm's records are not comparable with the others", file=sys.stderr)
+        raise SystemExit(2)
+    if assumed:
+        print(f"ablation: confirmed: the full arm's render {digests['sha256'][:12]} has GT {assumed[:12]}", file=sys.stderr)
+    others = sorted({gt_digest(r["data"])[:12] if gt_digest(r["data"]) else f"unknown, all files {r['data']['sha256'][:12]}"
+                     for r in read_records() if gt_digest(r["data"]) != digests["gt_sha256"]})
     if others:
         print(f"ablation: {out / 'data'} (GT sha256 {digests['gt_sha256'][:12]}) is not the render the records in "
-              f"{RECORDS} were made on ({', '.join(others)}); "
+              f"{RECORDS} were made on (GT {', '.join(others)}); "
               "render with the same settings and seed, or start a new table", file=sys.stderr)
         raise SystemExit(2)
     return digests
+
+
+# Where a run read and wrote, and how often it checkpointed: not its set-up.
+RUN_PLACES = ("data", "out", "checkpoint_every")
+# What the arms and seeds vary: the rest of the training config must be the same across a table.
+VARIED = ("seed", "use_q", "use_cl")
+
+
+def setup(train: dict) -> dict:
+    """A record's training config without what the arms and seeds vary."""
+    kept = {k: v for k, v in train.items() if k not in VARIED}
+    if isinstance(kept.get("net_config"), dict):
+        kept["net_config"] = {k: v for k, v in kept["net_config"].items() if k != "use_q"}
+    return kept
 
 
 def record(out: Path, arm: str, seed: int) -> Path:
@@ -181,6 +211,9 @@ def record(out: Path, arm: str, seed: int) -> Path:
     scores = json.loads((run / "scores.json").read_text())
     log = read_log(run)
     rotation, translation = median_errors(run, data)
+    # ablation.sh notes the commit each training sitting started at
+    sittings = run / "commits"
+    trained_at = sittings.read_text().split() if sittings.exists() else None
     path = record_path(arm, seed)
     path.parent.mkdir(parents=True, exist_ok=True)
     write_json(path, {
@@ -188,12 +221,13 @@ def record(out: Path, arm: str, seed: int) -> Path:
         "overall": scores["overall"],
         "median_rotation_deg": rotation, "median_translation_mm": translation,
         "loss_by_fifth": loss_by_fifth(log),
-        "train": {k: config[k] for k in ("preset", "steps", "lr", "batch", "clip_grad", "use_q", "use_cl", "augment",
-                                          "scenes", "seed")},
+        "train": {k: v for k, v in config.items() if k not in RUN_PLACES},
         "train_seconds": train_seconds(run, log),
         "data": {**digests, "render": json.loads((data / "sogt_render.json").read_text())["n"]},
-        "code": _git("rev-parse", "HEAD") + ("+changes" if _git("status", "--porcelain", "--", "sogt") else ""),
-        "machine": f"{_cpu()}, {os.cpu_count()} cores, torch threads {os.environ.get('OMP_NUM_THREADS', 'default')}",
+        "code": _commit(),
+        **({"trained_at": trained_at} if trained_at else {}),
+        "machine": f"{_cpu()}, {os.cpu_count()} cores, torch threads {os.environ.get('OMP_NUM_THREADS', 'default')}, "
+                   f"{_gpu()}",
         "versions": versions(),
         "date": datetime.date.today().isoformat(),
     })
@@ -207,11 +241,15 @@ def read_records() -> list[dict]:
 def table(records: list[dict]) -> str:
     """The markdown table: one row per arm, the mean ± sample std of its seeds (the value alone
     for one seed)."""
-    reference = max(records, key=lambda r: "gt_sha256" in r["data"])["data"] if records else {}
-    if not all(same_labels(r["data"], reference, r["code"]) for r in records):
-        raise SystemExit("ablation_table: the records come from renders with different GT; they cannot share a table")
-    setups = {json.dumps({k: v for k, v in r["train"].items() if k not in ("seed", "use_q", "use_cl")},
-                         sort_keys=True) for r in records}
+    if not records:
+        return f"ablation_table: no records in {RECORDS}"
+    gts = {gt_digest(r["data"]) for r in records}
+    if len(gts) > 1 or None in gts:
+        raise SystemExit("ablation_table: the records come from renders with different or unknown GT; "
+                         "they cannot share a table")
+    # records before 2026-12-17 kept ten of the config's keys: compare what every record has
+    shared = set.intersection(*(set(setup(r["train"])) for r in records))
+    setups = {json.dumps({k: v for k, v in setup(r["train"]).items() if k in shared}, sort_keys=True) for r in records}
     if len(setups) > 1:
         raise SystemExit(f"ablation_table: the records come from {len(setups)} training set-ups; they cannot share a table")
     heads = [label for _, label in COLUMNS] + ["median R err (°)", "median t err (mm)"]
@@ -222,8 +260,9 @@ def table(records: list[dict]) -> str:
             continue
         rows = np.array([[100 * r["overall"][k] for k, _ in COLUMNS]
                          + [r["median_rotation_deg"], r["median_translation_mm"]] for r in mine])
-        if len(rows) > 1:
-            cells = [f"{m:.1f} ± {sd:.1f}" for m, sd in zip(rows.mean(0), rows.std(0, ddof=1))]
+        if len(rows) > 1:  # a spread under 0.05 would print as ± 0.0
+            cells = [f"{m:.1f} ± {sd:.1f}" if sd >= 0.05 else f"{m:.2f} ± {sd:.2f}"
+                     for m, sd in zip(rows.mean(0), rows.std(0, ddof=1))]
         else:  # no spread from one seed
             cells = [f"{m:.1f}" for m in rows[0]]
         seeds = ",".join(str(r["seed"]) for r in mine)
@@ -253,16 +292,26 @@ def package_versions(records: list[dict]) -> str:
     return "Package versions: " + "; ".join(f"{key}: {', '.join(runs)}" for key, runs in by_versions.items()) + "."
 
 
+def run_commits(r: dict) -> list[str]:
+    """The commits a record's run trained at (each sitting's, from 2026-12-17), else the one it
+    was recorded at."""
+    return r.get("trained_at") or [r["code"]]
+
+
 def code_changes(records: list[dict]) -> str:
-    """What changed under sogt/ between the commits the records were made at, in the order
-    they were recorded: the records name commits, so whether the training code is the same
-    across a table is read here, not assumed."""
-    commits = list(dict.fromkeys(r["code"].removesuffix("+changes") for r in sorted(records, key=lambda r: r["date"])))
-    lines = [f"{r['arm']}-seed{r['seed']}: {r['code'][:12]}{'+changes' if r['code'].endswith('+changes') else ''}"
+    """What changed under sogt/ between the commits the records' runs trained at, oldest first:
+    the records name commits, so whether the training code is the same across a table is read
+    here, not assumed."""
+    commits = {c.removesuffix("+changes") for r in records for c in run_commits(r)}
+    depth = {c: _git("rev-list", "--count", c) for c in commits}
+    missing = sorted(c for c in commits if depth[c] is None)
+    ordered = sorted((c for c in commits if depth[c] is not None), key=lambda c: int(depth[c]))
+    lines = [f"{r['arm']}-seed{r['seed']}: " + ", ".join(c[:12] + "+changes" * c.endswith("+changes") for c in run_commits(r))
              for r in records]
-    for old, new in zip(commits, commits[1:]):
+    for old, new in zip(ordered, ordered[1:]):
         changed = _git("diff", "--stat", old, new, "--", "sogt") or " (nothing)"
         lines.append(f"sogt/ from {old[:12]} to {new[:12]}:\n{changed}")
+    lines += [f"{c[:12]}: not in this clone (fetch the full history to compare it)" for c in missing]
     return "\n".join(lines)
 
 
