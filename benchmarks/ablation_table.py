@@ -226,6 +226,7 @@ def record(out: Path, arm: str, seed: int) -> Path:
         "data": {**digests, "render": json.loads((data / "sogt_render.json").read_text())["n"]},
         "code": _commit(),
         **({"trained_at": trained_at} if trained_at else {}),
+        "cpu": _cpu(),
         "machine": f"{_cpu()}, {os.cpu_count()} cores, torch threads {os.environ.get('OMP_NUM_THREADS', 'default')}, "
                    f"{_gpu()}",
         "versions": versions(),
@@ -275,7 +276,9 @@ def renders(records: list[dict]) -> str:
     run trained and was scored on."""
     by_render: dict[str, list[str]] = {}
     for r in sorted(records, key=lambda r: (r["date"], r["arm"], r["seed"])):
-        key = f"{r['data']['sha256'][:12]} ({r['machine'].split(' cores')[0].rsplit(', ', 1)[0]})"
+        # records before 2026-12-17 name the CPU only inside `machine`: "<cpu>, <n> cores, ..."
+        cpu = r.get("cpu") or r["machine"].split(" cores")[0].rsplit(", ", 1)[0]
+        key = f"{r['data']['sha256'][:12]} ({cpu})"
         by_render.setdefault(key, []).append(f"{r['arm']} {r['seed']}")
     return "Renders, by the digest of every file: " + "; ".join(
         f"{key}: {', '.join(runs)}" for key, runs in by_render.items()) + "."
