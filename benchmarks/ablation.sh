@@ -35,8 +35,7 @@ for cfg in "full:" "ours_s:--no-cl" "no_q:--no-q"; do
       resume=(); [ -f "$run/last.pt" ] && resume=(--resume)
       start=$(date +%s)
       mkdir -p "$run"
-      dirty=$(git status --porcelain -- sogt benchmarks 2>/dev/null || true)
-      echo "$(git rev-parse HEAD 2>/dev/null || echo unknown)${dirty:++changes}" >> "$run/commits"  # one line per sitting
+      python3 benchmarks/ablation_table.py commit >> "$run/commits"  # one line per sitting
       python3 cli.py train --data "$D" --scenes "0-$((LAST - 1))" --out "$run" --preset cpu-mini --steps "$STEPS" \
         --lr 3e-3 --batch 16 --workers 1 --seed "$seed" --checkpoint-every 500 $flags "${resume[@]}"
       echo $(( $(date +%s) - start )) >> "$run/train_seconds"  # one line per sitting; log.csv's seconds, when there, is read first

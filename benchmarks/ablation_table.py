@@ -3,13 +3,15 @@
 A run of benchmarks/ablation.sh takes 75–100 minutes of two CPU cores, and a machine here
 lasts one sitting, so the nine runs span sittings. Each finished run is therefore recorded in
 the repository (docs/ablation/runs/ARM-seedS.json: its scores, median errors, training
-settings, wall time, commit, machine, package versions and the digests of the data it was trained and scored on),
-and the table is made from those records. Runs of different labels are never averaged. A
-render's GT (masks, depth, coordinates, Q, the JSON files) is the same on every CPU, but its
-path-traced RGB is the same only on one instruction set (docs/cluster.md), so a record keeps a digest
-of the GT and one of the RGB, and the table refuses records whose GT digests differ.
+settings, commits, wall time, machine, package versions and the digests of the data it was
+trained and scored on), and the table is made from those records. Runs of different labels are
+never averaged. A render's GT (masks, depth, coordinates, Q, the JSON files) did not change
+with the instruction set where measured, but its path-traced RGB does (docs/cluster.md), so a
+record keeps a digest of the GT and one of the RGB, and the table refuses records whose GT
+digests differ.
 
 Run: python3 benchmarks/ablation_table.py check OUT             (ablation.sh: after the render)
+     python3 benchmarks/ablation_table.py commit                 (ablation.sh: at each training sitting)
      python3 benchmarks/ablation_table.py recorded ARM SEED     (exit 0 if that run is recorded)
      python3 benchmarks/ablation_table.py record OUT ARM SEED   (ablation.sh: after each run)
      python3 benchmarks/ablation_table.py code                   (what sogt/ changed between the records' commits)
@@ -179,8 +181,9 @@ def check(out: Path) -> dict[str, str]:
         raise SystemExit(2)
     if assumed:
         print(f"ablation: confirmed: the full arm's render {digests['sha256'][:12]} has GT {assumed[:12]}", file=sys.stderr)
-    others = sorted({gt_digest(r["data"])[:12] if gt_digest(r["data"]) else f"unknown, all files {r['data']['sha256'][:12]}"
-                     for r in read_records() if gt_digest(r["data"]) != digests["gt_sha256"]})
+    theirs = [(r["data"]["sha256"], gt_digest(r["data"])) for r in read_records()]
+    others = sorted({gt[:12] if gt else f"unknown, all files {whole[:12]}"
+                     for whole, gt in theirs if gt != digests["gt_sha256"]})
     if others:
         print(f"ablation: {out / 'data'} (GT sha256 {digests['gt_sha256'][:12]}) is not the render the records in "
               f"{RECORDS} were made on (GT {', '.join(others)}); "
@@ -214,6 +217,7 @@ def record(out: Path, arm: str, seed: int) -> Path:
     # ablation.sh notes the commit each training sitting started at
     sittings = run / "commits"
     trained_at = sittings.read_text().split() if sittings.exists() else None
+    cpu = _cpu()
     path = record_path(arm, seed)
     path.parent.mkdir(parents=True, exist_ok=True)
     write_json(path, {
@@ -226,8 +230,8 @@ def record(out: Path, arm: str, seed: int) -> Path:
         "data": {**digests, "render": json.loads((data / "sogt_render.json").read_text())["n"]},
         "code": _commit(),
         **({"trained_at": trained_at} if trained_at else {}),
-        "cpu": _cpu(),
-        "machine": f"{_cpu()}, {os.cpu_count()} cores, torch threads {os.environ.get('OMP_NUM_THREADS', 'default')}, "
+        "cpu": cpu,
+        "machine": f"{cpu}, {os.cpu_count()} cores, torch threads {os.environ.get('OMP_NUM_THREADS', 'default')}, "
                    f"{_gpu()}",
         "versions": versions(),
         "date": datetime.date.today().isoformat(),
@@ -325,6 +329,8 @@ def main(argv: list[str]) -> None:
         raise SystemExit(0 if record_path(argv[1], int(argv[2])).exists() else 1)
     elif argv[:1] == ["check"] and len(argv) == 2:
         print(json.dumps(check(Path(argv[1]))))
+    elif argv == ["commit"]:
+        print(_commit())
     elif argv == ["code"]:
         print(code_changes(read_records()))
     elif not argv:
