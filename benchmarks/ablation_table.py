@@ -15,6 +15,7 @@ Run: python3 benchmarks/ablation_table.py check OUT             (ablation.sh: af
      python3 benchmarks/ablation_table.py recorded ARM SEED     (exit 0 if that run is recorded)
      python3 benchmarks/ablation_table.py record OUT ARM SEED   (ablation.sh: after each run)
      python3 benchmarks/ablation_table.py code                   (what sogt/ changed between the records' commits)
+     python3 benchmarks/ablation_table.py compare ARM ARM        (the gap between two arms on each measure, Welch's t)
      python3 benchmarks/ablation_table.py                        (the table, mean ± sample std)
 """
 
@@ -299,6 +300,31 @@ def package_versions(records: list[dict]) -> str:
     return "Package versions: " + "; ".join(f"{key}: {', '.join(runs)}" for key, runs in by_versions.items()) + "."
 
 
+def compare(records: list[dict], first: str, second: str) -> str:
+    """Arm `first` against arm `second` on each measure of the table: both means, their
+    difference and the two-sided p of Welch's t-test over the seeds (unequal variances; the
+    arms need two seeds each)."""
+    from scipy.stats import ttest_ind
+
+    names = dict(ARMS)
+    runs = {arm: sorted((r for r in records if r["arm"] == arm), key=lambda r: r["seed"]) for arm in (first, second)}
+    for arm, mine in runs.items():
+        if arm not in names:
+            raise SystemExit(f"ablation_table: unknown arm '{arm}' (the arms: {', '.join(names)})")
+        if len(mine) < 2:
+            raise SystemExit(f"ablation_table: arm '{arm}' has {len(mine)} recorded seed(s); Welch's t needs 2 or more")
+    measures = [(k.replace("_", " ").replace("2deg2cm", "2°2cm"), lambda r, k=k: 100 * r["overall"][k]) for k, _ in COLUMNS] + [
+        ("median R err (°)", lambda r: r["median_rotation_deg"]), ("median t err (mm)", lambda r: r["median_translation_mm"])]
+    lines = [f"{names[first]} (seeds {','.join(str(r['seed']) for r in runs[first])}) against "
+             f"{names[second]} (seeds {','.join(str(r['seed']) for r in runs[second])})",
+             "| measure | " + first + " | " + second + " | difference | Welch's p |", "|---|---|---|---|---|"]
+    for label, value in measures:
+        a, b = (np.array([value(r) for r in runs[arm]]) for arm in (first, second))
+        p = ttest_ind(a, b, equal_var=False).pvalue
+        lines.append(f"| {label} | {a.mean():.2f} | {b.mean():.2f} | {a.mean() - b.mean():+.2f} | {p:.2f} |")
+    return "\n".join(lines)
+
+
 def run_commits(r: dict) -> list[str]:
     """The commits a record's run trained at (each sitting's, from 2026-12-17), else the one it
     was recorded at."""
@@ -331,6 +357,8 @@ def main(argv: list[str]) -> None:
         print(json.dumps(check(Path(argv[1]))))
     elif argv == ["commit"]:
         print(_commit())
+    elif argv[:1] == ["compare"] and len(argv) == 3:
+        print(compare(read_records(), argv[1], argv[2]))
     elif argv == ["code"]:
         print(code_changes(read_records()))
     elif not argv:
