@@ -321,7 +321,8 @@ def compare(records: list[dict], first: str, second: str) -> str:
     for label, value in measures:
         a, b = (np.array([value(r) for r in runs[arm]]) for arm in (first, second))
         p = ttest_ind(a, b, equal_var=False).pvalue
-        lines.append(f"| {label} | {a.mean():.2f} | {b.mean():.2f} | {a.mean() - b.mean():+.2f} | {p:.2f} |")
+        shown = "n/a (no spread)" if np.isnan(p) else f"{p:.2f}"
+        lines.append(f"| {label} | {a.mean():.2f} | {b.mean():.2f} | {a.mean() - b.mean():+.2f} | {shown} |")
     return "\n".join(lines)
 
 
