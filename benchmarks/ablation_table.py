@@ -30,6 +30,7 @@ import os
 import platform
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -320,7 +321,9 @@ def compare(records: list[dict], first: str, second: str) -> str:
              "| measure | " + first + " | " + second + " | difference | Welch's p |", "|---|---|---|---|---|"]
     for label, value in measures:
         a, b = (np.array([value(r) for r in runs[arm]]) for arm in (first, second))
-        p = ttest_ind(a, b, equal_var=False).pvalue
+        with warnings.catch_warnings():  # an arm whose seeds agree exactly (0.0 at 0.02d) is not an error
+            warnings.simplefilter("ignore", RuntimeWarning)
+            p = ttest_ind(a, b, equal_var=False).pvalue
         shown = "n/a (no spread)" if np.isnan(p) else f"{p:.2f}"
         lines.append(f"| {label} | {a.mean():.2f} | {b.mean():.2f} | {a.mean() - b.mean():+.2f} | {shown} |")
     return "\n".join(lines)
