@@ -245,6 +245,12 @@ def read_records() -> list[dict]:
     return [json.loads(p.read_text()) for p in sorted(RECORDS.glob("*.json"))]
 
 
+def measures() -> list[tuple]:
+    """(name, value of a record) for each column of the table, recalls in percent."""
+    return [(k.replace("_", " ").replace("2deg2cm", "2°2cm"), lambda r, k=k: 100 * r["overall"][k]) for k, _ in COLUMNS] + [
+        ("median R err (°)", lambda r: r["median_rotation_deg"]), ("median t err (mm)", lambda r: r["median_translation_mm"])]
+
+
 def table(records: list[dict]) -> str:
     """The markdown table: one row per arm, the mean ± sample std of its seeds (the value alone
     for one seed)."""
@@ -265,8 +271,7 @@ def table(records: list[dict]) -> str:
         mine = sorted((r for r in records if r["arm"] == arm), key=lambda r: r["seed"])
         if not mine:
             continue
-        rows = np.array([[100 * r["overall"][k] for k, _ in COLUMNS]
-                         + [r["median_rotation_deg"], r["median_translation_mm"]] for r in mine])
+        rows = np.array([[value(r) for _, value in measures()] for r in mine])
         if len(rows) > 1:  # a spread under 0.05 would print as ± 0.0
             cells = [f"{m:.1f} ± {sd:.1f}" if sd >= 0.05 else f"{m:.2f} ± {sd:.2f}"
                      for m, sd in zip(rows.mean(0), rows.std(0, ddof=1))]
@@ -314,12 +319,10 @@ def compare(records: list[dict], first: str, second: str) -> str:
             raise SystemExit(f"ablation_table: unknown arm '{arm}' (the arms: {', '.join(names)})")
         if len(mine) < 2:
             raise SystemExit(f"ablation_table: arm '{arm}' has {len(mine)} recorded seed(s); Welch's t needs 2 or more")
-    measures = [(k.replace("_", " ").replace("2deg2cm", "2°2cm"), lambda r, k=k: 100 * r["overall"][k]) for k, _ in COLUMNS] + [
-        ("median R err (°)", lambda r: r["median_rotation_deg"]), ("median t err (mm)", lambda r: r["median_translation_mm"])]
     lines = [f"{names[first]} (seeds {','.join(str(r['seed']) for r in runs[first])}) against "
              f"{names[second]} (seeds {','.join(str(r['seed']) for r in runs[second])})",
              "| measure | " + first + " | " + second + " | difference | Welch's p |", "|---|---|---|---|---|"]
-    for label, value in measures:
+    for label, value in measures():
         a, b = (np.array([value(r) for r in runs[arm]]) for arm in (first, second))
         with warnings.catch_warnings():  # an arm whose seeds agree exactly (0.0 at 0.02d) is not an error
             warnings.simplefilter("ignore", RuntimeWarning)
