@@ -129,6 +129,18 @@ def bench_targets(objset: ObjectSet, n_images: int, workers: list[int], tmp: Pat
                            z_range=(700.0, 1300.0))
     cli = Path(__file__).resolve().parents[1] / "cli.py"
     sizes, rates = {}, {}
+    # The first run with an empty cache, as on a new machine: the models are parsed (trimesh)
+    # instead of read from sogt's mesh cache, which every later run here uses.
+    root = tmp / "run_cold"
+    shutil.copytree(src, root)
+    env = dict(os.environ, XDG_CACHE_HOME=str(tmp / "empty_cache"))
+    start = time.perf_counter()
+    subprocess.run([sys.executable, str(cli), "targets", str(root), "--workers", str(max(workers))], check=True,
+                   capture_output=True, env=env)
+    wall = time.perf_counter() - start
+    report = json.loads((root / "train_pbr" / "targets_report.json").read_text())
+    cold = (n_images / wall, wall - report["seconds"] + report["first_image_s"])
+    shutil.rmtree(root)
     for w in workers:
         for layout in ("sogt", "sopose"):
             root = tmp / f"run_{w}_{layout}"
@@ -138,16 +150,22 @@ def bench_targets(objset: ObjectSet, n_images: int, workers: list[int], tmp: Pat
                             "--workers", str(w)], check=True, capture_output=True)
             wall = time.perf_counter() - start
             report = json.loads((root / "train_pbr" / "targets_report.json").read_text())
-            rates[(w, layout)] = (n_images / wall, report["steady_images_per_s"])
+            # Command to first finished image: the checks before the workers' first task, then the first result.
+            startup = wall - report["seconds"] + report["first_image_s"]
+            rates[(w, layout)] = (n_images / wall, report["steady_images_per_s"], startup)
             files = [p for d in ("targets", "xyz_crop", "Q0") for p in root.rglob(f"{d}/**/*") if p.is_file()]
             sizes[layout] = (sum(p.stat().st_size for p in files), report["instances"])
             shutil.rmtree(root)
     n_inst = sizes["sogt"][1]
     print(f"[targets] LMO-like split: {n_images} images of 640x480, {n_inst / n_images:.1f} instances per image")
     base = rates[(workers[0], "sogt")][1]
-    for (w, layout), (r, steady) in rates.items():
+    for (w, layout), (r, steady, startup) in rates.items():
         print(f"    sogt targets --workers {w} --layout {layout:6s}: {steady:6.1f} images/s steady, "
-              f"{r:6.1f} counting the whole command ({steady / base:4.2f}x of workers={workers[0]} sogt)")
+              f"{r:6.1f} counting the whole command ({steady / base:4.2f}x of workers={workers[0]} sogt); "
+              f"start-up (command to first image) {startup:.2f} s")
+    print(f"    the first run with an empty mesh cache (a new machine), --workers {max(workers)} --layout sogt: "
+          f"{cold[0]:.1f} images/s for the whole command, start-up {cold[1]:.2f} s")
+    print("    goals: >= 60 images/s for the whole command with 2 workers, start-up <= 1.0 s")
     print("[bytes] per instance")
     for layout, (b, n) in sizes.items():
         print(f"    {layout:6s}: {b / n / 1024:7.1f} KiB")

@@ -123,3 +123,35 @@ def test_bad_meshes(tmp_path, content, message):
     path.write_bytes(content)
     with pytest.raises(SogtError, match=message):
         load_models_dir(tmp_path)
+
+
+def test_a_models_folder_read_again_comes_from_the_cache_alike(tmp_path, monkeypatch, real_objects):
+    """A second read of the same files takes the cached arrays (no trimesh) and gives the
+    same objects, bit for bit; a changed texture beside a mesh is read afresh."""
+    import sogt.catalog.mesh as mesh
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    write_models(tmp_path / "models", real_objects.objects)
+    first = load_models_dir(tmp_path / "models", scale=1.0)
+    parsed = []
+    monkeypatch.setattr(mesh, "load_mesh", lambda *a, **k: parsed.append(a) or pytest.fail("parsed again"))
+    again = load_models_dir(tmp_path / "models")
+    assert not parsed
+    for obj_id, obj in first.objects.items():
+        other = again[obj_id]
+        assert obj.digest() == other.digest()
+        assert np.array_equal(obj.hull_vertices, other.hull_vertices)
+        assert np.array_equal(obj.bound_vertices, other.bound_vertices)
+    scaled = load_models_dir(tmp_path / "models", scale=1.5)  # the cache holds unscaled arrays
+    assert np.array_equal(scaled[1].vertices, 1.5 * first[1].vertices)
+    monkeypatch.undo()
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    sibling = tmp_path / "models" / "obj_000001.png"
+    sibling.write_bytes(b"a texture that was not there")
+    assert mesh.mesh_files_digest(tmp_path / "models" / "obj_000001.ply") != mesh.mesh_files_digest(
+        tmp_path / "models" / "obj_000005.ply")
+    calls = []
+    original = mesh.load_mesh
+    monkeypatch.setattr(mesh, "load_mesh", lambda *a, **k: calls.append(a) or original(*a, **k))
+    load_models_dir(tmp_path / "models", [1])
+    assert len(calls) == 1

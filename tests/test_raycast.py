@@ -167,7 +167,7 @@ def test_object_straddling_the_camera_plane_casts_a_bounded_window(caster, analy
 def test_bounding_vertices_contain_the_hull(real_objects):
     from scipy.spatial import Delaunay
 
-    from sogt.render.raycast import bounding_vertices
+    from sogt.catalog.models_info import bounding_vertices
 
     for obj in real_objects.objects.values():
         hull = obj.hull_vertices

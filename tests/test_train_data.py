@@ -14,7 +14,8 @@ from sogt.train.dataset import ObjectTable, SceneDataset, ShardDataset  # noqa: 
 from sogt.train.loop import EpochSampler, ShuffleBuffer, _as_is  # noqa: E402
 from sogt.gt import Q_AXES  # noqa: E402
 from sogt.train.sample import SampleConfig  # noqa: E402
-from sogt.train.zoom import crop_image, zoom_box  # noqa: E402
+from sogt.gt.dzi import zoom_box  # noqa: E402
+from sogt.train.zoom import crop_image  # noqa: E402
 
 CFG = SampleConfig(in_res=128, out_res=32, augment=True)
 

@@ -33,7 +33,9 @@ SCENE_FILES = (SCENE_CAMERA, SCENE_GT_INFO, SCENE_GT_COCO, SCENE_GT)
 RGB_DIRS = ("rgb", "gray")
 RGB_FORMATS = ("jpg", "png")
 DEPTH_DIR = "depth"
-MASK_KINDS = ("mask", "mask_visib")
+# BOP's two kinds of instance mask: the whole silhouette, and its visible part.
+MASK_FULL, MASK_VISIB = "mask", "mask_visib"
+MASK_KINDS = (MASK_FULL, MASK_VISIB)
 TARGETS_DIR = "targets"
 XYZ_DIR = "xyz_crop"
 Q0_DIR = "Q0"

@@ -16,7 +16,6 @@ from pathlib import Path
 
 import imageio.v3 as iio
 import numpy as np
-import trimesh
 
 from ..errors import SogtError
 from ..fileio import read_json, remove_stale_temporaries, write_bytes, write_json
@@ -31,6 +30,8 @@ RETIRED_PARTS = paths.PARTS + ".merged"
 def write_models(models_dir: Path, objects: dict) -> None:
     """BOP models/: obj_XXXXXX.ply (mm, with vertex colours when the object has them) and
     models_info.json."""
+    import trimesh
+
     models_dir = Path(models_dir)
     for obj_id, obj in sorted(objects.items()):
         mesh = trimesh.Trimesh(obj.vertices, obj.faces, process=False)
@@ -60,15 +61,20 @@ def encode_rgb(image: np.ndarray, fmt: str) -> bytes:
     return iio.imwrite("<bytes>", image, extension=".jpg", quality=95)
 
 
-def write_frame(scene_dir: Path, im_id: int, rgb: np.ndarray, rgb_format: str, depth_mm: np.ndarray,
-                depth_scale: float, masks_full: list, masks_visib: list) -> None:
-    """rgb/, depth/, mask/ and mask_visib/ files of one image, each written atomically."""
+def write_rgb(scene_dir: Path, im_id: int, rgb: np.ndarray, rgb_format: str) -> None:
+    """rgb/ file of one image, written atomically."""
     write_bytes(paths.rgb_path(scene_dir, im_id, rgb_format), encode_rgb(rgb, rgb_format))
+
+
+def write_gt_images(scene_dir: Path, im_id: int, depth_mm: np.ndarray, depth_scale: float, masks_full: list,
+                    masks_visib: list) -> None:
+    """depth/, mask/ and mask_visib/ files of one image, each written atomically."""
     depth = np.round(depth_mm / depth_scale).astype(np.uint16)
     write_bytes(paths.depth_path(scene_dir, im_id), encode_png(depth))
     for gt_id, (full, visib) in enumerate(zip(masks_full, masks_visib)):
-        write_bytes(paths.mask_path(scene_dir, im_id, gt_id, "mask"), encode_png(full.astype(np.uint8) * 255))
-        write_bytes(paths.mask_path(scene_dir, im_id, gt_id, "mask_visib"), encode_png(visib.astype(np.uint8) * 255))
+        write_bytes(paths.mask_path(scene_dir, im_id, gt_id, paths.MASK_FULL), encode_png(full.astype(np.uint8) * 255))
+        write_bytes(paths.mask_path(scene_dir, im_id, gt_id, paths.MASK_VISIB),
+                    encode_png(visib.astype(np.uint8) * 255))
 
 
 def coco_entries(im_id: int, obj_ids: list, masks_visib: list, infos: list, width: int, height: int,

@@ -6,7 +6,6 @@ import functools
 from pathlib import Path
 
 import numpy as np
-import trimesh
 
 from .mesh import load_mesh, object_from_mesh
 from .models_info import exact_diameter, hull_vertices
@@ -32,6 +31,8 @@ def pybullet_data_path() -> Path:
 
 @functools.lru_cache(maxsize=1)
 def _demo_meshes() -> tuple:
+    import trimesh
+
     root = pybullet_data_path()
     out = []
     for obj_id, name, rel, diameter, colour in DEMO_OBJECTS:

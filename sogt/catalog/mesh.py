@@ -7,12 +7,15 @@ import json
 import logging
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import trimesh
 
 from ..errors import SogtError
-from .models_info import compute_models_info, hull_vertices
+from .models_info import bounding_vertices, compute_models_info, hull_vertices
+
+if TYPE_CHECKING:
+    import trimesh
 
 # A real object whose diameter is under 5 mm is implausible; in metres it is typical.
 METRES_DIAMETER_LIMIT_MM = 5.0
@@ -39,6 +42,7 @@ class ObjectModel:
     texture: np.ndarray | None = None
     source: str = ""
     _hull: np.ndarray | None = field(default=None, repr=False)
+    _bound: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def diameter(self) -> float:
@@ -75,12 +79,22 @@ class ObjectModel:
             self._hull = hull_vertices(self.vertices)
         return self._hull
 
+    @property
+    def bound_vertices(self) -> np.ndarray:
+        """(P, 3) mm, a convex polytope around the model (`bounding_vertices` of its hull),
+        whose projection bounds the pixels the model can cover."""
+        if self._bound is None:
+            self._bound = bounding_vertices(self.hull_vertices)
+        return self._bound
+
 
 def load_mesh(path: str | Path, scale: float = 1.0) -> trimesh.Trimesh:
     """Load a PLY/OBJ/... file as one triangle mesh, multiplying positions by `scale`.
 
     Raises SogtError for unreadable, empty or non-finite meshes.
     """
+    import trimesh
+
     path = Path(path)
     if not path.is_file():
         raise SogtError(f"mesh file not found: {path}")
@@ -106,6 +120,8 @@ def load_mesh(path: str | Path, scale: float = 1.0) -> trimesh.Trimesh:
 
 def _colors_and_texture(mesh: trimesh.Trimesh):
     """Per-vertex float colours, or (uv, texture image), from a trimesh visual."""
+    import trimesh
+
     visual = mesh.visual
     if isinstance(visual, trimesh.visual.TextureVisuals) and visual.uv is not None:
         image = getattr(visual.material, "image", None)
@@ -138,8 +154,16 @@ def object_from_mesh(
     `info` is the models_info entry; it is computed exactly when None, with the mesh's
     symmetries when `symmetries`.
     """
-    vertices = np.asarray(mesh.vertices, dtype=np.float64)
-    faces = np.asarray(mesh.faces, dtype=np.int64)
+    colors, uv, texture = _colors_and_texture(mesh)
+    return object_from_arrays(np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64),
+                              obj_id, name, info, source, scale_hint, symmetries, colors, uv, texture)
+
+
+def object_from_arrays(vertices: np.ndarray, faces: np.ndarray, obj_id: int, name: str = "", info: dict | None = None,
+                       source: str = "", scale_hint: bool = True, symmetries: bool = False, colors=None, uv=None,
+                       texture=None, hull=None, bound=None) -> ObjectModel:
+    """`object_from_mesh` of a mesh's arrays: (V, 3) float64 vertices (mm), (F, 3) int64
+    faces, and optionally colours, uv and texture, the hull and bound if known."""
     computed = info is None
     if computed:
         info = compute_models_info(vertices, faces if symmetries else None)
@@ -152,8 +176,57 @@ def object_from_mesh(
             f"object {obj_id} ({source or name}) looks like it is in metres "
             f"(diameter {diameter:.4g}, expected millimetres){hint}"
         )
-    colors, uv, texture = _colors_and_texture(mesh)
     return ObjectModel(
         obj_id=int(obj_id), name=name or f"obj_{obj_id:06d}", vertices=vertices, faces=faces,
-        info=dict(info), vertex_colors=colors, uv=uv, texture=texture, source=source,
+        info=dict(info), vertex_colors=colors, uv=uv, texture=texture, source=source, _hull=hull, _bound=bound,
     )
+
+
+# A mesh file read once is kept, as arrays, under the digest of its bytes and of the files
+# beside it that share its name (a BOP model's texture): later runs need neither trimesh
+# (half a second to import) nor the parse. Bump when what is stored changes.
+MESH_CACHE_VERSION = 1
+_MESH_ARRAYS = ("vertices", "faces", "colors", "uv", "texture", "hull", "bound")
+
+
+def mesh_files_digest(path: Path) -> str:
+    """SHA-256 of a mesh file's bytes and of its same-stem siblings (obj_000001.png, .mtl)."""
+    sha = hashlib.sha256(f"sogt-mesh-{MESH_CACHE_VERSION};".encode())
+    for file in sorted(p for p in path.parent.glob(f"{path.stem}.*") if p.is_file()):
+        sha.update(file.name.encode() + b"\0" + file.read_bytes() + b"\0")
+    return sha.hexdigest()
+
+
+def mesh_arrays(path: str | Path) -> dict:
+    """The arrays of a mesh file as `load_mesh` reads it (unscaled): vertices, faces, and
+    where it has them colors, uv, texture, with its hull and bound; from the on-disk cache
+    when this file (and its texture) was read before."""
+    from ..cache import cache_dir
+
+    path = Path(path)
+    if not path.is_file():
+        raise SogtError(f"mesh file not found: {path}")
+    digest = mesh_files_digest(path)
+    cached = cache_dir() / "meshes" / f"{digest[:40]}.npz"
+    try:
+        with np.load(cached, allow_pickle=False) as stored:
+            if str(stored["digest"]) == digest:
+                return {k: stored[k] for k in _MESH_ARRAYS if k in stored.files}
+    except (OSError, ValueError, KeyError, EOFError):
+        pass
+    mesh = load_mesh(path)
+    colors, uv, texture = _colors_and_texture(mesh)
+    vertices = np.asarray(mesh.vertices, dtype=np.float64)
+    hull = hull_vertices(vertices)
+    arrays = {"vertices": vertices, "faces": np.asarray(mesh.faces, dtype=np.int64), "colors": colors, "uv": uv,
+              "texture": texture, "hull": hull, "bound": bounding_vertices(hull)}
+    arrays = {k: v for k, v in arrays.items() if v is not None}
+    try:
+        from ..fileio import atomic_path
+
+        cached.parent.mkdir(parents=True, exist_ok=True)
+        with atomic_path(cached) as tmp, open(tmp, "wb") as f:
+            np.savez(f, digest=np.array(digest), **arrays)
+    except (OSError, SogtError):
+        pass  # a read-only cache costs the parse next time, nothing more
+    return arrays

@@ -6,8 +6,6 @@ import hashlib
 from pathlib import Path
 
 import numpy as np
-import trimesh
-from scipy.spatial.distance import cdist
 
 from ..errors import SogtError
 from ..fileio import are_numbers, is_number, object_problem, read_id_keyed_json
@@ -48,10 +46,35 @@ def read_models_info(path: str | Path) -> dict[int, dict]:
 
 def hull_vertices(vertices: np.ndarray) -> np.ndarray:
     """(H, 3) vertices of the convex hull of (V, 3) points; all points if the hull is degenerate."""
+    import trimesh
+
     try:
         return np.asarray(trimesh.convex.convex_hull(vertices).vertices, dtype=np.float64)
     except Exception:  # flat or tiny point sets have no 3D hull
         return np.asarray(vertices, dtype=np.float64)
+
+
+# Directions of the 26-DOP: the axes, the face and the space diagonals of a cube.
+_DOP_DIRECTIONS = np.array([(x, y, z) for x in (-1, 0, 1) for y in (-1, 0, 1) for z in (-1, 0, 1)
+                            if (x, y, z) != (0, 0, 0)], float)
+_DOP_DIRECTIONS /= np.linalg.norm(_DOP_DIRECTIONS, axis=1, keepdims=True)
+
+
+def bounding_vertices(hull: np.ndarray, most: int = 64) -> np.ndarray:
+    """(P, 3) vertices of a convex polytope that contains the (H, 3) hull vertices: the hull
+    itself when it has at most `most` vertices, else its 26-DOP (at most 48 vertices), which
+    bounds projections almost as tightly at a fraction of the cost per frame."""
+    if len(hull) <= most:
+        return hull
+    from scipy.spatial import HalfspaceIntersection
+
+    centre = hull.mean(axis=0)
+    reach = ((hull - centre) @ _DOP_DIRECTIONS.T).max(axis=0)
+    try:
+        corners = HalfspaceIntersection(np.c_[_DOP_DIRECTIONS, -reach], np.zeros(3)).intersections
+    except Exception:  # a flat hull has no interior point: keep it as it is
+        return hull
+    return corners + centre
 
 
 def exact_diameter(points: np.ndarray, chunk: int = 1024) -> float:
@@ -60,6 +83,8 @@ def exact_diameter(points: np.ndarray, chunk: int = 1024) -> float:
     The maximum is attained by two convex-hull vertices, so callers pass hull vertices to
     keep N small. Distances are computed directly (not via |a|²+|b|²-2ab, which loses digits).
     """
+    from scipy.spatial.distance import cdist
+
     pts = np.asarray(points, dtype=np.float64)
     best = 0.0
     for start in range(0, len(pts), chunk):

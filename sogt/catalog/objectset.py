@@ -11,7 +11,7 @@ import numpy as np
 
 from ..bop import paths
 from ..errors import SogtError
-from .mesh import ObjectModel, load_mesh, object_from_mesh
+from .mesh import ObjectModel, mesh_arrays, object_from_arrays
 from .models_info import read_models_info
 
 
@@ -112,11 +112,16 @@ def load_models_dir(
         path = _find_mesh(models_dir, obj_id)
         if path is None:
             raise SogtError(f"no mesh obj_{obj_id:06d}.ply or .obj in {models_dir}")
-        mesh = load_mesh(path, scale=scale)
+        arrays = mesh_arrays(path)
+        scaled = {k: arrays[k] * float(scale) if scale != 1.0 else arrays[k]
+                  for k in ("vertices", "hull", "bound") if k in arrays}
         info = None if infos is None else infos[obj_id]
         if info is not None:
-            _check_units_against_info(mesh.vertices, info, path)
-        objects[obj_id] = object_from_mesh(mesh, obj_id, info=info, source=str(path), symmetries=info is None)
+            _check_units_against_info(scaled["vertices"], info, path)
+        objects[obj_id] = object_from_arrays(
+            scaled["vertices"], arrays["faces"], obj_id, info=info, source=str(path), symmetries=info is None,
+            colors=arrays.get("colors"), uv=arrays.get("uv"), texture=arrays.get("texture"), hull=scaled.get("hull"),
+            bound=scaled.get("bound"))
     return ObjectSet(
         name=name or models_dir.name, objects=objects, models_dir=models_dir,
         info_computed=infos is None,

@@ -17,11 +17,12 @@ import torch
 from ..bop.scenewise import SceneReader, list_scene_dirs, split_dir
 from ..errors import SogtError
 from ..fileio import are_numbers, is_number, read_json
+from ..gt.dzi import zoom_box
 from ..progress import progress
 from ..train.dataset import rgb_path, read_rgb
 from ..train.loop import load_network
 from ..train.objective import crop_coords, decode_pose
-from ..train.zoom import crop_image, nearest_pixels, zoom_box
+from ..train.zoom import crop_image, nearest_pixels
 from .results import Estimate
 
 BOX_NOISE = 0.1

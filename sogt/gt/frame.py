@@ -8,9 +8,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .info import gt_infos
-from .targets import InstanceTargets, instance_targets
-from .visibility import first_hit, instance_masks
+from .info import window_gt_infos
+from .targets import InstanceTargets, window_targets
+from .visibility import first_hit_windows, window_masks
 
 
 @dataclass
@@ -37,24 +37,21 @@ def frame_gt(hits, slots: list[int], gt_ids: list[int], obj_ids: list[int], widt
              visible: dict | None = None) -> FrameGT:
     """The GT of the cast instances `slots` (ascending), known as gt_ids and obj_ids.
 
-    hits: the frame's ray-cast hits of every cast instance (a `render.raycast.FrameHits`:
-    inst, u, v, z, p0 (N, 3) mm, q6 (N, 6) mm, valid (N, 3), margin, of(slot)).
-    visible: gt_id -> (H, W) bool visible mask from elsewhere (a dataset's mask_visib), or
-    None: the first hit among all cast instances decides, and gt_info is computed.
+    hits: the frame's ray cast of every cast instance in dense windows, with Q0 (a
+    `render.raycast.FrameHits`). visible: gt_id -> (H, W) bool visible mask from elsewhere (a
+    dataset's mask_visib), or None: the first hit among all cast instances decides, and
+    gt_info is computed.
     """
     ids = zmap = infos = None
     if visible is None:
-        ids, zmap = first_hit(hits.inst, hits.u, hits.v, hits.z, width, height)
-        full, visib, full_px, visib_px = instance_masks(hits.inst, hits.u, hits.v, ids, slots, width, height,
-                                                        hits.margin)
-        infos = gt_infos(full_px, visib_px, len(slots), width, height)
+        ids, zmap = first_hit_windows(hits, width, height)
+        full, visib = window_masks(hits, ids, slots, width, height)
+        infos = window_gt_infos(hits, visib, slots)
         full, visib = list(full), list(visib)
     targets = []
     for k, (slot, gt_id, obj_id) in enumerate(zip(slots, gt_ids, obj_ids)):
-        sl = hits.of(slot)
         seen = visible[gt_id] if visible is not None else visib[k]
-        targets.append(instance_targets(gt_id, obj_id, hits.u[sl], hits.v[sl], hits.p0[sl], hits.q6[sl],
-                                        hits.valid[sl], seen, width, height))
+        targets.append(window_targets(hits, slot, gt_id, obj_id, seen, width, height))
     if visible is not None:
         full = [tg.mask_full if tg is not None else None for tg in targets]
         visib = [visible[g] for g in gt_ids]

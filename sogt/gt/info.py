@@ -93,3 +93,48 @@ def _boxes(inst: np.ndarray, u: np.ndarray, v: np.ndarray, n: int) -> list:
     for k in np.unique(inst[starts]).tolist():
         boxes[k] = [int(lo[0, k]), int(lo[1, k]), int(hi[0, k] - lo[0, k]), int(hi[1, k] - lo[1, k])]
     return boxes
+
+
+def mask_bounds(mask: np.ndarray) -> tuple[int, int, int, int] | None:
+    """(x_min, y_min, x_max, y_max) of a (h, w) bool mask's True pixels, inclusive; None if none."""
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    if not len(rows):
+        return None
+    return int(cols[0]), int(rows[0]), int(cols[-1]), int(rows[-1])
+
+
+def window_gt_infos(hits, visib: np.ndarray, wanted: list[int]) -> list[dict]:
+    """`gt_infos` of the instances `wanted` from a frame cast in dense windows (the
+    silhouette: the window's hits and the margin's) and their visible masks (n, H, W)."""
+    infos = []
+    for row, k in enumerate(wanted):
+        box, _ = hits.window(k)
+        inside = hits.hit_window(k) if box is not None else np.zeros((0, 0), bool)
+        seen = visib[row]
+        margin = hits.margin_of(k)
+        mu, mv = hits.margin_u[margin], hits.margin_v[margin]
+        px_in, px_visib = int(np.count_nonzero(inside)), int(np.count_nonzero(seen))
+        px_all = px_in + len(mu)
+        box_obj = box_visib = list(NO_BOX)
+        if px_visib > 0:
+            lo, hi = [], []
+            b = mask_bounds(inside)
+            if b is not None:
+                lo.append((b[0] + box[0], b[1] + box[1]))
+                hi.append((b[2] + box[0], b[3] + box[1]))
+            if len(mu):
+                lo.append((int(mu.min()), int(mv.min())))
+                hi.append((int(mu.max()), int(mv.max())))
+            (x0, y0), (x1, y1) = np.min(lo, axis=0).tolist(), np.max(hi, axis=0).tolist()
+            box_obj = [x0, y0, x1 - x0, y1 - y0]
+            x0, y0, x1, y1 = mask_bounds(seen)
+            box_visib = [x0, y0, x1 - x0, y1 - y0]
+        infos.append({
+            "bbox_obj": box_obj,
+            "bbox_visib": box_visib,
+            "px_count_all": px_all,
+            "px_count_valid": px_in,
+            "px_count_visib": px_visib,
+            "visib_fract": float(px_visib / px_all) if px_all > 0 else 0.0,
+        })
+    return infos

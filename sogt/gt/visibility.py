@@ -73,3 +73,38 @@ def instance_masks(
     visib = np.zeros(full.shape, bool)
     visib.reshape(-1)[at[won]] = True
     return full, visib, silhouette, (ri[won], ui[won], vi[won])
+
+
+def first_hit_windows(hits, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+    """`first_hit` of a frame cast in dense windows (a `render.raycast.FrameHits`): a z-buffer
+    over each instance's window in turn, strict < keeping ties with the lower instance.
+    Returns ids (H, W) int32 (-1: none) and depth (H, W) float64 mm (0 where none)."""
+    ids = np.full((height, width), -1, dtype=np.int32)
+    zmap = np.full((height, width), np.inf)
+    for k in range(len(hits.windows)):
+        box, _ = hits.window(k)
+        if box is None:
+            continue
+        u0, v0, u1, v1 = box
+        hit, z = hits.hit_window(k), hits.cells(hits.z_cells, k)
+        nearer = hit & (z < zmap[v0:v1, u0:u1])
+        zmap[v0:v1, u0:u1][nearer] = z[nearer]
+        ids[v0:v1, u0:u1][nearer] = k
+    zmap[ids < 0] = 0.0
+    return ids, zmap
+
+
+def window_masks(hits, ids: np.ndarray, wanted: list[int], width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+    """`instance_masks`' full and visible masks (len(wanted), H, W) bool of the instances
+    `wanted`, from a frame cast in dense windows and its first-hit map ids (H, W)."""
+    full = np.zeros((len(wanted), height, width), bool)
+    visib = np.zeros(full.shape, bool)
+    for row, k in enumerate(wanted):
+        box, _ = hits.window(k)
+        if box is None:
+            continue
+        u0, v0, u1, v1 = box
+        hit = hits.hit_window(k)
+        full[row, v0:v1, u0:u1] = hit
+        visib[row, v0:v1, u0:u1] = hit & (ids[v0:v1, u0:u1] == k)
+    return full, visib

@@ -10,17 +10,20 @@ from concurrent.futures.process import BrokenProcessPool
 from typing import Callable, Iterable, Iterator
 
 
-_PRELOAD = ["numpy", "scipy.spatial", "trimesh", "sogt.jobs.render", "sogt.jobs.targets"]
+# What the fork server imports once for all the workers it forks (never drjit or Mitsuba:
+# they start threads, which a fork does not carry). A process's first pool sets it.
+RENDER_PRELOAD = ("numpy", "scipy.spatial", "trimesh", "sogt.jobs.render", "sogt.jobs.targets")
+TARGETS_PRELOAD = ("numpy", "sogt.jobs.targets", "sogt.render.raycast", "sogt.bop.targets_out")
 
 
-def pool_context():
+def pool_context(preload: tuple = RENDER_PRELOAD):
     """The multiprocessing context of `ordered_map`'s workers (objects shared with them, such
     as a progress count, must come from it): a fork server where there is one, else spawn.
     Forking the calling process is unsafe once drjit has started threads in it, and the
     executor's replacement of workers needs a context that does not fork it."""
     if "forkserver" in mp.get_all_start_methods():
         ctx = mp.get_context("forkserver")
-        ctx.set_forkserver_preload(_PRELOAD)
+        ctx.set_forkserver_preload(list(preload))
         return ctx
     return mp.get_context("spawn")
 
@@ -50,6 +53,12 @@ def ordered_map(func: Callable, tasks: Iterable, workers: int, init: Callable, i
     executor = ProcessPoolExecutor(max(workers, 1), mp_context=pool_context(), initializer=init,
                                    initargs=(*initargs, *shared),
                                    max_tasks_per_child=tasks_per_process if recycle else None)
+    yield from _in_order(executor, func, tasks, workers, chunksize)
+
+
+def _in_order(executor: ProcessPoolExecutor, func: Callable, tasks: Iterator, workers: int, chunksize: int) -> Iterator:
+    """func over tasks in the executor's processes, yielded in order; stops the processes
+    when the map ends early (an error, or a caller that stops taking)."""
     pending: collections.deque = collections.deque()
     finished = False
     try:
@@ -61,12 +70,75 @@ def ordered_map(func: Callable, tasks: Iterable, workers: int, init: Callable, i
             yield _result(pending.popleft())
         finished = True
     finally:
-        if not finished:  # an error or an abandoned map: stop the workers now
-            for future in pending:
-                future.cancel()
-            for process in list(getattr(executor, "_processes", {}).values()):
-                process.terminate()
+        if not finished:
+            _stop(executor, pending)
         executor.shutdown(wait=True, cancel_futures=True)
+
+
+def _stop(executor: ProcessPoolExecutor, pending=()) -> None:
+    """Stop an executor's processes now: an error, or a map that ends early."""
+    for future in pending:
+        future.cancel()
+    for process in list(getattr(executor, "_processes", {}).values()):
+        process.terminate()
+
+
+def _ready() -> None:
+    """A task that does nothing: submitted to start a worker process at once."""
+
+
+def _boot(handoff, boot: Callable, bootargs: tuple) -> None:
+    boot(*bootargs)
+    init, initargs = handoff.get()
+    init(*initargs)
+
+
+class EarlyPool:
+    """Worker processes started at once, before their work is known, so that their start-up
+    (interpreter, imports, Mitsuba's device) runs while the parent checks the input.
+
+    Each runs boot(*bootargs) as it starts, then waits for `start(init, initargs)` to hand
+    it init's arguments (large objects too: each worker receives them once). `map` then
+    runs func over tasks as `ordered_map` does. With workers <= 1 all runs in this process.
+    Leaving the `with` block before the map has ended stops the processes.
+    """
+
+    def __init__(self, workers: int, boot: Callable, bootargs: tuple = (), preload: tuple = RENDER_PRELOAD):
+        self.workers = workers
+        self._boot = (boot, bootargs)
+        self._executor = None
+        if workers > 1:
+            ctx = pool_context(preload)
+            self._handoff = ctx.Queue()
+            self._executor = ProcessPoolExecutor(workers, mp_context=ctx, initializer=_boot,
+                                                 initargs=(self._handoff, boot, bootargs))
+            for _ in range(workers):  # the executor starts a process per task waiting
+                self._executor.submit(_ready)
+
+    def start(self, init: Callable, initargs: tuple) -> None:
+        if self._executor is None:
+            boot, bootargs = self._boot
+            boot(*bootargs)
+            init(*initargs)
+            return
+        for _ in range(self.workers):
+            self._handoff.put((init, initargs))
+
+    def map(self, func: Callable, tasks: Iterable, chunksize: int = 1) -> Iterator:
+        if self._executor is None:
+            yield from map(func, tasks)
+            return
+        executor, self._executor = self._executor, None
+        yield from _in_order(executor, func, iter(tasks), self.workers, chunksize)
+
+    def __enter__(self) -> "EarlyPool":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._executor is not None:  # never mapped: the workers may wait for start()
+            _stop(self._executor)
+            self._executor.shutdown(wait=True, cancel_futures=True)
+            self._executor = None
 
 
 def _result(future):

@@ -21,7 +21,7 @@ import numpy as np
 
 from .. import locks, manifest
 from ..bop import paths
-from ..bop.scenewise import SceneReader, image_size, list_scene_dirs, mask_size, split_dir
+from ..bop.scenewise import Frame, SceneReader, image_size, list_scene_dirs, mask_size, read_mask, split_dir
 from ..bop.targets_out import remove_targets, write_targets
 from ..catalog.objectset import available_obj_ids, load_models_dir
 from ..errors import SogtError, check_at_least
@@ -29,7 +29,7 @@ from ..fileio import ensure_writable_dir, read_json, remove_stale_temporaries, w
 from ..gt.frame import frame_gt
 from ..gt.targets import mask_iou
 from ..progress import progress
-from .pool import ordered_map
+from .pool import TARGETS_PRELOAD, EarlyPool
 
 # Below this IoU between the cast silhouette and the dataset's mask, poses, models or units
 # are suspect (edge pixels alone cost a few percent on small objects).
@@ -134,89 +134,108 @@ def _entry_order(e: dict) -> tuple:
     return e["scene_id"], e["im_id"], e["gt_id"]
 
 
+@dataclass(frozen=True)
+class TargetTask:
+    """One image's work for a worker: the frame itself (camera and GT instances, read and
+    checked by the parent), so that no worker reads a scene's JSON again."""
+
+    split_path: Path
+    scene_dir: Path
+    frame: Frame
+    obj_ids: frozenset | None  # the objects to make targets for (None: all)
+    layout: str
+    image_wh: tuple[int, int]
+    dtype: str
+    mask_kinds: tuple[str, ...]  # the dataset's masks to read: () (first hit), mask_visib, and mask to check silhouettes
+
+
+@dataclass
+class TargetResult:
+    """What a worker made of one image: targets written, silhouettes checked, and entries
+    for the report (ENTRY_KINDS)."""
+
+    scene_id: int
+    im_id: int
+    written: int = 0
+    checked: int = 0
+    errors: list = field(default_factory=list)
+    low_iou: list = field(default_factory=list)
+    no_pixels: list = field(default_factory=list)
+
+
 # Worker state: one caster per process, built once.
 _worker: dict = {}
 
 
-def _init_worker(models_dir, model_ids, scale, variant, threads=None, objects=None):
-    from ..render.raycast import RayCaster
+def _boot_worker(variant: str | None, threads: int | None) -> None:
+    """What a worker can do before the split is read: start Mitsuba's device."""
+    from ..render.variant import set_variant
 
-    if objects is None:
-        objects = load_models_dir(models_dir, model_ids, scale).objects
-    _worker["caster"] = RayCaster(objects, variant)
-    if threads is not None and not _worker["caster"].variant.startswith("scalar"):
+    _worker["variant"] = set_variant(variant)
+    if threads is not None and not _worker["variant"].startswith("scalar"):
         import drjit as dr
 
         # One process per core: drjit's own pool would only oversubscribe.
         dr.set_thread_count(threads)
 
 
-def _process(task) -> dict:
-    split_path, scene_dir, im_id, obj_ids, layout, image_wh, dtype, use_masks, check_silhouettes = task
-    scene = _scene(scene_dir)
-    frame = scene.frame(im_id)
-    visib = full = None
+def _init_worker(objects: dict) -> None:
+    from ..render.raycast import RayCaster
+
+    _worker["caster"] = RayCaster(objects, _worker["variant"])
+
+
+def _process(task: TargetTask) -> TargetResult:
+    frame, im_id = task.frame, task.frame.im_id
     known = set(_worker["caster"].obj_ids)
-    sel = [i for i in frame.instances if i.obj_id in known and (obj_ids is None or i.obj_id in obj_ids)]
-    result = {"scene_id": frame.scene_id, "im_id": im_id, "written": 0, "checked": 0,
-              **{kind: [] for kind in ENTRY_KINDS}}
-    if use_masks:
-        try:
-            visib = {i.gt_id: scene.mask(im_id, i.gt_id, "mask_visib", image_wh) for i in sel}
-            if check_silhouettes and scene.has_masks("mask"):
-                full = {i.gt_id: scene.mask(im_id, i.gt_id, "mask", image_wh) for i in sel}
-        except SogtError as exc:
-            # A mask whose header read well but whose data is broken: the image's instances
-            # are errors, the run goes on (their targets are left as they were).
-            result["errors"] = [{"scene_id": frame.scene_id, "im_id": im_id, "gt_id": i.gt_id, "obj_id": i.obj_id,
-                                 "problem": str(exc)} for i in sel]
-            return result
+    sel = [i for i in frame.instances if i.obj_id in known and (task.obj_ids is None or i.obj_id in task.obj_ids)]
+    result = TargetResult(frame.scene_id, im_id)
+    masks = {}
+    try:
+        for kind in task.mask_kinds:
+            masks[kind] = {i.gt_id: read_mask(paths.mask_path(task.scene_dir, im_id, i.gt_id, kind), task.image_wh)
+                           for i in sel}
+    except SogtError as exc:
+        # A mask whose header read well but whose data is broken: the image's instances
+        # are errors, the run goes on (their targets are left as they were).
+        result.errors = [{"scene_id": frame.scene_id, "im_id": im_id, "gt_id": i.gt_id, "obj_id": i.obj_id,
+                          "problem": str(exc)} for i in sel]
+        return result
+    visib, full = masks.get(paths.MASK_VISIB), masks.get(paths.MASK_FULL)
     keep = []
-    for ins, tg in frame_targets(_worker["caster"], frame, obj_ids, *image_wh, visib, full):
+    for ins, tg in frame_targets(_worker["caster"], frame, task.obj_ids, *task.image_wh, visib, full):
         ids = {"scene_id": frame.scene_id, "im_id": im_id, "gt_id": ins.gt_id, "obj_id": ins.obj_id}
         problem = judge(ins, tg, visib[ins.gt_id] if visib is not None else None)
         if tg is not None and tg.iou is not None:
-            result["checked"] += 1
+            result.checked += 1
             if tg.iou < SILHOUETTE_IOU_MIN:
-                result["low_iou"].append({**ids, "iou": round(float(tg.iou), 4)})
+                result.low_iou.append({**ids, "iou": round(float(tg.iou), 4)})
         if problem:
-            result["errors"].append({**ids, "problem": problem})
+            result.errors.append({**ids, "problem": problem})
         elif tg is None:
-            result["no_pixels"].append(ids)
+            result.no_pixels.append(ids)
         else:
             keep.append(tg)
             continue
         # No target for it: an earlier run's file would be stale.
-        remove_targets(Path(split_path), frame.scene_id, im_id, ins.gt_id, layout)
-    write_targets(Path(split_path), frame.scene_id, im_id, keep, layout, image_wh, dtype)
-    result["written"] = len(keep)
+        remove_targets(task.split_path, frame.scene_id, im_id, ins.gt_id, task.layout)
+    write_targets(task.split_path, frame.scene_id, im_id, keep, task.layout, task.image_wh, task.dtype)
+    result.written = len(keep)
     return result
 
 
-def _scene(scene_dir) -> SceneReader:
-    cache = _worker.setdefault("scenes", {})
-    if scene_dir not in cache:
-        cache.clear()
-        cache[scene_dir] = SceneReader(scene_dir)
-    return cache[scene_dir]
-
-
-def _check_masks(scenes, tasks, image_wh, workers: int, show_progress: bool) -> None:
+def _check_masks(tasks: list[TargetTask], image_wh, workers: int, show_progress: bool) -> None:
     """Every mask the tasks will read exists and has the images' size (headers only)."""
     needed = []
     listing: dict = {}
-    for scene_dir, im_id, wanted, use_masks, check_silhouettes in tasks:
-        if not use_masks:
-            continue
-        scene = scenes[scene_dir]
-        kinds = ("mask_visib", "mask") if check_silhouettes and scene.has_masks("mask") else ("mask_visib",)
-        for ins in scene.frame(im_id).instances:
-            if wanted is None or ins.obj_id in wanted:
-                for kind in kinds:
-                    folder = scene.path / kind
+    for task in tasks:
+        for ins in task.frame.instances:
+            if task.obj_ids is None or ins.obj_id in task.obj_ids:
+                for kind in task.mask_kinds:
+                    folder = task.scene_dir / kind
                     if folder not in listing:
                         listing[folder] = {p.name for p in folder.iterdir()} if folder.is_dir() else set()
-                    path = scene.mask_path(im_id, ins.gt_id, kind)
+                    path = paths.mask_path(task.scene_dir, task.frame.im_id, ins.gt_id, kind)
                     if path.name not in listing[folder]:
                         raise SogtError(f"missing mask {path}")
                     needed.append(path)
@@ -293,15 +312,35 @@ def run_targets(
     if dtype not in FLOAT_TYPES:
         raise SogtError(f"unknown --dtype '{dtype}' (choose from {', '.join(FLOAT_TYPES)})")
     choose_variant(variant)
-    dataset_dir = Path(dataset_dir)
+    # The workers start now and boot while the split is read and checked here.
+    with EarlyPool(workers, _boot_worker, (variant, 1 if workers > 1 else None), TARGETS_PRELOAD) as pool:
+        plan = _plan(Path(dataset_dir), split, obj_ids, layout, resume, models_dir, scale, dtype, max_images,
+                     silhouette_every, workers, show_progress)
+        return _run(plan, pool, split, show_progress)
+
+
+@dataclass
+class TargetsPlan:
+    """A checked `sogt targets` run, not yet started."""
+
+    split_path: Path
+    scenes: dict
+    objects: dict
+    layout: str
+    tasks: list
+    report: TargetsReport
+
+
+def _plan(dataset_dir: Path, split, obj_ids, layout, resume, models_dir, scale, dtype, max_images,
+          silhouette_every, workers, show_progress) -> TargetsPlan:
+    """Read and check everything the run will use (scenes' JSON, models, masks, an earlier
+    report): bad input fails here, before anything is written."""
     split_path = split_dir(dataset_dir, split)
     scene_dirs = list_scene_dirs(split_path)
     if not scene_dirs:
         raise SogtError(f"split {split_path} holds no scene folders with {paths.SCENE_GT}")
     models_dir = Path(models_dir) if models_dir else dataset_dir / paths.MODELS
-    wanted = None if obj_ids is None else {int(i) for i in obj_ids}
-
-    # Read and check every scene's JSON up front: bad input fails before anything is written.
+    wanted = None if obj_ids is None else frozenset(int(i) for i in obj_ids)
     scenes = {str(p): SceneReader(p) for p in scene_dirs}
     used = set().union(*(s.obj_ids for s in scenes.values()))
     available = set(available_obj_ids(models_dir))
@@ -344,8 +383,9 @@ def run_targets(
             if key in earlier_done and _done(split_path, scene, im_id, layout, wanted, earlier.get(key)):
                 report.skipped += 1
                 continue
-            check = silhouette_every > 0 and index % silhouette_every == 0
-            tasks.append((str(split_path), str(scene.path), im_id, wanted, layout, image_wh, dtype, use_masks, check))
+            check = silhouette_every > 0 and index % silhouette_every == 0 and scene.has_masks(paths.MASK_FULL)
+            kinds = ((paths.MASK_VISIB, paths.MASK_FULL) if check else (paths.MASK_VISIB,)) if use_masks else ()
+            tasks.append(TargetTask(split_path, scene.path, scene.frame(im_id), wanted, layout, image_wh, dtype, kinds))
             processed.add(key)
     # What earlier runs found for every image this run does not redo stays in the report.
     for key, kinds in earlier.items():
@@ -353,22 +393,25 @@ def run_targets(
             for kind, entries in kinds.items():
                 getattr(report, kind).extend(entries)
     report.done = earlier_done - processed
-    _check_masks(scenes, [(t[1], t[2], t[3], t[7], t[8]) for t in tasks], image_wh, workers, show_progress)
+    _check_masks(tasks, image_wh, workers, show_progress)
     ensure_writable_dir(split_path)
+    return TargetsPlan(split_path, scenes, objects, layout, tasks, report)
 
+
+def _run(plan: TargetsPlan, pool: EarlyPool, split: str, show_progress: bool) -> TargetsReport:
+    split_path, report = plan.split_path, plan.report
+    report_path = split_path / paths.TARGETS_REPORT
     with locks.hold(split_path / paths.TARGETS_LOCK,
                     f"another `sogt targets` (pid {{pid}}) is writing targets in {split_path}; wait for it to end"):
-        for scene in scenes.values():
-            for out_dir in paths.target_dirs(split_path, scene.scene_id, layout):
+        for scene in plan.scenes.values():
+            for out_dir in paths.target_dirs(split_path, scene.scene_id, plan.layout):
                 ensure_writable_dir(out_dir)
                 remove_stale_temporaries(out_dir)
+        pool.start(_init_worker, (plan.objects,))
         start = last_write = time.perf_counter()
-        bar = progress(len(tasks), f"targets {split}", show_progress)
-        # One process per core: drjit's own thread pool in each worker would oversubscribe.
-        threads = 1 if workers > 1 else None
+        bar = progress(len(plan.tasks), f"targets {split}", show_progress)
         try:
-            for res in ordered_map(_process, tasks, workers, _init_worker,
-                                   (str(models_dir), model_ids, scale, variant, threads), (objects,), chunksize=8):
+            for res in pool.map(_process, plan.tasks, chunksize=8):
                 _collect(report, res, start)
                 bar.update(1)
                 if report.images == 1 or time.perf_counter() - last_write > REPORT_EVERY_S:
@@ -395,12 +438,12 @@ def _done(split_path, scene, im_id, layout, wanted, earlier: dict | None) -> boo
     return True
 
 
-def _collect(report: TargetsReport, res: dict, start: float) -> None:
+def _collect(report: TargetsReport, res: TargetResult, start: float) -> None:
     if report.images == 0:
         report.first_image_s = time.perf_counter() - start
     report.images += 1
-    report.done.add((res["scene_id"], res["im_id"]))
-    report.instances += res["written"]
-    report.silhouettes_checked += res["checked"]
+    report.done.add((res.scene_id, res.im_id))
+    report.instances += res.written
+    report.silhouettes_checked += res.checked
     for kind in ENTRY_KINDS:
-        getattr(report, kind).extend(res[kind])
+        getattr(report, kind).extend(getattr(res, kind))

@@ -9,14 +9,13 @@ object. The frame's first-hit map is then the nearest of these per-instance hits
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..arrays import NUMPY_OPS, drjit_ops, numpy_pixel_map
 from ..camera import camera_center_in_model, check_intrinsics, check_poses
 from ..catalog.mesh import ObjectModel
-from ..gt.info import in_image
 from ..gt.selfocc import q0_columns
 from ..linalg import matvec
 from .variant import mesh_buffer as _buffer
@@ -25,33 +24,81 @@ from .variant import set_variant
 
 @dataclass
 class FrameHits:
-    """Amodal hits of every instance of a frame, sorted by instance.
+    """The rays of every instance of a frame cast alone, in dense windows.
 
-    In the image: inst (N,) int32 instance index; u, v (N,) int32 pixel; p0 (N, 3) float64
-    model-frame surface point, mm; z (N,) float64 camera-frame depth, mm. offsets (n + 1,):
-    instance k owns rows offsets[k]:offsets[k+1]. With `with_q0`: q6 (N, 6) float64 SO-Pose
-    channels, mm, and valid (N, 3) bool per plane, as `sogt.gt.q0_from_p0` gives them for the
-    object's cuboid Ω.
+    In the image, instance k's rays cover windows[k] = (u0, v0, u1, v1) (exclusive ends; None
+    when no ray can meet it), laid out row-major in cells offsets[k]:offsets[k+1] of:
+    hit (N,) bool; z_cells (N,) float64 camera-frame depth, mm; p0_cells (3, N) float64
+    model-frame surface points, mm; with `with_q0`, q6_cells (6, N) and valid_cells (3, N) bool,
+    SO-Pose's Q0 channels (mm) and their per-plane validity, as `sogt.gt.q0_from_p0` gives them
+    for the object's cuboid Ω. Cells whose ray misses hold zeros (False).
     In the canvas margin outside the image, where only the silhouette counts (BOP's
-    px_count_all and bbox_obj): margin_inst, margin_u, margin_v (M,) int32, sorted by
-    instance, and margin_offsets (n + 1,).
+    px_count_all and bbox_obj): margin_inst, margin_u, margin_v (M,) int32 of the rays that
+    hit, sorted by instance, and margin_offsets (n + 1,).
+    The hits alone, compacted (`inst`, `u`, `v`, `hit_p0`, ...), are derived on first use.
     """
 
-    inst: np.ndarray
-    u: np.ndarray
-    v: np.ndarray
-    p0: np.ndarray
-    z: np.ndarray
+    windows: list
     offsets: np.ndarray
+    hit: np.ndarray
+    z_cells: np.ndarray
+    p0_cells: np.ndarray
     margin_inst: np.ndarray
     margin_u: np.ndarray
     margin_v: np.ndarray
     margin_offsets: np.ndarray
-    q6: np.ndarray | None = None
-    valid: np.ndarray | None = None
+    q6_cells: np.ndarray | None = None
+    valid_cells: np.ndarray | None = None
+    _compact: dict | None = field(default=None, repr=False)
+
+    def window(self, k: int) -> tuple[tuple[int, int, int, int], slice] | tuple[None, None]:
+        """((u0, v0, u1, v1), cell slice) of instance k's window, or (None, None)."""
+        box = self.windows[k]
+        return (box, slice(int(self.offsets[k]), int(self.offsets[k + 1]))) if box is not None else (None, None)
+
+    def cells(self, planes: np.ndarray, k: int) -> np.ndarray:
+        """Instance k's window of planes (C, N) (p0_cells, ...) as a (C, h, w) view, or of a
+        plane (N,) (hit, z_cells) as an (h, w) view."""
+        (u0, v0, u1, v1), sl = self.window(k)
+        return planes[..., sl].reshape(planes.shape[:-1] + (v1 - v0, u1 - u0))
+
+    def hit_window(self, k: int) -> np.ndarray:
+        """(h, w) bool: which of instance k's window pixels its ray hits."""
+        return self.cells(self.hit, k)
+
+    def _compacted(self) -> dict:
+        if self._compact is None:
+            where = np.flatnonzero(self.hit)
+            counts = np.diff(self.offsets)
+            inst = np.repeat(np.arange(len(counts), dtype=np.int32), counts)
+            u = np.empty(len(self.hit), np.int32)
+            v = np.empty(len(self.hit), np.int32)
+            for k, box in enumerate(self.windows):
+                if box is not None:
+                    sl, (u0, v0, u1, v1) = slice(int(self.offsets[k]), int(self.offsets[k + 1])), box
+                    u[sl] = np.tile(np.arange(u0, u1, dtype=np.int32), v1 - v0)
+                    v[sl] = np.repeat(np.arange(v0, v1, dtype=np.int32), u1 - u0)
+            stack = lambda planes: None if planes is None else planes[:, where].T.copy()  # noqa: E731
+            self._compact = {"inst": inst[where], "u": u[where], "v": v[where], "z": self.z_cells[where],
+                             "p0": stack(self.p0_cells), "q6": stack(self.q6_cells),
+                             "valid": stack(self.valid_cells),
+                             "offsets": np.searchsorted(inst[where], np.arange(len(counts) + 1)).astype(np.int64)}
+        return self._compact
+
+    # The hits alone, grouped by instance, row-major: inst, u, v (M,) int32, p0 (M, 3), z (M,)
+    # float64, q6 (M, 6), valid (M, 3) (None without with_q0); instance k owns rows of(k).
+    inst = property(lambda self: self._compacted()["inst"])
+    u = property(lambda self: self._compacted()["u"])
+    v = property(lambda self: self._compacted()["v"])
+    z = property(lambda self: self._compacted()["z"])
+    p0 = property(lambda self: self._compacted()["p0"])
+    q6 = property(lambda self: self._compacted()["q6"])
+    valid = property(lambda self: self._compacted()["valid"])
+    hit_offsets = property(lambda self: self._compacted()["offsets"])
 
     def of(self, k: int) -> slice:
-        return slice(int(self.offsets[k]), int(self.offsets[k + 1]))
+        """Rows of instance k's hits in the compacted arrays."""
+        return slice(int(self.hit_offsets[k]), int(self.hit_offsets[k + 1]))
 
     def margin_of(self, k: int) -> slice:
         return slice(int(self.margin_offsets[k]), int(self.margin_offsets[k + 1]))
@@ -113,42 +160,10 @@ def surface_points(xp, u, v, slot, face, Kinv, params, planes):
     return p0, z
 
 
-# Directions of the 26-DOP: the axes, the face and the space diagonals of a cube.
-_DOP_DIRECTIONS = np.array([(x, y, z) for x in (-1, 0, 1) for y in (-1, 0, 1) for z in (-1, 0, 1)
-                            if (x, y, z) != (0, 0, 0)], float)
-_DOP_DIRECTIONS /= np.linalg.norm(_DOP_DIRECTIONS, axis=1, keepdims=True)
-
-
-def bounding_vertices(hull: np.ndarray, most: int = 64) -> np.ndarray:
-    """(P, 3) vertices of a convex polytope that contains the (H, 3) hull vertices: the hull
-    itself when it has at most `most` vertices, else its 26-DOP (at most 48 vertices), which
-    bounds projections almost as tightly at a fraction of the cost per frame."""
-    if len(hull) <= most:
-        return hull
-    from scipy.spatial import HalfspaceIntersection
-
-    centre = hull.mean(axis=0)
-    reach = ((hull - centre) @ _DOP_DIRECTIONS.T).max(axis=0)
-    try:
-        corners = HalfspaceIntersection(np.c_[_DOP_DIRECTIONS, -reach], np.zeros(3)).intersections
-    except Exception:  # a flat hull has no interior point: keep it as it is
-        return hull
-    return corners + centre
-
-
 def _hit_q0(xp, p0, slot, cols):
     """Q0 columns of hits p0 (3 columns), with each hit's instance columns gathered by slot."""
     take = lambda name: [xp.gather(c, slot) for c in cols[name]]  # noqa: E731
     return q0_columns(xp, p0, take("o0"), take("box_min"), take("box_max"))
-
-
-def _q0_arrays(q) -> tuple:
-    """(q6 (N, 6), valid (N, 3)) from q0_columns' output, or (None, None) without it."""
-    if not q:
-        return None, None
-    channels, ok = q
-    as_np = lambda c: c.numpy() if hasattr(c, "numpy") else np.asarray(c)  # noqa: E731
-    return np.stack([as_np(c) for c in channels], axis=1), np.stack([as_np(m) for m in ok], axis=1).astype(bool)
 
 
 # Rays per device call: a bound on the GT pass's transient memory (about 70 bytes a ray)
@@ -157,14 +172,11 @@ WAVE_RAYS = 1 << 18
 
 
 def ray_waves(boxes: list, limit: int):
-    """The pixel rays of instance windows as waves of at most `limit` rays (a window's rows
-    split between waves as needed, one row at least), in instance then row-major order: each
-    wave is (u (M,), v (M,), inst (M,)) int32."""
+    """The pixel rays of (k, (u0, v0, u1, v1)) boxes, exclusive ends, as waves of at most
+    `limit` rays (a box's rows split between waves as needed, one row at least), in box then
+    row-major order: each wave is (u (M,), v (M,), k (M,)) int32."""
     pieces, size = [], 0
-    for k, box in enumerate(boxes):
-        if box is None:
-            continue
-        u0, v0, u1, v1 = box
+    for k, (u0, v0, u1, v1) in boxes:
         width = u1 - u0
         while v0 < v1:
             rows = min(v1 - v0, max(limit - size, 0) // width)
@@ -187,18 +199,24 @@ def _wave(pieces: list) -> tuple:
     return np.concatenate(u), np.concatenate(v), np.concatenate(k)
 
 
-def _joined(parts: list) -> tuple:
-    """Per field, the waves' arrays end to end (None stays None)."""
-    if len(parts) == 1:
-        return parts[0]
-    return tuple(None if part[0] is None else np.concatenate(part) for part in zip(*parts))
+def split_at_image(box, width: int, height: int) -> tuple:
+    """(the part of a canvas box inside the image or None, [the parts around it]): boxes
+    (u0, v0, u1, v1) with exclusive ends; the margin's parts are bands above and below the
+    image across the box, then left and right of it beside the image."""
+    u0, v0, u1, v1 = (int(c) for c in box)
+    inner = (max(u0, 0), max(v0, 0), min(u1, width), min(v1, height))
+    if not (inner[0] < inner[2] and inner[1] < inner[3]):
+        return None, [box]
+    bands = [(u0, v0, u1, inner[1]), (u0, inner[3], u1, v1),
+             (u0, inner[1], inner[0], inner[3]), (inner[2], inner[1], u1, inner[3])]
+    return inner, [b for b in bands if b[0] < b[2] and b[1] < b[3]]
 
 
 def _no_hits(n_inst: int, with_q0: bool) -> FrameHits:
     empty = np.zeros(0, np.int32)
-    q = (np.zeros((0, 6)), np.zeros((0, 3), bool)) if with_q0 else (None, None)
     none = np.zeros(n_inst + 1, np.int64)
-    return FrameHits(empty, empty, empty, np.zeros((0, 3)), np.zeros(0), none, empty, empty, empty, none, *q)
+    return FrameHits([None] * n_inst, none, np.zeros(0, bool), np.zeros(0), np.zeros((3, 0)), empty, empty, empty,
+                     none, np.zeros((6, 0)) if with_q0 else None, np.zeros((3, 0), bool) if with_q0 else None)
 
 
 def _longest_ray(K: np.ndarray, window: tuple) -> float:
@@ -222,7 +240,7 @@ class RayCaster:
         self.objects = {i: objects[i] for i in self.obj_ids}
         n = len(self.obj_ids)
         # Each object's bounding polytope, padded by repeating a vertex: (n, P, 3) mm.
-        bounds = [bounding_vertices(obj.hull_vertices) for obj in self.objects.values()]
+        bounds = [obj.bound_vertices for obj in self.objects.values()]
         size = max(len(b) for b in bounds)
         self._bound = np.stack([np.concatenate([b, np.repeat(b[:1], size - len(b), axis=0)]) for b in bounds])
         self.center = np.zeros((n, 3))
@@ -246,6 +264,7 @@ class RayCaster:
         self._planes = {"normal": np.concatenate(normals).T.copy(), "level": np.concatenate(levels)}
         self._face_start = np.concatenate([[0], np.cumsum([len(o.faces) for o in self.objects.values()])[:-1]])
         shapes = {"type": "scene"}
+        self._bsdf = mi.load_dict({"type": "diffuse"})
         for s, obj_id in enumerate(self.obj_ids):
             shapes[f"obj_{obj_id}"] = self._mesh(s)
         self.scene = mi.load_dict(shapes)
@@ -281,6 +300,9 @@ class RayCaster:
         params["vertex_positions"] = _buffer(params, "vertex_positions", vertices.ravel())
         params["faces"] = _buffer(params, "faces", obj.faces.astype(np.uint32).ravel())
         params.update()
+        # One BSDF for all: each one a mesh held would join Mitsuba's registry, which every
+        # kernel traced in this process (an RGB pass too) then dispatches over.
+        mesh.set_bsdf(self._bsdf)
         return mesh
 
     def projected_windows(
@@ -333,22 +355,22 @@ class RayCaster:
         margin: int = 0,
         with_q0: bool = False,
     ) -> FrameHits:
-        """Cast every instance of a frame alone: one ray-cast call per wave of WAVE_RAYS rays.
+        """Cast every instance of a frame alone: one ray-cast kernel per wave of WAVE_RAYS rays.
 
         K: (3, 3) pixels; poses: per instance (R (3, 3), t (3,) mm), model to camera; obj_ids:
         per instance. margin: how many image widths/heights the canvas extends on each side
         (1 gives BOP's 3x canvas for px_count_all). Pixel centres sit at integer (u, v).
-        with_q0: also derive every hit's Q0 (FrameHits.q6, .valid) in the same kernel.
+        with_q0: also derive every hit's Q0 (FrameHits.q6_cells, .valid_cells) in the same kernel.
         """
         K = check_intrinsics(K)
         n_inst = len(poses)
-        window = (-margin * width, -margin * height, (1 + margin) * width, (1 + margin) * height)
+        canvas = (-margin * width, -margin * height, (1 + margin) * width, (1 + margin) * height)
         if not poses:
             return _no_hits(0, with_q0)
         Rs, ts = check_poses([R for R, _ in poses], [t for _, t in poses])
         slots = np.array([self.slot(obj_id) for obj_id in obj_ids])
-        windows = self.projected_windows(slots, K, Rs, ts, window)
-        if all(box is None for box in windows):
+        boxes = self.projected_windows(slots, K, Rs, ts, canvas)
+        if all(box is None for box in boxes):
             return _no_hits(n_inst, with_q0)
         o0 = camera_center_in_model(Rs, ts)
         per_inst = {
@@ -362,27 +384,48 @@ class RayCaster:
             solve["box_max"] = np.array([hi for _, hi in cuboids]).T
         face_start = self._face_start[slots]
         Kinv = np.linalg.inv(K).ravel()
-        parts, margin_parts = [], []
-        for u, v, inst in ray_waves(windows, WAVE_RAYS):
-            hit, p0, z, q, outside = self._intersect(u, v, inst, Kinv, per_inst, solve, face_start, (width, height))
-            parts.append((inst[hit], u[hit], v[hit], p0, z) + q)
-            margin_parts.append((inst[outside], u[outside], v[outside]))
-        inst, u, v, p0, z, q6, valid = _joined(parts)
-        margin = _joined(margin_parts)
-        offsets = np.searchsorted(inst, np.arange(n_inst + 1)).astype(np.int64)
-        margin_offsets = np.searchsorted(margin[0], np.arange(n_inst + 1)).astype(np.int64)
-        return FrameHits(inst, u, v, p0, z, offsets, *margin, margin_offsets, q6, valid)
+        windows, outside = [], []
+        for k, box in enumerate(boxes):
+            inner, bands = split_at_image(box, width, height) if box is not None else (None, [])
+            windows.append(inner)
+            outside += [(k, band) for band in bands]
+        inside = [(k, box) for k, box in enumerate(windows) if box is not None]
+        parts = [self._intersect(u, v, inst, Kinv, per_inst, solve, face_start, True)
+                 for u, v, inst in ray_waves(inside, WAVE_RAYS)]
+        margin_parts = []
+        for u, v, inst in ray_waves(outside, WAVE_RAYS):
+            hit = self._intersect(u, v, inst, Kinv, per_inst, solve, face_start, False)
+            margin_parts.append((inst[hit], u[hit], v[hit]))
+        if not parts:
+            empty = _no_hits(n_inst, with_q0)
+            parts = [(empty.z_cells[None], empty.p0_cells, empty.q6_cells, empty.hit[None], empty.valid_cells)]
+        floats, flags = (np.concatenate(c, axis=1) if len(parts) > 1 else c[0]
+                         for c in ([p[0] for p in parts], [p[1] for p in parts]))
+        hit, z, p0 = flags[0], floats[0], floats[1:4]
+        q6, valid = (floats[4:10], flags[1:4]) if with_q0 else (None, None)
+        areas = [0 if b is None else (b[2] - b[0]) * (b[3] - b[1]) for b in windows]
+        offsets = np.concatenate([[0], np.cumsum(areas)]).astype(np.int64)
+        if margin_parts:
+            m_inst, m_u, m_v = (np.concatenate(c) for c in zip(*margin_parts))
+            # The bands of an instance come one after another: sort by instance, stably.
+            order = np.argsort(m_inst, kind="stable")
+            m_inst, m_u, m_v = m_inst[order], m_u[order], m_v[order]
+        else:
+            m_inst = m_u = m_v = np.zeros(0, np.int32)
+        margin_offsets = np.searchsorted(m_inst, np.arange(n_inst + 1)).astype(np.int64)
+        return FrameHits(windows, offsets, hit, z, p0, m_inst, m_u, m_v, margin_offsets, q6, valid)
 
-    def _intersect(self, u, v, inst, Kinv, per_inst, solve, face_start, image):
-        """The rays that hit: indices (M,) of those in the image, their P0 (M, 3) and depth
-        (M,) in float64 and (q6 (M, 6), valid (M, 3)) when solve has the cuboids, else (None,
-        None); and indices of those outside the image = (width, height), which need no P0.
+    def _intersect(self, u, v, inst, Kinv, per_inst, solve, face_start, dense: bool):
+        """One wave of rays (pixels u, v (M,) of instances inst (M,)).
 
+        dense: every ray's hit (M,) bool, depth (M,) and P0 (3 planes) in float64, and with
+        the cuboids in `solve` Q0's 6 planes and 3 validity planes, zeros where it misses;
+        else the indices of the rays that hit (their silhouette alone).
         per_inst: instance_rays' columns (float32 on the device); solve: surface_points'
         columns (float64); face_start (n,): each instance's first row in the plane table.
         """
         if self._ops is NUMPY_OPS:
-            return self._intersect_scalar(u, v, inst, Kinv, per_inst, solve, face_start, image)
+            return self._intersect_scalar(u, v, inst, Kinv, per_inst, solve, face_start, dense)
         mi, dr = self._mi, self._dr
         opaque = self._opaque
 
@@ -390,6 +433,10 @@ class RayCaster:
             return {k: ([opaque(c, kind, dtype) for c in a] if np.ndim(a) == 2 else opaque(a, kind, dtype))
                     for k, a in table.items()}
 
+        if len(u) == 1:  # one-element arrays are literals compiled into the kernel: two at least
+            u, v, inst = (np.repeat(a, 2) for a in (u, v, inst))
+            out = self._intersect(u, v, inst, Kinv, per_inst, solve, face_start, dense)
+            return tuple(c[:, :1] for c in out) if dense else out[out < 1]
         u32, v32 = mi.Float(u.astype(np.float32)), mi.Float(v.astype(np.float32))
         slot = mi.UInt32(inst.astype(np.uint32))
         live, origin, d, maxt, _ = instance_rays(
@@ -400,28 +447,36 @@ class RayCaster:
         ray.maxt = dr.select(live, maxt, 0.0)
         pi = self.scene.ray_intersect_preliminary(ray, coherent=False, active=live)
         valid = live & pi.is_valid()
-        dr.eval(valid, pi.prim_index)
-        inside = in_image(u32, v32, *image)
-        outside = dr.compress(valid & ~inside).numpy().astype(np.int64)
-        # Fields of missed rays hold garbage (UINT_MAX): carry on with the hits only.
-        hit = dr.compress(valid & inside)
-        if dr.width(hit) == 0:
-            none = _no_hits(0, "box_min" in solve)
-            return np.zeros(0, np.int64), none.p0, none.z, (none.q6, none.valid), outside
-        slot = dr.gather(mi.UInt32, slot, hit)
-        face = dr.gather(mi.UInt32, opaque(face_start, mi.UInt32, np.uint32), slot) + dr.gather(
-            mi.UInt32, pi.prim_index, hit)
+        if not dense:
+            return dr.compress(valid).numpy().astype(np.int64)
+        # Fields of missed rays hold garbage (UINT_MAX): they read triangle 0, then give zeros.
+        face = dr.gather(mi.UInt32, opaque(face_start, mi.UInt32, np.uint32), slot) + dr.select(valid, pi.prim_index, 0)
         solve_cols = columns(solve, mi.Float64, np.float64)
-        p0, z = surface_points(
-            self._ops, mi.Float64(dr.gather(mi.Float, u32, hit)), mi.Float64(dr.gather(mi.Float, v32, hit)),
-            slot, face, self._constants(Kinv, mi.Float64, np.float64), solve_cols, self._planes_dr,
-        )
-        q = ()
+        p0, z = surface_points(self._ops, mi.Float64(u32), mi.Float64(v32), slot, face,
+                               self._constants(Kinv, mi.Float64, np.float64), solve_cols, self._planes_dr)
+        floats, flags = [z, *p0], [valid]
         if "box_min" in solve:
-            q = _hit_q0(self._ops, p0, slot, solve_cols)
-        dr.eval(p0, z, q)
-        return (hit.numpy().astype(np.int64), np.stack([c.numpy() for c in p0], axis=1), z.numpy(),
-                _q0_arrays(q), outside)
+            channels, ok = _hit_q0(self._ops, p0, slot, solve_cols)
+            floats += list(channels)
+            flags += [m & valid for m in ok]
+        floats = self._packed([dr.select(valid, c, 0.0) for c in floats], mi.Float64)
+        flags = self._packed(flags, mi.Bool)
+        dr.eval(floats, flags)
+        n = len(u)
+        return np.asarray(floats).reshape(-1, n), np.asarray(flags).reshape(-1, n)
+
+    def _packed(self, planes: list, kind):
+        """The planes (each of n lanes) one after another in one device array (C * n,), so
+        that the host sees them as one (C, n) array without copying."""
+        dr = self._dr
+        n = dr.width(planes[0])
+        stride = self._mi.UInt32(n)
+        dr.make_opaque(stride)  # not a literal: one kernel for every wave size
+        lane = dr.arange(self._mi.UInt32, n)
+        out = dr.zeros(kind, len(planes) * n)
+        for c, plane in enumerate(planes):
+            dr.scatter(out, plane, lane + c * stride)
+        return out
 
     def _opaque(self, a, kind, dtype):
         """A device array of a's values. Opaque, so that new poses and cameras reuse the
@@ -449,7 +504,7 @@ class RayCaster:
         dr.eval(out)
         return out.numpy().reshape(rows, width)
 
-    def _intersect_scalar(self, u, v, inst, Kinv, per_inst, solve, face_start, image):
+    def _intersect_scalar(self, u, v, inst, Kinv, per_inst, solve, face_start, dense: bool):
         mi = self._mi
         live, origin, d, maxt, _ = instance_rays(NUMPY_OPS, u.astype(float), v.astype(float), inst, Kinv, per_inst)
         hit, prim = [], []
@@ -461,13 +516,17 @@ class RayCaster:
                 hit.append(k)
                 prim.append(int(pi.prim_index))
         hit, prim = np.array(hit, np.int64), np.array(prim, np.int64)
-        inside = in_image(u[hit], v[hit], *image)
-        hit, prim, outside = hit[inside], prim[inside], hit[~inside]
+        if not dense:
+            return hit
         face = face_start[inst[hit]] + prim
         p0, z = surface_points(NUMPY_OPS, u[hit].astype(float), v[hit].astype(float), inst[hit], face, Kinv,
                                solve, self._planes)
-        q = ()
+        floats, flags = [z, *p0], [np.ones(len(hit), bool)]
         if "box_min" in solve:
             with np.errstate(divide="ignore", invalid="ignore"):
-                q = _hit_q0(NUMPY_OPS, p0, inst[hit], solve)
-        return hit, np.stack(p0, axis=1).reshape(-1, 3), z, _q0_arrays(q), outside
+                channels, ok = _hit_q0(NUMPY_OPS, p0, inst[hit], solve)
+            floats += list(channels)
+            flags += list(ok)
+        out = np.zeros((len(floats), len(u))), np.zeros((len(flags), len(u)), bool)
+        out[0][:, hit], out[1][:, hit] = floats, flags
+        return out

@@ -12,10 +12,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..camera import camera_center_in_model
+from ..gt.dzi import zoom_box
 from ..gt.selfocc import Q_AXES, channel_validity, q0_channels, q0_from_p0
 from ..gt.targets import InstanceTargets
 from .augment import IDENTITY, draw_background, draw_color, draw_dropout, draw_erosion
-from .zoom import crop_image, nearest_pixels, zoom_box
+from .zoom import crop_image, nearest_pixels
 
 @dataclass(frozen=True)
 class SampleConfig:

@@ -1,5 +1,5 @@
-"""Dynamic zoom-in (DZI, CDPN/GDR-Net): jittered square crops around an object, and sampling
-images and dense targets on the crop's pixel grid (numpy).
+"""Sampling images and dense targets on the pixel grid of a dynamic zoom-in crop (its box:
+`gt.dzi.zoom_box`).
 
 Pixel centres follow BOP/OpenCV: pixel (u, v) is centred at integer (u, v). A crop of side
 `scale` pixels around `center` at resolution `res` puts its pixel j at
@@ -11,35 +11,6 @@ from __future__ import annotations
 import numpy as np
 import torch
 import torch.nn.functional as F
-
-# GDR-Net's defaults.
-DZI_SCALE_RATIO = 0.25
-DZI_SHIFT_RATIO = 0.25
-DZI_PAD_SCALE = 1.5
-
-
-def zoom_box(bbox_xywh, rng: np.random.Generator | None, image_wh: tuple[int, int],
-             scale_ratio: float = DZI_SCALE_RATIO, shift_ratio: float = DZI_SHIFT_RATIO,
-             pad_scale: float = DZI_PAD_SCALE) -> tuple[np.ndarray, float]:
-    """(center (2,) pixels, scale pixels) of a square crop around bbox (x, y, w, h).
-
-    With rng, the centre moves by up to shift_ratio x (w, h) and the side by up to
-    scale_ratio, uniformly (GDR-Net's 'uniform' DZI); without, the crop is centred.
-    The side is pad_scale x max(w, h), at most the image's larger side. The box is then
-    snapped to whole pixels (moving it by at most half a pixel): `scale` is an integer and
-    the crop's first pixel, center - (scale - 1) / 2, too, so the crop is a plain resize.
-    """
-    x, y, w, h = (float(a) for a in bbox_xywh)
-    center = np.array([x + w / 2.0, y + h / 2.0])
-    size = max(w, h, 1.0)
-    if rng is not None:
-        s = 1.0 + scale_ratio * (2.0 * rng.random() - 1.0)
-        shift = shift_ratio * (2.0 * rng.random(2) - 1.0)
-        center = center + np.array([w, h]) * shift
-        size *= s
-    side = max(1, int(round(min(size * pad_scale, max(image_wh)))))
-    first = np.floor(center - (side - 1) / 2.0 + 0.5)
-    return first + (side - 1) / 2.0, float(side)
 
 
 def grid(center: np.ndarray, scale: float, res: int) -> tuple[np.ndarray, np.ndarray]:
