@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Installs everything sogt needs on a fresh Debian/Ubuntu machine: the system libLLVM that
 # drjit's CPU backend loads (>= 16), then sogt itself with its test dependencies, the Ray
-# backend and the PyTorch trainer.
+# backend, the PyTorch trainer and what the benchmarks score with.
 set -euo pipefail
 cd "$(dirname "$0")"
 SUDO=""
@@ -14,5 +14,5 @@ else
   echo "install.sh: no apt-get; install libLLVM >= 16 yourself and set DRJIT_LIBLLVM_PATH" >&2
 fi
 echo "install.sh: installing sogt and its dependencies with pip (Mitsuba, PyTorch: a few GB, several minutes)..."
-python3 -m pip install -q -e ".[test,ray,train]"
+python3 -m pip install -q -e ".[test,ray,train,bench]"
 echo "install.sh: done; run the tests with: python3 -m pytest"

@@ -147,10 +147,13 @@ def run(variant: str) -> None:
 
     print(f"variant: {set_variant(variant)}")
     from sogt.catalog import load_object_set
+    from sogt.gt.dzi import window_pixels
     from sogt.render.gtpass import frame_gt
     from sogt.render.raycast import RayCaster
-    from sogt.render.rgb import build_scene, render_view
+    from sogt.render.rgb import build_scene
+    from sogt.render.sampling import Sampling, render_view
     from sogt.scene.layout import room_materials
+    from sogt.scene.recipe import load_recipe
 
     objset = load_object_set("demo")
     scenes = pickle.loads(lzma.decompress((DEVICE / "scenes.pkl.xz").read_bytes()))
@@ -159,13 +162,17 @@ def run(variant: str) -> None:
     start = time.perf_counter()
     scene = build_scene(layout, objset, cams[:3], objset.K, 640, 480, recipe, variant)
     print(f"[image] scene built in {time.perf_counter() - start:.2f} s")
-    start = time.perf_counter()
-    render_view(scene, 0, 64, 0)
-    print(f"[image] first view at 64 spp, kernels compiled: {time.perf_counter() - start:.2f} s")
-    for view, spp in ((1, 64), (2, 16)):
+    caster = RayCaster({**objset.objects, **layout.distractors}, variant)
+    windows = [window_pixels([i["bbox_visib"] for i in frame_gt(caster, layout, R, t, objset.K, 640, 480).infos],
+                             (640, 480)) for R, t in cams[:3]]
+    default = Sampling.of_recipe(load_recipe("bop")["render"])
+    for name, sampling in (("plain 64 spp", Sampling(64)), ("plain 16 spp", Sampling(16)), ("the default", default)):
+        render_view(scene, 0, sampling, 0, windows[0])  # compile
         start = time.perf_counter()
-        render_view(scene, view, spp, view)
-        print(f"[image] spp {spp}: {time.perf_counter() - start:.3f} s per 640x480 image (RGB only); goal <= 1.5 s at 64")
+        for view in (1, 2):
+            render_view(scene, view, sampling, view, windows[view])
+        seconds = (time.perf_counter() - start) / 2
+        print(f"[image] {name} ({sampling}): {seconds:.3f} s per 640x480 image (RGB only), {1 / seconds:.1f} images/s")
     recipe, layout, cams = scenes["gt20"]
     layout.materials = room_materials(recipe["room"], np.random.default_rng(MATERIAL_SEED))
     caster = RayCaster({**objset.objects, **layout.distractors}, variant)

@@ -28,6 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from sogt.catalog import load_object_set  # noqa: E402
 from sogt.render import rgb  # noqa: E402
+from sogt.render.sampling import Sampling, render_view  # noqa: E402
 from sogt.scene.cameras import sample_cameras  # noqa: E402
 from sogt.scene.layout import compose_scene  # noqa: E402
 from sogt.scene.material import RoomMaterial  # noqa: E402
@@ -54,10 +55,10 @@ def seconds_per_image(layout, objset, cams, recipe, spp: int, old: bool) -> floa
         scene = rgb.build_scene(layout, objset, cams, objset.K, 640, 480, recipe)
     finally:
         rgb.plane_bsdf = PLANE_BSDF
-    rgb.render_view(scene, 0, 1, 0)  # compile
+    render_view(scene, 0, Sampling(1), 0)  # compile
     start = time.perf_counter()
     for view in range(len(cams)):
-        rgb.render_view(scene, view, spp, view)
+        render_view(scene, view, Sampling(spp), view)
     return (time.perf_counter() - start) / len(cams)
 
 

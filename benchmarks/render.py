@@ -1,6 +1,7 @@
 """Benchmark of `sogt render` (issue 3). Prints ratios against baselines timed in this run.
 
-1. Seconds per 640x480 image at spp 16 and 64, split into physics, RGB, GT and writing.
+1. Seconds per 640x480 image at the recipe's default sampling and at plain spp 64, split into
+   physics, RGB, GT and writing (quality per second: benchmarks/quality.py).
 2. The llvm variant against scalar (RGB at 8 spp on one view, the GT pass on one frame).
 3. Milliseconds per frame of the GT pass with 20 objects.
 4. Resident and peak RSS after 50 and after --long images (flat memory over long runs).
@@ -26,15 +27,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from sogt.catalog import load_object_set  # noqa: E402
 from sogt.scene.recipe import load_recipe  # noqa: E402
 from sogt.jobs.render import DROPS_PER_PROCESS  # noqa: E402
-from sogt.render.rgb import AUX_SPP  # noqa: E402
 
 
-def timed_drop(spp: int, views: int, out: Path) -> dict:
+def timed_drop(overrides: dict, views: int, out: Path) -> dict:
     """Render `views` images of one drop through the real job; per-image stage seconds."""
     from sogt.jobs.render import run_render
 
-    report = run_render(out, n=views, seed=1, spp=spp, show_progress=False,
-                        recipe_overrides={"cameras.per_scene": views})
+    report = run_render(out, n=views, seed=1, show_progress=False,
+                        recipe_overrides={"cameras.per_scene": views, **overrides})
     per = {k: v / report.images for k, v in report.stage_seconds.items()}
     per["total"] = report.seconds / report.images
     return per
@@ -72,7 +72,8 @@ from sogt.catalog import load_object_set
 from sogt.scene.recipe import load_recipe
 from sogt.scene.layout import compose_scene
 from sogt.scene.cameras import sample_cameras
-from sogt.render.rgb import build_scene, render_view
+from sogt.render.rgb import build_scene
+from sogt.render.sampling import Sampling, render_view
 from sogt.render.gtpass import frame_gt
 from sogt.render.raycast import RayCaster
 objset = load_object_set("demo")
@@ -81,8 +82,8 @@ rng = np.random.default_rng([3, 0])
 layout = compose_scene(recipe, objset, rng)
 cams = sample_cameras(layout, objset, recipe, (350.0, 1500.0), objset.K, 640, 480, 2, rng)
 scene = build_scene(layout, objset, cams, objset.K, 640, 480, recipe, {variant!r})
-render_view(scene, 0, 8, 0)  # compile
-t = time.perf_counter(); render_view(scene, 1, 8, 0); rgb = time.perf_counter() - t
+render_view(scene, 0, Sampling(8), 0)  # compile
+t = time.perf_counter(); render_view(scene, 1, Sampling(8), 0); rgb = time.perf_counter() - t
 caster = RayCaster(objset.objects, {variant!r})
 frame_gt(caster, layout, *cams[0], objset.K, 640, 480)  # compile
 t = time.perf_counter(); frame_gt(caster, layout, *cams[1], objset.K, 640, 480); gt = time.perf_counter() - t
@@ -95,32 +96,6 @@ def variant_times(variant: str) -> tuple[float, float]:
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     rgb, gt = (float(x) for x in out.stdout.split()[-2:])
     return rgb, gt
-
-
-def denoise_quality(reference_spp: int = 256, spps=(4, 16, 64)) -> list:
-    """PSNR (dB, sRGB 8 bit) of plain and Open-Image-Denoised renders of one 640x480 BOP view
-    against a `reference_spp` render, with the seconds each took: [(spp, plain, denoised, s, s)]."""
-    from sogt.render.rgb import build_scene, render_view
-    from sogt.scene.cameras import sample_cameras
-    from sogt.scene.layout import compose_scene
-
-    objset = load_object_set("demo")
-    recipe = load_recipe("bop")
-    rng = np.random.default_rng([5, 0])
-    layout = compose_scene(recipe, objset, rng)
-    cams = sample_cameras(layout, objset, recipe, (350.0, 1500.0), objset.K, 640, 480, 1, rng)
-    plain = build_scene(layout, objset, cams, objset.K, 640, 480, recipe)
-    reference = render_view(plain, 0, reference_spp, 1).astype(float)
-    psnr = lambda x: 10 * np.log10(255.0**2 / np.mean((x.astype(float) - reference) ** 2))  # noqa: E731
-    render_view(plain, 0, 1, 0, denoised=True)  # compile the kernels, start the denoiser
-    rows = []
-    for spp in spps:
-        start = time.perf_counter()
-        noisy = render_view(plain, 0, spp, 2)
-        middle = time.perf_counter()
-        denoised = render_view(plain, 0, spp, 2, denoised=True)
-        rows.append((spp, psnr(noisy), psnr(denoised), middle - start, time.perf_counter() - middle))
-    return rows
 
 
 def long_run_rss(n: int, out: Path) -> list:
@@ -144,29 +119,26 @@ def main():
     ap.add_argument("--views", type=int, default=5, help="images per timed drop")
     ap.add_argument("--long", type=int, default=500, help="images of the memory run")
     ap.add_argument("--skip-scalar", action="store_true")
-    ap.add_argument("--skip-images", action="store_true", help="skip the spp 16/64 timings")
+    ap.add_argument("--skip-images", action="store_true", help="skip the per-image timings")
     ap.add_argument("--only-memory", action="store_true", help="run the memory measurement alone")
-    ap.add_argument("--only-denoise", action="store_true", help="run the denoising measurement alone")
+    ap.add_argument("--only-gt", action="store_true", help="run the GT pass timing alone")
     args = ap.parse_args()
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, python {platform.python_version()}")
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        if args.only_memory or args.only_denoise:
+        if args.only_memory or args.only_gt:
             args.skip_images = args.skip_scalar = True
-        for spp in () if args.skip_images else (16, 64):
-            per = timed_drop(spp, args.views, tmp / f"spp{spp}")
+        rows = (("the recipe's default", {}), ("plain spp 64", {"render.spp": 64, "render.crop_spp": 0,
+                                                                "render.denoise": False}))
+        for name, overrides in () if args.skip_images else rows:
+            per = timed_drop(overrides, args.views, tmp / f"drop{len(name)}")
             parts = ", ".join(f"{k} {v:.2f}" for k, v in per.items() if k != "total")
-            print(f"[image] spp {spp:3d}: {per['total']:.2f} s per image ({parts}); goal <= 1.5 s at spp 64")
-        if not (args.only_memory or args.only_denoise):
+            print(f"[image] {name}: {per['total']:.2f} s per image ({parts})")
+        if not args.only_memory:
             times = gt_pass_ms()
             print(f"[gt] GT pass with 20 objects: {np.median(times):.1f} ms per frame, the median of {len(times)} passes "
-                  f"over 20 views ({', '.join(f'{t:.1f}' for t in times)}); goal <= 30 ms")
-        if not args.only_memory:
-            for spp, plain, denoised, t_plain, t_denoised in denoise_quality():
-                print(f"[denoise] spp {spp:3d}: PSNR against 256 spp {plain:.2f} dB plain ({t_plain:.2f} s), "
-                      f"{denoised:.2f} dB with Open Image Denoise ({t_denoised:.2f} s: the same render, albedo and normals at "
-                      f"{min(spp, AUX_SPP)} spp, denoising)")
-            if args.only_denoise:
+                  f"over 20 views ({', '.join(f'{t:.1f}' for t in times)}); goal <= 15 ms")
+            if args.only_gt:
                 return
         if not args.skip_scalar:
             llvm = variant_times("llvm_ad_rgb")

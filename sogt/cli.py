@@ -105,7 +105,9 @@ def check(dataset_dir, split, models_dir, scale, max_images, iou_min, variant):
 @click.option("--out", type=click.Path(), required=True, help="Output dataset folder.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of every draw: the same seed gives the same bytes.")
 @click.option("--recipe", default="bop", show_default=True, help="A preset in scenes/ (bop, lm_upright) or a .toml file.")
-@click.option("--spp", type=int, default=None, help="Samples per pixel (default: the recipe's, 64).")
+@click.option("--spp", type=int, default=None, help="Samples per pixel everywhere (default: the recipe's).")
+@click.option("--crop-spp", type=int, default=None,
+              help="At least this many samples per pixel inside the objects' training crops (default: the recipe's).")
 @click.option("--format", "fmt", type=click.Choice(["bop", "wds", "both"]), default="bop", show_default=True,
               help="BOP scene-wise folders, webdataset shards too (wds, both).")
 @click.option("--layout", type=click.Choice(["sogt", "sopose", "both"]), default="sogt", show_default=True,
@@ -129,12 +131,15 @@ def check(dataset_dir, split, models_dir, scale, max_images, iou_min, variant):
 @click.option("--distractor-gt", is_flag=True,
               help="Give the distractors GT too (they are then listed in models/ with obj_id 100000 + index).")
 @click.option("--denoise/--no-denoise", default=None,
-              help="Open Image Denoise on the colour, as Blender does (default: the recipe's, off).")
+              help="Open Image Denoise on the colour, as Blender does (default: the recipe's).")
+@click.option("--denoise-quality", type=click.Choice(["high", "balanced", "fast"]), default=None,
+              help="Open Image Denoise's quality mode (default: the recipe's).")
 @click.option("--textures", default=None, metavar="DIR",
               help="Room materials: a cc_textures/ambientCG folder (*_Color, *_Roughness, *_NormalGL, ...) "
                    "or a folder of images (default: the recipe's, procedural).")
-def render(objects, n, out, seed, recipe, spp, fmt, layout, workers, shard, resume, bop_root, obj_ids, scale,
-           variant, image_format, images_per_scene, split, executor, address, distractor_gt, denoise, textures):
+def render(objects, n, out, seed, recipe, spp, crop_spp, fmt, layout, workers, shard, resume, bop_root, obj_ids, scale,
+           variant, image_format, images_per_scene, split, executor, address, distractor_gt, denoise, denoise_quality,
+           textures):
     """Render physically-based BOP training images with exact GT (masks, depth, P, Q)."""
     from .jobs.render import parse_shard, run_render
 
@@ -142,7 +147,10 @@ def render(objects, n, out, seed, recipe, spp, fmt, layout, workers, shard, resu
                         n=n, seed=seed, recipe=recipe, spp=spp, fmt=fmt, layout=layout, shard=parse_shard(shard),
                         bop_root=bop_root, obj_ids=_ids(obj_ids, "--obj-ids"), scale=scale, variant=variant,
                         rgb_format=image_format, split=split, images_per_scene=images_per_scene,
-                        distractor_gt=distractor_gt, denoise=denoise, textures=textures)
+                        distractor_gt=distractor_gt, denoise=denoise, textures=textures,
+                        recipe_overrides={key: value for key, value in (("render.crop_spp", crop_spp),
+                                                                        ("render.denoise_quality", denoise_quality))
+                                          if value is not None})
     stages = ", ".join(f"{k} {v / max(report.images, 1):.2f}" for k, v in report.stage_seconds.items())
     click.echo(f"{report.images} images ({report.skipped_drops} drops already done), "
                f"{report.images_per_s:.2f} images/s; seconds per image: {stages}")

@@ -251,7 +251,8 @@ def test_rgb_and_gt_share_pixel_centres(tmp_path):
     from sogt.catalog.objectset import ObjectSet
     from sogt.render.gtpass import frame_gt
     from sogt.render.raycast import RayCaster
-    from sogt.render.rgb import build_scene, render_view
+    from sogt.render.rgb import build_scene
+    from sogt.render.sampling import Sampling, render_view
     from sogt.scene.layout import Placement, SceneLayout
     from sogt.scene.material import RoomMaterial
     from sogt.scene.recipe import load_recipe
@@ -267,7 +268,7 @@ def test_rgb_and_gt_share_pixel_centres(tmp_path):
     t_w2c = -R_w2c @ np.array([0.0, 0.0, 900.0])
     recipe = load_recipe("bop", {"render.spp": 64, "render.max_depth": 2})
     scene = build_scene(layout, objset, [(R_w2c, t_w2c)], K, 640, 480, recipe)
-    rgb = render_view(scene, 0, 64, 1).astype(float).mean(axis=2)
+    rgb = render_view(scene, 0, Sampling(64), 1).astype(float).mean(axis=2)
     gt = frame_gt(RayCaster(objset.objects), layout, R_w2c, t_w2c, K, 640, 480)
     mask = gt.masks_visib[0]
     # The floor still reflects the ceiling: split object from floor half-way between them.
@@ -344,26 +345,186 @@ def _psnr(a, b):
     return 10 * np.log10(255.0 ** 2 / np.mean((a.astype(float) - b.astype(float)) ** 2))
 
 
-def test_denoise_brings_a_few_samples_close_to_many():
-    """Open Image Denoise on a 2-spp render lands nearer a 256-spp reference than the noise."""
+def _small_view(seed=11, max_depth=3):
+    """A 160 x 120 BOP-recipe view of the demo set: (scene, its GT, K)."""
     from sogt.catalog import load_object_set
-    from sogt.render.rgb import build_scene, render_view
+    from sogt.render.gtpass import frame_gt
+    from sogt.render.raycast import RayCaster
+    from sogt.render.rgb import build_scene
     from sogt.scene.cameras import sample_cameras
     from sogt.scene.layout import compose_scene
     from sogt.scene.recipe import load_recipe
 
     objset = load_object_set("demo")
     K = objset.K * np.array([[0.25], [0.25], [1.0]])  # a 160 x 120 view, for speed
-    rng = np.random.default_rng([11, 0])
-    recipe = load_recipe("bop", {**FAST, "render.max_depth": 3})
+    rng = np.random.default_rng([seed, 0])
+    recipe = load_recipe("bop", {**FAST, "render.max_depth": max_depth})
     layout = compose_scene(recipe, objset, rng)
     cameras = sample_cameras(layout, objset, recipe, (350.0, 1500.0), K, 160, 120, 1, rng)
-    plain = build_scene(layout, objset, cameras, K, 160, 120, recipe)
-    reference = render_view(plain, 0, 256, 1)
-    noisy = render_view(plain, 0, 2, 2)
-    denoised = render_view(plain, 0, 2, 2, denoised=True)
+    gt = frame_gt(RayCaster({**objset.objects, **layout.distractors}), layout, *cameras[0], K, 160, 120)
+    return build_scene(layout, objset, cameras, K, 160, 120, recipe), gt, K
+
+
+def test_denoise_brings_a_few_samples_close_to_many():
+    """Open Image Denoise on a 2-spp render lands nearer a 256-spp reference than the noise."""
+    from sogt.render.sampling import Sampling, render_view
+
+    plain = _small_view()[0]
+    reference = render_view(plain, 0, Sampling(256), 1)
+    noisy = render_view(plain, 0, Sampling(2), 2)
+    denoised = render_view(plain, 0, Sampling(2, denoise=True), 2)
     assert denoised.shape == reference.shape == (120, 160, 3) and denoised.dtype == np.uint8
     assert _psnr(denoised, reference) > _psnr(noisy, reference) + 4.0
+
+
+def test_waves_give_each_pixel_its_samples(monkeypatch):
+    """spp in every pixel and crop_spp in the window's, in waves of at most WAVE_LANES lanes
+    that never split a pixel's samples."""
+    from sogt.render import sampling
+
+    monkeypatch.setattr(sampling, "WAVE_LANES", 10)
+    window = np.array([3, 4, 10, 11])
+    counts, lanes = np.zeros(12), []
+    for wave in sampling.waves(12, window, sampling.Sampling(2, 7)):
+        for pixels, spp in wave:
+            np.add.at(counts, pixels, spp)
+        lanes.append(sum(len(p) * spp for p, spp in wave))
+    expected = np.full(12, 2)
+    expected[window] = 7
+    assert (counts == expected).all() and lanes == [10, 10, 9, 10, 5]
+    assert sampling.Sampling(8, 4).samples(True) == 8  # crop_spp is a floor, never fewer samples
+    big = list(sampling.waves(12, window, sampling.Sampling(64)))  # more samples than a wave holds
+    assert [[(len(p), spp) for p, spp in w] for w in big] == [[(1, 64)]] * 12
+    monkeypatch.setattr(sampling, "WAVE_LANES", 1 << 21)
+    assert len(list(sampling.waves(640 * 480, np.arange(1000), sampling.Sampling(2, 8)))) == 1
+
+
+def test_window_pixels_are_the_union_of_centred_zoom_boxes():
+    from sogt.gt.dzi import window_pixels, zoom_box
+
+    boxes = [[10, 20, 30, 12], [-5, 100, 20, 30], [150, 110, 40, 40], [-1, -1, -1, -1]]
+    got = window_pixels(boxes, (160, 120))
+    inside = np.zeros((120, 160), bool)
+    for box in boxes[:3]:  # pixel by pixel: inside the square of side s whose first pixel is c - (s - 1) / 2
+        center, side = zoom_box(box, None, (160, 120))
+        for v in range(120):
+            for u in range(160):
+                first = center - (side - 1) / 2
+                inside[v, u] |= first[0] <= u < first[0] + side and first[1] <= v < first[1] + side
+    assert (got == np.flatnonzero(inside)).all()
+
+
+def test_crop_samples_change_only_the_windows_and_bring_them_closer():
+    """The same seed draws the same samples everywhere; the window's extra samples only add to
+    its own pixels, and bring them nearer a 256-spp reference."""
+    from sogt.gt.dzi import window_pixels
+    from sogt.render.sampling import Sampling, render_linear
+
+    scene, gt, _ = _small_view(seed=12)
+    window = window_pixels([info["bbox_visib"] for info in gt.infos], (160, 120))
+    assert 0 < len(window) < 160 * 120
+    base = render_linear(scene, 0, Sampling(2), 5).reshape(-1, 3)
+    more = render_linear(scene, 0, Sampling(2, 16), 5, window).reshape(-1, 3)
+    reference = render_linear(scene, 0, Sampling(256), 6).reshape(-1, 3)
+    outside = np.ones(len(base), bool)
+    outside[window] = False
+    assert (base[outside] == more[outside]).all()
+    err = lambda a: np.mean((a[window] - reference[window]) ** 2)  # noqa: E731
+    assert err(more) < 0.5 * err(base)
+
+
+def test_the_rgb_does_not_depend_on_drjit_s_thread_count():
+    """Each pixel's samples are summed by numpy in lane order, never by atomic adds."""
+    import drjit as dr
+
+    from sogt.render.sampling import Sampling, render_linear
+
+    scene = _small_view(seed=13)[0]
+    before = dr.thread_count()
+    try:
+        dr.set_thread_count(1)
+        one = render_linear(scene, 0, Sampling(8), 3)
+        dr.set_thread_count(max(2, before))
+        many = render_linear(scene, 0, Sampling(8), 3)
+    finally:
+        dr.set_thread_count(before)
+    assert one.tobytes() == many.tobytes()
+
+
+def _lit_sphere(bsdf_of_mesh, specular: float) -> np.ndarray:
+    """A sphere under a point light, through `object_meshes` (per-vertex specular), its BSDF
+    replaced by bsdf_of_mesh(specular) unless that is None: (H, W, 3) linear."""
+    import mitsuba as mi
+
+    from conftest import sphere_object
+    from sogt.catalog.objectset import ObjectSet
+    from sogt.render.rgb import object_meshes
+    from sogt.render.variant import set_variant
+    from sogt.scene.layout import Placement, SceneLayout
+    from sogt.testing import render_shapes
+
+    set_variant(None)
+    sphere = sphere_object(1, radius=50.0)
+    sphere.vertex_colors = np.full((len(sphere.vertices), 3), 0.4, np.float32)
+    layout = SceneLayout([Placement(1, np.eye(3), np.zeros(3), 0.3, specular, True)], {}, 2000.0, 2500.0, [],
+                         np.zeros(3), np.zeros(3), np.zeros(3))
+    meshes = object_meshes(layout, ObjectSet("one", {1: sphere}))
+    if bsdf_of_mesh is not None:
+        for mesh in meshes.values():
+            mesh.set_bsdf(mi.load_dict(bsdf_of_mesh(specular)))
+    K = np.array([[300.0, 0, 40], [0, 300.0, 40], [0, 0, 1]])
+    light = {"light": {"type": "point", "position": [0.3, -0.2, -0.4], "intensity": {"type": "rgb", "value": [0.2] * 3}}}
+    return render_shapes(meshes, light, np.eye(3), np.array([0.0, 0.0, 400.0]), K, 80, 80, spp=256)
+
+
+def test_the_specular_blend_equals_the_principled_bsdf():
+    """Objects share one BSDF whose specular comes per vertex, as a blend of specular 0 and 1:
+    it renders as Mitsuba's principled BSDF with that specular (Schlick F0 = 0.08 s is linear
+    in s), while specular 0 and 1 differ far more."""
+    def principled(specular):
+        return {"type": "twosided", "material": {
+            "type": "principled", "base_color": {"type": "mesh_attribute", "name": "vertex_color"},
+            "roughness": 0.3, "specular": specular}}
+
+    blended = _lit_sphere(None, 0.6)
+    apart = np.abs(_lit_sphere(principled, 0.0) - _lit_sphere(principled, 1.0)).mean()
+    assert np.abs(blended - _lit_sphere(principled, 0.6)).mean() < 0.02 * apart  # measured: 0.002
+    assert np.abs(blended - _lit_sphere(principled, 0.3)).mean() > 0.1 * apart  # measured: 0.3
+
+
+def test_the_texture_atlas_holds_each_texture_at_its_uv():
+    """Every model texel read through the atlas's uv is the model's own texel."""
+    from dataclasses import replace
+
+    from sogt.catalog import load_object_set
+    from sogt.render.rgb import texture_atlas
+
+    demo = load_object_set("demo")
+    textured = [m for m in demo.objects.values() if m.texture is not None]
+    big = replace(textured[0], obj_id=99, texture=np.random.default_rng(0).integers(0, 255, (1500, 700, 3), np.uint8))
+    atlas = texture_atlas(list(demo.objects.values()) + [big])
+    assert set(atlas.rects) == {m.obj_id for m in textured} | {99}
+    assert max(atlas.rects[99][2:]) == 1024  # shrunk to MAX_OBJECT_TEXELS
+    rng = np.random.default_rng(1)
+    for model in textured:
+        h, w = model.texture.shape[:2]
+        texel = rng.integers(0, [w, h], size=(200, 2))
+        uv = np.stack([(texel[:, 0] + 0.5) / w, 1.0 - (texel[:, 1] + 0.5) / h], axis=1)  # OBJ's v runs up
+        at = atlas.uv(model.obj_id, uv) * np.array([atlas.image.shape[1], atlas.image.shape[0]])
+        got = atlas.image[np.floor(at[:, 1]).astype(int), np.floor(at[:, 0]).astype(int)]
+        assert (got == model.texture[texel[:, 1], texel[:, 0]]).all()
+
+
+def test_the_gt_does_not_depend_on_the_sampling(tmp_path):
+    """Masks, depth, gt_info and targets are the same bytes at any spp, crop_spp or denoiser."""
+    render(tmp_path / "a", n=2, fmt="bop", layout="sogt")
+    render(tmp_path / "b", n=2, fmt="bop", layout="sogt",
+           recipe_overrides={**FAST, "render.spp": 1, "render.crop_spp": 3, "render.denoise": True,
+                             "render.denoise_quality": "fast"})
+    a, b = digest(tmp_path / "a"), digest(tmp_path / "b")
+    assert a.keys() == b.keys()
+    for name in a:
+        assert (a[name] != b[name]) == ("/rgb/" in name or name == "sogt_render.json"), name
 
 
 def test_denoised_renders_are_deterministic_across_workers(tmp_path):

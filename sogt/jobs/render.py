@@ -28,7 +28,8 @@ from ..bop import paths
 from ..bop.targets_out import write_targets
 from ..bop.wds import write_key_to_shard, write_scene_shard
 from ..bop.writer import (IMAGES_PER_SCENE, clear_killed_writes, coco_entries, depth_scale_for, merge_scene,
-                          missing_drops, retire_fragments, scene_complete, write_fragment, write_frame, write_models)
+                          missing_drops, retire_fragments, scene_complete, write_fragment, write_gt_images, write_models,
+                          write_rgb)
 from ..catalog.lookup import load_object_set
 from ..catalog.presets import PRESETS
 from ..errors import SogtError, SogtWarning, check_at_least
@@ -127,6 +128,9 @@ def _init_worker(config: dict, threads=None, ticks: SharedCount | None = None, o
         objset = load_object_set(config["objects"], config["bop_root"], config["obj_ids"], config["scale"])
         objset.K, objset.width, objset.height = np.array(config["K"]), config["width"], config["height"]
     _worker["objset"] = objset
+    from ..render.rgb import texture_atlas
+
+    _worker["atlas"] = texture_atlas(list(objset.objects.values()))
 
 
 def render_drop(g: int) -> dict:
@@ -142,10 +146,17 @@ def render_drop(g: int) -> dict:
 
 
 def _render_drop(g: int) -> dict:
-    """Compose, settle, render and write drop g; its fragment is written last."""
+    """Compose, settle, render and write drop g; its fragment is written last.
+
+    Two passes: the GT of every view first (its boxes say where the training crops are,
+    which get more samples), then, with the GT scene gone, the RGB. Mitsuba traces every
+    shape and BSDF it holds into each RGB kernel, so the caster's meshes would make a kernel
+    of each drop's own instead of one that every drop shares."""
+    from ..gt.dzi import window_pixels
     from ..render.gtpass import frame_gt
     from ..render.raycast import RayCaster
-    from ..render.rgb import build_scene, render_view
+    from ..render.rgb import build_scene
+    from ..render.sampling import Sampling, render_view
     from ..scene.cameras import sample_cameras
     from ..scene.layout import compose_scene
 
@@ -155,28 +166,24 @@ def _render_drop(g: int) -> dict:
     split_path = Path(cfg["split_path"])
     scene_dir = paths.scene_dir(split_path, scene_id)
     K, W, H = objset.K, objset.width, objset.height
-    stages = {}
+    stages = {"physics": 0.0, "rgb": 0.0, "gt": 0.0, "write": 0.0}
     rng = np.random.default_rng([cfg["seed"], g])
     start = time.perf_counter()
     layout = compose_scene(cfg["recipe"], objset, rng, cfg["pool"], cfg["library"])
     cameras = sample_cameras(layout, objset, cfg["recipe"], cfg["radius"], K, W, H, plan.views(g), rng)
     stages["physics"] = time.perf_counter() - start
-    caster = RayCaster({**objset.objects, **layout.distractors}, cfg["variant"])
-    scene = build_scene(layout, objset, cameras, K, W, H, cfg["recipe"], cfg["variant"])
-    stages["rgb"] = stages["gt"] = stages["write"] = 0.0
     frag = {"scene_gt": {}, "scene_camera": {}, "scene_gt_info": {}, "coco_images": [], "coco_annotations": []}
-    spp = int(cfg["recipe"]["render"]["spp"])
+    windows = []
+    caster = RayCaster({**objset.objects, **layout.distractors}, cfg["variant"])
     for view, (R_w2c, t_w2c) in enumerate(cameras):
         im_id = plan.im_id(g, view)
         t0 = time.perf_counter()
-        rgb = render_view(scene, view, spp, int(np.random.default_rng([cfg["seed"], g, view]).integers(2**31)),
-                          bool(cfg["recipe"]["render"].get("denoise", False)))
-        t1 = time.perf_counter()
         gt = frame_gt(caster, layout, R_w2c, t_w2c, K, W, H)
         _release_device_memory()
-        t2 = time.perf_counter()
+        t1 = time.perf_counter()
+        windows.append(window_pixels([info["bbox_visib"] for info in gt.infos], (W, H)))
         depth_scale = depth_scale_for(float(gt.depth.max()))
-        write_frame(scene_dir, im_id, rgb, cfg["rgb_format"], gt.depth, depth_scale, gt.masks_full, gt.masks_visib)
+        write_gt_images(scene_dir, im_id, gt.depth, depth_scale, gt.masks_full, gt.masks_visib)
         write_targets(split_path, scene_id, im_id, gt.targets, cfg["layout"], (W, H))
         key = str(im_id)
         frag["scene_gt"][key] = [{"cam_R_m2c": R.ravel().tolist(), "cam_t_m2c": t.tolist(), "obj_id": int(o)}
@@ -188,10 +195,20 @@ def _render_drop(g: int) -> dict:
         image, anns = coco_entries(im_id, gt.obj_ids, gt.masks_visib, gt.infos, W, H, rgb_name, im_id * 1000)
         frag["coco_images"].append(image)
         frag["coco_annotations"] += anns
-        t3 = time.perf_counter()
+        stages["gt"] += t1 - t0
+        stages["write"] += time.perf_counter() - t1
+    del caster, gt
+    gc.collect()
+    scene = build_scene(layout, objset, cameras, K, W, H, cfg["recipe"], cfg["variant"], _worker.get("atlas"))
+    sampling = Sampling.of_recipe(cfg["recipe"]["render"])
+    for view, window in enumerate(windows):
+        t0 = time.perf_counter()
+        rgb = render_view(scene, view, sampling, int(np.random.default_rng([cfg["seed"], g, view]).integers(2**31)),
+                          window)
+        t1 = time.perf_counter()
+        write_rgb(scene_dir, plan.im_id(g, view), rgb, cfg["rgb_format"])
         stages["rgb"] += t1 - t0
-        stages["gt"] += t2 - t1
-        stages["write"] += t3 - t2
+        stages["write"] += time.perf_counter() - t1
         if _worker.get("ticks") is not None:
             _worker["ticks"].add(1)
     write_fragment(scene_dir, drop_in_scene, frag)

@@ -11,6 +11,7 @@ The GT pass uses K exactly.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -84,40 +85,144 @@ def sensor_dict(R_w2c, t_w2c, K, width, height, spp):
     }
 
 
-def object_mesh(name: str, obj: ObjectModel, R: np.ndarray, t: np.ndarray, roughness: float, specular: float,
-                grey: float = 0.6):
-    """A Mitsuba mesh of `obj` posed in the world (R, t mm), with its colours or texture, or
-    a uniform grey base colour when it has neither (BlenderProc's T-LESS and ITODD)."""
+# Textures of the object set share one atlas, each at most this many texels a side: the
+# room's maps have the same bound (docs/performance.md), and a 640x480 view rarely shows an
+# object over 300 pixels wide.
+MAX_OBJECT_TEXELS = 1024
+# Texels of edge colour around each texture in the atlas, so bilinear lookups at a texture's
+# border never reach its neighbour.
+ATLAS_PAD = 4
+
+
+@dataclass(frozen=True, eq=False)
+class TextureAtlas:
+    """The textures of an object set side by side in one sRGB image (H, W, 3) uint8; rects:
+    obj_id -> (x0, y0, w, h) texels of that model's texture in it."""
+
+    image: np.ndarray
+    rects: dict
+
+    def uv(self, obj_id: int, uv: np.ndarray) -> np.ndarray:
+        """(V, 2) float32 atlas coordinates of a model's (V, 2) OBJ-style uv (v up), in
+        Mitsuba's convention (v = 0 at image row 0)."""
+        x0, y0, w, h = self.rects[obj_id]
+        height, width = self.image.shape[:2]
+        out = np.empty((len(uv), 2), np.float32)
+        out[:, 0] = (x0 + np.clip(uv[:, 0], 0.0, 1.0) * w) / width
+        out[:, 1] = (y0 + (1.0 - np.clip(uv[:, 1], 0.0, 1.0)) * h) / height
+        return out
+
+
+def _fits_atlas(obj: ObjectModel) -> bool:
+    """Textured, with every uv inside [0, 1]: a texture that tiles needs its own repeat."""
+    return obj.texture is not None and obj.uv is not None and bool(
+        (obj.uv >= -1e-4).all() and (obj.uv <= 1.0 + 1e-4).all())
+
+
+def texture_atlas(models: list[ObjectModel]) -> TextureAtlas | None:
+    """One atlas of the models' textures that fit one (`_fits_atlas`), in obj_id order, each
+    shrunk to at most MAX_OBJECT_TEXELS a side; None when there is none. The same models give
+    the same atlas, so every drop of a run has the same scene structure (one kernel)."""
+    from PIL import Image
+
+    textures = {}
+    for obj in sorted((m for m in models if _fits_atlas(m)), key=lambda m: m.obj_id):
+        image = np.ascontiguousarray(obj.texture[..., :3], np.uint8)
+        h, w = image.shape[:2]
+        if max(h, w) > MAX_OBJECT_TEXELS:
+            f = MAX_OBJECT_TEXELS / max(h, w)
+            size = (max(1, round(w * f)), max(1, round(h * f)))
+            image = np.asarray(Image.fromarray(image).resize(size, Image.Resampling.LANCZOS))
+        textures[obj.obj_id] = image
+    if not textures:
+        return None
+    pad = ATLAS_PAD
+    # Shelves, as wide as the widest texture: a column of textures, most often just one or two.
+    width = max(t.shape[1] for t in textures.values()) + 2 * pad
+    rects, y = {}, 0
+    for obj_id, t in textures.items():
+        rects[obj_id] = (pad, y + pad, t.shape[1], t.shape[0])
+        y += t.shape[0] + 2 * pad
+    atlas = np.zeros((y, width, 3), np.uint8)
+    for obj_id, t in textures.items():
+        x0, y0, w, h = rects[obj_id]
+        atlas[y0 - pad:y0 + h + pad, x0 - pad:x0 + w + pad] = np.pad(t, ((pad, pad), (pad, pad), (0, 0)), mode="edge")
+    return TextureAtlas(atlas, rects)
+
+
+def _object_bsdf(base_color) -> dict:
+    """The BSDF every object shares: a principled BSDF whose base colour, roughness and
+    specular come per vertex. Mitsuba's principled takes specular as one number, so the
+    per-object specular s is a blend of the BSDF at 0 and at 1 with weight s: exact for the
+    dielectric's Schlick F0 = 0.08 s, which is linear in s (tests/test_render.py)."""
+    import mitsuba as mi
+
+    roughness = mi.load_dict({"type": "mesh_attribute", "name": "vertex_roughness"})
+    layers = {f"bsdf_{k}": {"type": "principled", "base_color": base_color, "roughness": roughness,
+                            "specular": float(k)} for k in (0, 1)}
+    return {"type": "twosided", "material": {
+        "type": "blendbsdf", "weight": {"type": "mesh_attribute", "name": "vertex_specular"}, **layers}}
+
+
+def object_meshes(layout, objset, atlas: TextureAtlas | None = None) -> dict:
+    """The placed objects as a few Mitsuba meshes (metres), one per kind of base colour:
+    vertex colours (a grey colour for models with neither colour nor texture, as
+    BlenderProc's T-LESS and ITODD), the atlas of `texture_atlas(objset)`, and one per model
+    whose texture does not fit an atlas. Few meshes and one BSDF per kind keep each drop's
+    path tracer small to trace and the same kernel for every drop."""
     import mitsuba as mi
     import trimesh
 
-    vertices = transform(R, t, obj.vertices) * M
-    tm = trimesh.Trimesh(vertices, obj.faces, process=False)
-    # Recomputed normals: stored ones can point inwards (the LINEMOD ape's do).
-    normals = np.asarray(tm.vertex_normals, dtype=np.float32)
-    textured = obj.texture is not None and obj.uv is not None
-    mesh = mi.Mesh(name, vertex_count=len(vertices), face_count=len(obj.faces),
-                   has_vertex_normals=True, has_vertex_texcoords=textured)
-    params = mi.traverse(mesh)
-    params["vertex_positions"] = _buffer(params, "vertex_positions", vertices.astype(np.float32).ravel())
-    params["vertex_normals"] = _buffer(params, "vertex_normals", normals.ravel())
-    params["faces"] = _buffer(params, "faces", obj.faces.astype(np.uint32).ravel())
-    if textured:
-        uv = obj.uv.astype(np.float32).copy()
-        uv[:, 1] = 1.0 - uv[:, 1]  # image rows run down, OBJ's v runs up
-        params["vertex_texcoords"] = _buffer(params, "vertex_texcoords", uv.ravel())
-        base = {"type": "bitmap", "bitmap": srgb_bitmap(obj.texture), "raw": False}
-    elif obj.vertex_colors is not None:
-        linear = linear_from_srgb(obj.vertex_colors).ravel()
-        mesh.add_attribute("vertex_color", 3, linear.tolist() if mi.variant().startswith("scalar") else mi.Float(linear))
-        base = {"type": "mesh_attribute", "name": "vertex_color"}
-    else:
-        base = {"type": "rgb", "value": [float(grey)] * 3}
-    params.update()
-    bsdf = {"type": "twosided", "material": {
-        "type": "principled", "base_color": base, "roughness": float(roughness), "specular": float(specular)}}
-    mesh.set_bsdf(mi.load_dict(bsdf))
-    return mesh
+    groups: dict = {}
+    for p in layout.placements:
+        obj = layout.model(objset, p.key)
+        kind = ("atlas" if atlas is not None and obj.obj_id in atlas.rects and p.key not in layout.distractors
+                else f"texture_{p.key}" if obj.texture is not None and obj.uv is not None else "colour")
+        groups.setdefault(kind, []).append((obj, p))
+    meshes = {}
+    for kind in sorted(groups):
+        parts = groups[kind]
+        vertices = [transform(p.R, p.t, obj.vertices) * M for obj, p in parts]
+        # Recomputed normals: stored ones can point inwards (the LINEMOD ape's do).
+        normals = [trimesh.Trimesh(v, obj.faces, process=False).vertex_normals for v, (obj, _) in zip(vertices, parts)]
+        starts = np.cumsum([0] + [len(v) for v in vertices])
+        faces = np.concatenate([obj.faces + s for (obj, _), s in zip(parts, starts)])
+        per_vertex = lambda f: np.concatenate([np.full(len(v), f(p), np.float32) for v, (_, p) in zip(vertices, parts)])  # noqa: E731
+        textured = kind != "colour"
+        name = f"objects_{kind}"
+        mesh = mi.Mesh(name, vertex_count=int(starts[-1]), face_count=len(faces), has_vertex_normals=True,
+                       has_vertex_texcoords=textured)
+        params = mi.traverse(mesh)
+        params["vertex_positions"] = _buffer(params, "vertex_positions", np.concatenate(vertices).astype(np.float32).ravel())
+        params["vertex_normals"] = _buffer(params, "vertex_normals", np.concatenate(normals).astype(np.float32).ravel())
+        params["faces"] = _buffer(params, "faces", faces.astype(np.uint32).ravel())
+        if kind == "atlas":
+            uv = np.concatenate([atlas.uv(obj.obj_id, obj.uv) for obj, _ in parts])
+            base = {"type": "bitmap", "bitmap": srgb_bitmap(atlas.image), "raw": False, "wrap_mode": "clamp"}
+        elif textured:
+            uv = parts[0][0].uv.astype(np.float32).copy()
+            uv = np.concatenate([uv] * len(parts))
+            uv[:, 1] = 1.0 - uv[:, 1]  # image rows run down, OBJ's v runs up
+            base = {"type": "bitmap", "bitmap": srgb_bitmap(parts[0][0].texture), "raw": False}
+        if textured:
+            params["vertex_texcoords"] = _buffer(params, "vertex_texcoords", uv.ravel())
+        params.update()
+        attributes = {"vertex_roughness": per_vertex(lambda p: p.roughness),
+                      "vertex_specular": per_vertex(lambda p: p.specular)}
+        if not textured:
+            # BlenderProc's grey is a linear base colour, vertex colours are sRGB bytes.
+            colours = [linear_from_srgb(obj.vertex_colors) if obj.vertex_colors is not None
+                       else np.full((len(v), 3), p.grey, np.float32)
+                       for v, (obj, p) in zip(vertices, parts)]
+            attributes["vertex_color"] = np.concatenate(colours)
+            base = {"type": "mesh_attribute", "name": "vertex_color"}
+        scalar = mi.variant().startswith("scalar")
+        for key, values in attributes.items():
+            flat = np.ascontiguousarray(values, np.float32).ravel()
+            mesh.add_attribute(key, 1 if values.ndim == 1 else values.shape[1], flat.tolist() if scalar else mi.Float(flat))
+        mesh.set_bsdf(mi.load_dict(_object_bsdf(base)))
+        meshes[name] = mesh
+    return meshes
 
 
 def _bitmap(data: np.ndarray, repeat: tuple[float, float], raw: bool) -> dict:
@@ -191,31 +296,15 @@ def room_shapes(half: float, height: float, materials: list[RoomMaterial], ceili
     return shapes
 
 
-# Samples per pixel of the albedo and normal pass that Open Image Denoise takes beside the
-# colour: they are cheap (first hits only), and 4 -> 16 gained about 0.1 dB PSNR here.
-AUX_SPP = 4
-
-
-def denoise(color: np.ndarray, albedo: np.ndarray, normal: np.ndarray) -> np.ndarray:
-    """(H, W, 3) float32 linear colour, denoised by Intel Open Image Denoise on the CPU (what
-    Blender, and so BlenderProc, use), from (H, W, 3) colour, albedo and shading normals."""
-    import pyoidn
-
-    color, albedo, normal = (np.ascontiguousarray(a, np.float32) for a in (color, albedo, normal))
-    return pyoidn.denoise(color, np.clip(albedo, 0.0, 1.0), np.clip(normal, -1.0, 1.0), hdr=True)
-
-
-def _aux_integrator():
-    import mitsuba as mi
-
-    return mi.load_dict({"type": "aov", "aovs": "albedo:albedo,normal:sh_normal"})
-
-
-def build_scene(layout, objset, cameras, K, width, height, recipe: dict, variant: str | None = None):
-    """The Mitsuba scene of a composed layout, with one sensor per camera (R_w2c, t_w2c)."""
+def build_scene(layout, objset, cameras, K, width, height, recipe: dict, variant: str | None = None,
+                atlas: TextureAtlas | None = None):
+    """The Mitsuba scene of a composed layout, with one sensor per camera (R_w2c, t_w2c).
+    atlas: `texture_atlas` of the whole object set (built here from the set when None)."""
     set_variant(variant)
     import mitsuba as mi
 
+    if atlas is None:
+        atlas = texture_atlas(list(objset.objects.values()))
     spp = int(recipe["render"]["spp"])
     scene = {"type": "scene", "integrator": {"type": "path", "max_depth": int(recipe["render"]["max_depth"])}}
     for i, (R_w2c, t_w2c) in enumerate(cameras):
@@ -223,21 +312,5 @@ def build_scene(layout, objset, cameras, K, width, height, recipe: dict, variant
     scene.update(room_shapes(layout.room_half, layout.room_height, layout.materials, layout.ceiling_radiance))
     scene["point_light"] = {"type": "point", "position": [float(x) for x in layout.light_position * M],
                             "intensity": {"type": "rgb", "value": [float(x) for x in layout.light_intensity]}}
-    for n, p in enumerate(layout.placements):
-        scene[f"object_{n:03d}"] = object_mesh(f"object_{n:03d}", layout.model(objset, p.key), p.R, p.t,
-                                               p.roughness, p.specular, p.grey)
+    scene.update(object_meshes(layout, objset, atlas))
     return mi.load_dict(scene)
-
-
-def render_view(scene, index: int, spp: int, seed: int, denoised: bool = False) -> np.ndarray:
-    """(H, W, 3) uint8 sRGB image of sensor `index` (the scene's sensors sorted by name);
-    denoised: also render albedo and normals (AUX_SPP samples) and denoise the colour."""
-    import mitsuba as mi
-
-    image = np.asarray(mi.render(scene, sensor=index, spp=int(spp), seed=int(seed)), np.float32)
-    if denoised:
-        aux = np.asarray(mi.render(scene, sensor=index, spp=min(int(spp), AUX_SPP), seed=int(seed) + 1,
-                                   integrator=_aux_integrator()), np.float32)
-        image = denoise(image, aux[..., 0:3], aux[..., 3:6])
-    bitmap = mi.Bitmap(image).convert(mi.Bitmap.PixelFormat.RGB, mi.Struct.Type.UInt8, srgb_gamma=True)
-    return np.array(bitmap, copy=True)

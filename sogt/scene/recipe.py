@@ -77,8 +77,10 @@ _NUMBERS = (
     ("room", "half_size", "positive", False), ("room", "height", "positive", False),
     ("cameras", "per_scene", 1, True), ("cameras", "poi_objects", 1, True),
     ("cameras", "min_obstacle_distance", 0.0, False), ("cameras", "min_visible_targets", 0, True),
-    ("render", "spp", 1, True),
+    ("render", "spp", 1, True), ("render", "crop_spp", 0, True),
 )
+# Open Image Denoise's quality modes.
+DENOISE_QUALITIES = ("high", "balanced", "fast")
 
 
 def _number(value, whole: bool) -> bool:
@@ -138,6 +140,10 @@ def _check(recipe: dict, path: Path) -> None:
     for section, key in (("render", "denoise"), ("room", "same_material")):
         if not isinstance(recipe[section].get(key, False), bool):
             raise SogtError(f"recipe {path}: {section}.{key} must be true or false")
+    quality = recipe["render"].get("denoise_quality", "high")
+    if quality not in DENOISE_QUALITIES:
+        raise SogtError(f"recipe {path}: render.denoise_quality must be one of {', '.join(DENOISE_QUALITIES)}, "
+                        f"not {quality!r}")
     if not isinstance(recipe["room"]["textures"], str) or not recipe["room"]["textures"]:
         raise SogtError(f"recipe {path}: room.textures must be \"procedural\" or a folder")
     _check_ranges(recipe, path)
