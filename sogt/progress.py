@@ -18,30 +18,10 @@ def progress(total: int, desc: str, enabled: bool = True, unit: str = "img"):
     )
 
 
-class SharedCount:
-    """A count that worker processes raise (`add`) and the parent reads; ctx: the workers'
-    multiprocessing context."""
-
-    def __init__(self, ctx=None):
-        if ctx is None:
-            from .jobs.pool import pool_context
-
-            ctx = pool_context()
-        self._value = ctx.Value("q", 0)
-
-    def add(self, n: int = 1) -> None:
-        with self._value.get_lock():
-            self._value.value += n
-
-    @property
-    def value(self) -> int:
-        return self._value.value
-
-
 @contextlib.contextmanager
-def follow(bar, count: SharedCount | None, every: float = 0.25):
-    """Keep `bar` at count.value from a background thread during the block (nothing when
-    count is None)."""
+def follow(bar, count, every: float = 0.25):
+    """Keep `bar` at count.value (a `jobs.pool.SharedCount`) from a background thread during
+    the block (nothing when count is None)."""
     if count is None:
         yield
         return

@@ -86,12 +86,11 @@ def window_targets(hits, k: int, gt_id: int, obj_id: int, visible: np.ndarray, w
     c0, r0, c1, r1 = inside
     x1, y1, x2, y2 = c0 + box[0], r0 + box[1], c1 + box[0], r1 + box[1]
     crop = (slice(r0, r1 + 1), slice(c0, c1 + 1))
-    # (h, w, C) views of the (C, h, w) planes: no copy until a writer makes its channels.
-    view = lambda planes: np.moveaxis(hits.cells(planes, k)[(slice(None),) + crop], 0, -1)  # noqa: E731
+    stack = lambda planes: np.stack([hits.cells(c, k)[crop] for c in planes], axis=-1)  # noqa: E731
     full = hit[crop].copy()
     visib = visible[y1:y2 + 1, x1:x2 + 1] & full
-    return InstanceTargets(gt_id, obj_id, [x1, y1, x2, y2], view(hits.p0_cells), full, visib,
-                           q6=view(hits.q6_cells), valid=view(hits.valid_cells), image_size=(width, height))
+    return InstanceTargets(gt_id, obj_id, [x1, y1, x2, y2], stack(hits.p0_cells), full, visib,
+                           q6=stack(hits.q6_cells), valid=stack(hits.valid_cells), image_size=(width, height))
 
 
 def _scattered_rows(rows: np.ndarray, at: np.ndarray, size: int) -> np.ndarray:

@@ -28,6 +28,22 @@ def pool_context(preload: tuple = RENDER_PRELOAD):
     return mp.get_context("spawn")
 
 
+class SharedCount:
+    """A count that worker processes raise (`add`) and the parent reads; ctx: the workers'
+    multiprocessing context."""
+
+    def __init__(self, ctx=None):
+        self._value = (ctx or pool_context()).Value("q", 0)
+
+    def add(self, n: int = 1) -> None:
+        with self._value.get_lock():
+            self._value.value += n
+
+    @property
+    def value(self) -> int:
+        return self._value.value
+
+
 def ordered_map(func: Callable, tasks: Iterable, workers: int, init: Callable, initargs: tuple,
                 shared: tuple = (), chunksize: int = 1, tasks_per_process: int | None = None) -> Iterator:
     """func over tasks, in order, in `workers` processes (or here when workers <= 1).

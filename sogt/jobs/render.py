@@ -34,8 +34,8 @@ from ..catalog.lookup import load_object_set
 from ..catalog.presets import PRESETS
 from ..errors import SogtError, SogtWarning, check_at_least
 from ..fileio import create_json, ensure_writable_dir, read_json, remove_stale_temporaries, write_json
-from ..progress import SharedCount, follow, progress
-from .pool import ordered_map, ray_map
+from ..progress import follow, progress
+from .pool import SharedCount, ordered_map, ray_map
 
 FORMATS = ("bop", "wds", "both")
 # BOP names scene folders and images with six digits.

@@ -28,10 +28,11 @@ class FrameHits:
 
     In the image, instance k's rays cover windows[k] = (u0, v0, u1, v1) (exclusive ends; None
     when no ray can meet it), laid out row-major in cells offsets[k]:offsets[k+1] of:
-    hit (N,) bool; z_cells (N,) float64 camera-frame depth, mm; p0_cells (3, N) float64
-    model-frame surface points, mm; with `with_q0`, q6_cells (6, N) and valid_cells (3, N) bool,
-    SO-Pose's Q0 channels (mm) and their per-plane validity, as `sogt.gt.q0_from_p0` gives them
-    for the object's cuboid Ω. Cells whose ray misses hold zeros (False).
+    hit (N,) bool; z_cells (N,) float64 camera-frame depth, mm; p0_cells: 3 planes (N,) float64
+    of model-frame surface points, mm; with `with_q0`, q6_cells and valid_cells: 6 planes of
+    SO-Pose's Q0 channels (mm) and 3 bool planes of their per-plane validity, as
+    `sogt.gt.q0_from_p0` gives them for the object's cuboid Ω. Cells whose ray misses hold
+    zeros (False).
     In the canvas margin outside the image, where only the silhouette counts (BOP's
     px_count_all and bbox_obj): margin_inst, margin_u, margin_v (M,) int32 of the rays that
     hit, sorted by instance, and margin_offsets (n + 1,).
@@ -42,13 +43,13 @@ class FrameHits:
     offsets: np.ndarray
     hit: np.ndarray
     z_cells: np.ndarray
-    p0_cells: np.ndarray
+    p0_cells: tuple
     margin_inst: np.ndarray
     margin_u: np.ndarray
     margin_v: np.ndarray
     margin_offsets: np.ndarray
-    q6_cells: np.ndarray | None = None
-    valid_cells: np.ndarray | None = None
+    q6_cells: tuple | None = None
+    valid_cells: tuple | None = None
     _compact: dict | None = field(default=None, repr=False)
 
     def window(self, k: int) -> tuple[tuple[int, int, int, int], slice] | tuple[None, None]:
@@ -56,11 +57,10 @@ class FrameHits:
         box = self.windows[k]
         return (box, slice(int(self.offsets[k]), int(self.offsets[k + 1]))) if box is not None else (None, None)
 
-    def cells(self, planes: np.ndarray, k: int) -> np.ndarray:
-        """Instance k's window of planes (C, N) (p0_cells, ...) as a (C, h, w) view, or of a
-        plane (N,) (hit, z_cells) as an (h, w) view."""
+    def cells(self, plane: np.ndarray, k: int) -> np.ndarray:
+        """Instance k's window of a plane (N,) (hit, z_cells, p0_cells[0], ...) as an (h, w) view."""
         (u0, v0, u1, v1), sl = self.window(k)
-        return planes[..., sl].reshape(planes.shape[:-1] + (v1 - v0, u1 - u0))
+        return plane[sl].reshape(v1 - v0, u1 - u0)
 
     def hit_window(self, k: int) -> np.ndarray:
         """(h, w) bool: which of instance k's window pixels its ray hits."""
@@ -78,7 +78,7 @@ class FrameHits:
                     sl, (u0, v0, u1, v1) = slice(int(self.offsets[k]), int(self.offsets[k + 1])), box
                     u[sl] = np.tile(np.arange(u0, u1, dtype=np.int32), v1 - v0)
                     v[sl] = np.repeat(np.arange(v0, v1, dtype=np.int32), u1 - u0)
-            stack = lambda planes: None if planes is None else planes[:, where].T.copy()  # noqa: E731
+            stack = lambda planes: None if planes is None else np.stack([c[where] for c in planes], axis=1)  # noqa: E731
             self._compact = {"inst": inst[where], "u": u[where], "v": v[where], "z": self.z_cells[where],
                              "p0": stack(self.p0_cells), "q6": stack(self.q6_cells),
                              "valid": stack(self.valid_cells),
@@ -215,8 +215,9 @@ def split_at_image(box, width: int, height: int) -> tuple:
 def _no_hits(n_inst: int, with_q0: bool) -> FrameHits:
     empty = np.zeros(0, np.int32)
     none = np.zeros(n_inst + 1, np.int64)
-    return FrameHits([None] * n_inst, none, np.zeros(0, bool), np.zeros(0), np.zeros((3, 0)), empty, empty, empty,
-                     none, np.zeros((6, 0)) if with_q0 else None, np.zeros((3, 0), bool) if with_q0 else None)
+    planes = lambda c, dtype=float: tuple(np.zeros(0, dtype) for _ in range(c))  # noqa: E731
+    return FrameHits([None] * n_inst, none, np.zeros(0, bool), np.zeros(0), planes(3), empty, empty, empty, none,
+                     planes(6) if with_q0 else None, planes(3, bool) if with_q0 else None)
 
 
 def _longest_ray(K: np.ndarray, window: tuple) -> float:
@@ -396,13 +397,14 @@ class RayCaster:
         for u, v, inst in ray_waves(outside, WAVE_RAYS):
             hit = self._intersect(u, v, inst, Kinv, per_inst, solve, face_start, False)
             margin_parts.append((inst[hit], u[hit], v[hit]))
-        if not parts:
+        if parts:
+            floats, flags = ([np.concatenate(c) if len(parts) > 1 else c[0] for c in zip(*group)]
+                             for group in ([p[0] for p in parts], [p[1] for p in parts]))
+            hit, z, p0 = flags[0], floats[0], tuple(floats[1:4])
+            q6, valid = (tuple(floats[4:10]), tuple(flags[1:4])) if with_q0 else (None, None)
+        else:
             empty = _no_hits(n_inst, with_q0)
-            parts = [(empty.z_cells[None], empty.p0_cells, empty.q6_cells, empty.hit[None], empty.valid_cells)]
-        floats, flags = (np.concatenate(c, axis=1) if len(parts) > 1 else c[0]
-                         for c in ([p[0] for p in parts], [p[1] for p in parts]))
-        hit, z, p0 = flags[0], floats[0], floats[1:4]
-        q6, valid = (floats[4:10], flags[1:4]) if with_q0 else (None, None)
+            hit, z, p0, q6, valid = empty.hit, empty.z_cells, empty.p0_cells, empty.q6_cells, empty.valid_cells
         areas = [0 if b is None else (b[2] - b[0]) * (b[3] - b[1]) for b in windows]
         offsets = np.concatenate([[0], np.cumsum(areas)]).astype(np.int64)
         if margin_parts:
@@ -436,7 +438,7 @@ class RayCaster:
         if len(u) == 1:  # one-element arrays are literals compiled into the kernel: two at least
             u, v, inst = (np.repeat(a, 2) for a in (u, v, inst))
             out = self._intersect(u, v, inst, Kinv, per_inst, solve, face_start, dense)
-            return tuple(c[:, :1] for c in out) if dense else out[out < 1]
+            return tuple(tuple(c[:1] for c in group) for group in out) if dense else out[out < 1]
         u32, v32 = mi.Float(u.astype(np.float32)), mi.Float(v.astype(np.float32))
         slot = mi.UInt32(inst.astype(np.uint32))
         live, origin, d, maxt, _ = instance_rays(
@@ -459,24 +461,9 @@ class RayCaster:
             channels, ok = _hit_q0(self._ops, p0, slot, solve_cols)
             floats += list(channels)
             flags += [m & valid for m in ok]
-        floats = self._packed([dr.select(valid, c, 0.0) for c in floats], mi.Float64)
-        flags = self._packed(flags, mi.Bool)
-        dr.eval(floats, flags)
-        n = len(u)
-        return np.asarray(floats).reshape(-1, n), np.asarray(flags).reshape(-1, n)
-
-    def _packed(self, planes: list, kind):
-        """The planes (each of n lanes) one after another in one device array (C * n,), so
-        that the host sees them as one (C, n) array without copying."""
-        dr = self._dr
-        n = dr.width(planes[0])
-        stride = self._mi.UInt32(n)
-        dr.make_opaque(stride)  # not a literal: one kernel for every wave size
-        lane = dr.arange(self._mi.UInt32, n)
-        out = dr.zeros(kind, len(planes) * n)
-        for c, plane in enumerate(planes):
-            dr.scatter(out, plane, lane + c * stride)
-        return out
+        floats = [dr.select(valid, c, 0.0) for c in floats]
+        dr.eval(floats, flags)  # one kernel; the host then sees each plane without a copy
+        return tuple(np.asarray(c) for c in floats), tuple(np.asarray(c) for c in flags)
 
     def _opaque(self, a, kind, dtype):
         """A device array of a's values. Opaque, so that new poses and cameras reuse the
@@ -527,6 +514,8 @@ class RayCaster:
                 channels, ok = _hit_q0(NUMPY_OPS, p0, inst[hit], solve)
             floats += list(channels)
             flags += list(ok)
-        out = np.zeros((len(floats), len(u))), np.zeros((len(flags), len(u)), bool)
-        out[0][:, hit], out[1][:, hit] = floats, flags
+        out = tuple(np.zeros(len(u)) for _ in floats), tuple(np.zeros(len(u), bool) for _ in flags)
+        for planes, values in zip(out, (floats, flags)):
+            for plane, value in zip(planes, values):
+                plane[hit] = value
         return out
