@@ -218,6 +218,7 @@ def main():
     ap.add_argument("--reference-spp", type=int, default=1024)
     ap.add_argument("--command-images", type=int, default=50, help="images of each whole-command timing")
     ap.add_argument("--skip-command", action="store_true", help="no whole-command timings")
+    ap.add_argument("--command-only", action="store_true", help="only the whole-command timings")
     ap.add_argument("--only", nargs="*", default=None, help="score only candidates whose name contains one of these")
     args = ap.parse_args()
     from sogt.scene.recipe import load_recipe
@@ -230,6 +231,11 @@ def main():
         rows = [c for c in rows if any(o in c.name for o in args.only) or c.sampling in (default, Sampling(64))]
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
+        plain64 = next(c for c in rows if c.sampling == Sampling(64))
+        chosen = next(c for c in rows if c.sampling == default)
+        if args.command_only:
+            return time_commands([plain64] + [c for c in rows if c is not plain64], plain64, chosen,
+                                 args.command_images, tmp)
         per_view: dict = {c: [] for c in rows}
         windows, objects = [], []
         for k, view in enumerate(make_views(args.views, tmp)):
@@ -256,8 +262,6 @@ def main():
             print(f"  {c.name:52s} PSNR {r['psnr']:5.2f} dB, objects {r['psnr_obj']:5.2f} dB (worst view "
                   f"{r['worst_psnr_obj']:5.2f}); SSIM {r['ssim']:.4f}, objects {r['ssim_obj']:.4f}; "
                   f"{r['seconds']:.2f} s per view", flush=True)
-        plain64 = next(c for c in rows if c.sampling == Sampling(64))
-        chosen = next(c for c in rows if c.sampling == default)
         print("\n| sampling | mean spp | PSNR dB | objects PSNR dB | SSIM | objects SSIM | RGB s/view |")
         print("|---|---|---|---|---|---|---|")
         for c, r in results.items():
@@ -269,17 +273,21 @@ def main():
         print(f"\n[default] {chosen.name}: objects PSNR {d['psnr_obj']:.2f} dB against plain 64 spp's "
               f"{p['psnr_obj']:.2f}, objects SSIM {d['ssim_obj']:.4f} against {p['ssim_obj']:.4f} -> "
               f"{'at least' if ok else 'BELOW'} plain 64 spp")
-        if args.skip_command:
-            return
-        timed = {}
-        for c in (plain64, chosen):
-            timed[c] = whole_command(c.flags, args.command_images, tmp / f"cmd{len(timed)}")
-            print(f"[command] sogt render --objects demo --n {args.command_images} --workers 2 {' '.join(c.flags)}: "
-                  f"{timed[c]:.2f} s per image", flush=True)
-        ratio = timed[plain64] / timed[chosen]
-        print(f"[command] the default: {timed[chosen]:.2f} s per image, {ratio:.1f}x faster than plain 64 spp "
-              f"({timed[plain64]:.2f} s), timed in this run; goal <= 1.0 s: {'met' if timed[chosen] <= 1.0 else 'NOT met'}; "
-              f"10,000 images in {timed[chosen] * 10000 / 3600:.1f} h")
+        if not args.skip_command:
+            time_commands([plain64, chosen], plain64, chosen, args.command_images, tmp)
+
+
+def time_commands(rows: list, plain64: Candidate, chosen: Candidate, n: int, tmp: Path) -> None:
+    """Seconds per image of the whole command for each row, and the default's ratio."""
+    timed = {}
+    for c in rows:
+        timed[c] = whole_command(c.flags, n, tmp / f"cmd{len(timed)}")
+        print(f"[command] sogt render --objects demo --n {n} --workers 2 {' '.join(c.flags)}: "
+              f"{timed[c]:.2f} s per image ({c.name})", flush=True)
+    ratio = timed[plain64] / timed[chosen]
+    print(f"[command] the default: {timed[chosen]:.2f} s per image, {ratio:.1f}x faster than plain 64 spp "
+          f"({timed[plain64]:.2f} s), timed in this run; goal <= 1.0 s: {'met' if timed[chosen] <= 1.0 else 'NOT met'}; "
+          f"10,000 images in {timed[chosen] * 10000 / 3600:.1f} h")
 
 
 if __name__ == "__main__":

@@ -102,7 +102,7 @@ def long_run_rss(n: int, out: Path) -> list:
     from sogt.jobs.render import run_render
 
     report = run_render(out, n=n, seed=2, spp=1, show_progress=False,
-                        recipe_overrides={"physics.max_seconds": 1.5})
+                        recipe_overrides={"physics.max_seconds": 1.5, "render.crop_spp": 0})
     return report.rss_mb, report.peak_rss_mb, report.parent_rss_mb
 
 

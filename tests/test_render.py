@@ -587,6 +587,45 @@ def test_a_worker_that_dies_stops_the_map_with_one_error():
             list(results)
 
 
+_early: dict = {}
+
+
+def _early_boot(tag):
+    import os
+
+    _early["boot"] = (tag, os.getpid())
+
+
+def _early_init(payload):
+    _early["payload"] = payload
+
+
+def _early_task(x):
+    import os
+
+    assert _early["boot"][1] == os.getpid()  # booted in this very process
+    return x + sum(_early["payload"]), _early["boot"][0]
+
+
+def test_an_early_pool_boots_before_its_work_and_gets_the_payload_once():
+    """Workers start (and boot) at once, receive init's large arguments when the parent has
+    them, and map in order; an error before start() stops them instead of leaving them
+    waiting, for one worker and for two."""
+    from sogt.jobs.pool import EarlyPool
+
+    for workers in (1, 2):
+        with EarlyPool(workers, _early_boot, ("booted",)) as pool:
+            pool.start(_early_init, (list(range(1000)),))
+            assert list(pool.map(_early_task, range(20), chunksize=2)) == [(x + 499500, "booted") for x in range(20)]
+    import time
+
+    start = time.perf_counter()
+    with pytest.raises(ValueError):
+        with EarlyPool(2, _early_boot, ("booted",)):
+            raise ValueError("the split is bad")  # before start(): the workers wait for their payload
+    assert time.perf_counter() - start < 30
+
+
 def test_a_plan_of_twenty_million_images_starts_at_once(tmp_path, monkeypatch):
     """--n 20,000,000 makes no folder before its first drop and holds no plan in memory."""
     import sogt.jobs.render as job

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .info import window_gt_infos
+from .info import mask_bounds, window_gt_infos
 from .targets import InstanceTargets, window_targets
 from .visibility import first_hit_windows, window_masks
 
@@ -19,8 +19,9 @@ class FrameGT:
     (H, W) bool, infos (gt_info dicts; None when the visible masks came from elsewhere),
     targets (InstanceTargets, None for an instance with no pixel in the image). ids (H, W)
     int32: the cast instance hit first (-1: none), and zmap (H, W) mm its depth (0: none),
-    both None when the visible masks came from elsewhere. depth and poses: the scene's depth
-    (mm) and the instances' (R, t), set by a renderer that knows them."""
+    both None when the visible masks came from elsewhere; zmap is the background's depth
+    where no instance is nearer when one was given. depth and poses: the scene's depth (mm)
+    and the instances' (R, t), set by a renderer that knows them."""
 
     obj_ids: list
     masks_full: list
@@ -34,24 +35,26 @@ class FrameGT:
 
 
 def frame_gt(hits, slots: list[int], gt_ids: list[int], obj_ids: list[int], width: int, height: int,
-             visible: dict | None = None) -> FrameGT:
+             visible: dict | None = None, background: np.ndarray | None = None) -> FrameGT:
     """The GT of the cast instances `slots` (ascending), known as gt_ids and obj_ids.
 
     hits: the frame's ray cast of every cast instance in dense windows, with Q0 (a
     `render.raycast.FrameHits`). visible: gt_id -> (H, W) bool visible mask from elsewhere (a
     dataset's mask_visib), or None: the first hit among all cast instances decides, and
-    gt_info is computed.
+    gt_info is computed. background: (H, W) depth behind every instance (the room), with
+    which zmap becomes the scene's depth (see `first_hit_windows`).
     """
     ids = zmap = infos = None
+    bounds = [mask_bounds(hits.hit_window(s)) if hits.windows[s] is not None else None for s in slots]
     if visible is None:
-        ids, zmap = first_hit_windows(hits, width, height)
+        ids, zmap = first_hit_windows(hits, width, height, background)
         full, visib = window_masks(hits, ids, slots, width, height)
-        infos = window_gt_infos(hits, visib, slots)
+        infos = window_gt_infos(hits, visib, slots, bounds)
         full, visib = list(full), list(visib)
     targets = []
     for k, (slot, gt_id, obj_id) in enumerate(zip(slots, gt_ids, obj_ids)):
         seen = visible[gt_id] if visible is not None else visib[k]
-        targets.append(window_targets(hits, slot, gt_id, obj_id, seen, width, height))
+        targets.append(window_targets(hits, slot, gt_id, obj_id, seen, width, height, bounds[k]) if bounds[k] else None)
     if visible is not None:
         full = [tg.mask_full if tg is not None else None for tg in targets]
         visib = [visible[g] for g in gt_ids]

@@ -103,32 +103,31 @@ def mask_bounds(mask: np.ndarray) -> tuple[int, int, int, int] | None:
     return int(cols[0]), int(rows[0]), int(cols[-1]), int(rows[-1])
 
 
-def window_gt_infos(hits, visib: np.ndarray, wanted: list[int]) -> list[dict]:
+def window_gt_infos(hits, visib: np.ndarray, wanted: list[int], bounds: list) -> list[dict]:
     """`gt_infos` of the instances `wanted` from a frame cast in dense windows (the
-    silhouette: the window's hits and the margin's) and their visible masks (n, H, W)."""
+    silhouette: the window's hits and the margin's), their visible masks (n, H, W), which lie
+    inside their windows, and `mask_bounds` of each one's hit window (None: no hit)."""
     infos = []
     for row, k in enumerate(wanted):
         box, _ = hits.window(k)
-        inside = hits.hit_window(k) if box is not None else np.zeros((0, 0), bool)
-        seen = visib[row]
         margin = hits.margin_of(k)
         mu, mv = hits.margin_u[margin], hits.margin_v[margin]
-        px_in, px_visib = int(np.count_nonzero(inside)), int(np.count_nonzero(seen))
+        px_in = px_visib = 0
+        if box is not None:
+            seen = visib[row, box[1]:box[3], box[0]:box[2]]
+            px_in, px_visib = int(np.count_nonzero(hits.hit_window(k))), int(np.count_nonzero(seen))
         px_all = px_in + len(mu)
         box_obj = box_visib = list(NO_BOX)
         if px_visib > 0:
-            lo, hi = [], []
-            b = mask_bounds(inside)
-            if b is not None:
-                lo.append((b[0] + box[0], b[1] + box[1]))
-                hi.append((b[2] + box[0], b[3] + box[1]))
+            b = bounds[row]
+            lo, hi = [(b[0] + box[0], b[1] + box[1])], [(b[2] + box[0], b[3] + box[1])]
             if len(mu):
                 lo.append((int(mu.min()), int(mv.min())))
                 hi.append((int(mu.max()), int(mv.max())))
             (x0, y0), (x1, y1) = np.min(lo, axis=0).tolist(), np.max(hi, axis=0).tolist()
             box_obj = [x0, y0, x1 - x0, y1 - y0]
             x0, y0, x1, y1 = mask_bounds(seen)
-            box_visib = [x0, y0, x1 - x0, y1 - y0]
+            box_visib = [x0 + box[0], y0 + box[1], x1 - x0, y1 - y0]
         infos.append({
             "bbox_obj": box_obj,
             "bbox_visib": box_visib,

@@ -70,27 +70,29 @@ def instance_targets(
                            valid=valid_img.reshape(h, w, 3), image_size=(width, height))
 
 
-def window_targets(hits, k: int, gt_id: int, obj_id: int, visible: np.ndarray, width: int,
-                   height: int) -> InstanceTargets | None:
+def window_targets(hits, k: int, gt_id: int, obj_id: int, visible: np.ndarray, width: int, height: int,
+                   bounds: tuple | None = None) -> InstanceTargets | None:
     """`instance_targets` of instance k of a frame cast in dense windows (a
     `render.raycast.FrameHits` with Q0): the crop is the box of its hits in the image, and
     its P0, Q0 and validity are slices of the window (zeros where the ray misses). visible
-    (H, W) bool: where this instance is the first hit. None if no ray hits in the image."""
+    (H, W) bool: where this instance is the first hit; bounds: `mask_bounds` of its hit
+    window when known. None if no ray hits in the image."""
     box, _ = hits.window(k)
     if box is None:
         return None
     hit = hits.hit_window(k)
-    inside = mask_bounds(hit)
+    inside = bounds if bounds is not None else mask_bounds(hit)
     if inside is None:
         return None
     c0, r0, c1, r1 = inside
     x1, y1, x2, y2 = c0 + box[0], r0 + box[1], c1 + box[0], r1 + box[1]
     crop = (slice(r0, r1 + 1), slice(c0, c1 + 1))
-    stack = lambda planes: np.stack([hits.cells(c, k)[crop] for c in planes], axis=-1)  # noqa: E731
+    # (h, w, C) views of the window's columns: a writer copies out the channels it needs.
+    view = lambda columns: hits.cells(columns, k)[crop]  # noqa: E731
     full = hit[crop].copy()
     visib = visible[y1:y2 + 1, x1:x2 + 1] & full
-    return InstanceTargets(gt_id, obj_id, [x1, y1, x2, y2], stack(hits.p0_cells), full, visib,
-                           q6=stack(hits.q6_cells), valid=stack(hits.valid_cells), image_size=(width, height))
+    return InstanceTargets(gt_id, obj_id, [x1, y1, x2, y2], view(hits.p0_cells), full, visib,
+                           q6=view(hits.q6_cells), valid=view(hits.valid_cells), image_size=(width, height))
 
 
 def _scattered_rows(rows: np.ndarray, at: np.ndarray, size: int) -> np.ndarray:

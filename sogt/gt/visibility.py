@@ -75,12 +75,15 @@ def instance_masks(
     return full, visib, silhouette, (ri[won], ui[won], vi[won])
 
 
-def first_hit_windows(hits, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+def first_hit_windows(hits, width: int, height: int, background: np.ndarray | None = None
+                      ) -> tuple[np.ndarray, np.ndarray]:
     """`first_hit` of a frame cast in dense windows (a `render.raycast.FrameHits`): a z-buffer
     over each instance's window in turn, strict < keeping ties with the lower instance.
-    Returns ids (H, W) int32 (-1: none) and depth (H, W) float64 mm (0 where none)."""
+    background: (H, W) float64 depth (mm) of what lies behind every instance (the room): the
+    z-buffer starts from it and writes into it. Returns ids (H, W) int32 (-1: none) and depth
+    (H, W) float64 mm, the background's where no instance is nearer (0 without one)."""
     ids = np.full((height, width), -1, dtype=np.int32)
-    zmap = np.full((height, width), np.inf)
+    zmap = np.asarray(background, np.float64) if background is not None else np.full((height, width), np.inf)
     for k in range(len(hits.windows)):
         box, _ = hits.window(k)
         if box is None:
@@ -90,7 +93,8 @@ def first_hit_windows(hits, width: int, height: int) -> tuple[np.ndarray, np.nda
         nearer = hit & (z < zmap[v0:v1, u0:u1])
         zmap[v0:v1, u0:u1][nearer] = z[nearer]
         ids[v0:v1, u0:u1][nearer] = k
-    zmap[ids < 0] = 0.0
+    if background is None:
+        zmap[ids < 0] = 0.0
     return ids, zmap
 
 
@@ -104,7 +108,7 @@ def window_masks(hits, ids: np.ndarray, wanted: list[int], width: int, height: i
         if box is None:
             continue
         u0, v0, u1, v1 = box
-        hit = hits.hit_window(k)
-        full[row, v0:v1, u0:u1] = hit
-        visib[row, v0:v1, u0:u1] = hit & (ids[v0:v1, u0:u1] == k)
+        full[row, v0:v1, u0:u1] = hits.hit_window(k)
+        # The first hit's instance is k only where k's own ray hit.
+        np.equal(ids[v0:v1, u0:u1], k, out=visib[row, v0:v1, u0:u1])
     return full, visib

@@ -52,8 +52,9 @@ def frame_gt(caster, layout, R_w2c, t_w2c, K, width, height) -> FrameGT:
     keys = [p.key for p in layout.placements]
     hits = caster.cast_frame(K, poses, keys, width, height, margin=1, with_q0=True)
     gt_slots = [slot for slot, p in enumerate(layout.placements) if layout.has_gt(p)]
-    gt = gt_of_frame(hits, gt_slots, list(range(len(gt_slots))), [keys[s] for s in gt_slots], width, height)
     room = room_depth(K, R_w2c, t_w2c, layout.room_half, layout.room_height, width, height, caster)
-    gt.depth = np.where(gt.ids >= 0, gt.zmap, room)
+    gt = gt_of_frame(hits, gt_slots, list(range(len(gt_slots))), [keys[s] for s in gt_slots], width, height,
+                     background=room)
+    gt.depth = gt.zmap
     gt.poses = [poses[s] for s in gt_slots]
     return gt

@@ -9,6 +9,7 @@ object. The frame's first-hit map is then the nearest of these per-instance hits
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -27,47 +28,59 @@ class FrameHits:
     """The rays of every instance of a frame cast alone, in dense windows.
 
     In the image, instance k's rays cover windows[k] = (u0, v0, u1, v1) (exclusive ends; None
-    when no ray can meet it), laid out row-major in cells offsets[k]:offsets[k+1] of:
-    hit (N,) bool; z_cells (N,) float64 camera-frame depth, mm; p0_cells: 3 planes (N,) float64
-    of model-frame surface points, mm; with `with_q0`, q6_cells and valid_cells: 6 planes of
-    SO-Pose's Q0 channels (mm) and 3 bool planes of their per-plane validity, as
-    `sogt.gt.q0_from_p0` gives them for the object's cuboid Ω. Cells whose ray misses hold
-    zeros (False).
+    when no ray can meet it), laid out row-major in rows offsets[k]:offsets[k+1] of:
+    hit (N,) bool, the ray hits; values (N, 4 or 10) float64: camera-frame depth z (mm), the
+    model-frame surface point P0 (3, mm) and, with Q0, SO-Pose's Q0 channels (6, mm), as
+    `sogt.gt.q0_from_p0` gives them for the object's cuboid Ω; q_valid (N, 3) bool, each
+    plane's validity (None without Q0). Rays that miss hold zeros (False). z_cells, p0_cells,
+    q6_cells and valid_cells are column views of them.
     In the canvas margin outside the image, where only the silhouette counts (BOP's
     px_count_all and bbox_obj): margin_inst, margin_u, margin_v (M,) int32 of the rays that
     hit, sorted by instance, and margin_offsets (n + 1,).
-    The hits alone, compacted (`inst`, `u`, `v`, `hit_p0`, ...), are derived on first use.
+    The hits alone, compacted (`inst`, `u`, `v`, `p0`, ...), are derived on first use.
     """
 
     windows: list
     offsets: np.ndarray
     hit: np.ndarray
-    z_cells: np.ndarray
-    p0_cells: tuple
+    values: np.ndarray
+    q_valid: np.ndarray | None
     margin_inst: np.ndarray
     margin_u: np.ndarray
     margin_v: np.ndarray
     margin_offsets: np.ndarray
-    q6_cells: tuple | None = None
-    valid_cells: tuple | None = None
     _compact: dict | None = field(default=None, repr=False)
+
+    z_cells = property(lambda self: self._contiguous_z())
+    p0_cells = property(lambda self: self.values[:, 1:4])
+    q6_cells = property(lambda self: self.values[:, 4:10] if self.q_valid is not None else None)
+    valid_cells = property(lambda self: self.q_valid)
+
+    def _contiguous_z(self) -> np.ndarray:
+        # The z-buffer compares depths window by window: contiguous, that costs half.
+        if self._compact is None:
+            self._compact = {}
+        if "z_cells" not in self._compact:
+            self._compact["z_cells"] = np.ascontiguousarray(self.values[:, 0])
+        return self._compact["z_cells"]
 
     def window(self, k: int) -> tuple[tuple[int, int, int, int], slice] | tuple[None, None]:
         """((u0, v0, u1, v1), cell slice) of instance k's window, or (None, None)."""
         box = self.windows[k]
         return (box, slice(int(self.offsets[k]), int(self.offsets[k + 1]))) if box is not None else (None, None)
 
-    def cells(self, plane: np.ndarray, k: int) -> np.ndarray:
-        """Instance k's window of a plane (N,) (hit, z_cells, p0_cells[0], ...) as an (h, w) view."""
+    def cells(self, columns: np.ndarray, k: int) -> np.ndarray:
+        """Instance k's window of columns (N,) or (N, C) (hit, z_cells, p0_cells, ...) as an
+        (h, w) or (h, w, C) view."""
         (u0, v0, u1, v1), sl = self.window(k)
-        return plane[sl].reshape(v1 - v0, u1 - u0)
+        return columns[sl].reshape((v1 - v0, u1 - u0) + columns.shape[1:])
 
     def hit_window(self, k: int) -> np.ndarray:
         """(h, w) bool: which of instance k's window pixels its ray hits."""
         return self.cells(self.hit, k)
 
     def _compacted(self) -> dict:
-        if self._compact is None:
+        if self._compact is None or "inst" not in self._compact:
             where = np.flatnonzero(self.hit)
             counts = np.diff(self.offsets)
             inst = np.repeat(np.arange(len(counts), dtype=np.int32), counts)
@@ -78,8 +91,9 @@ class FrameHits:
                     sl, (u0, v0, u1, v1) = slice(int(self.offsets[k]), int(self.offsets[k + 1])), box
                     u[sl] = np.tile(np.arange(u0, u1, dtype=np.int32), v1 - v0)
                     v[sl] = np.repeat(np.arange(v0, v1, dtype=np.int32), u1 - u0)
-            stack = lambda planes: None if planes is None else np.stack([c[where] for c in planes], axis=1)  # noqa: E731
-            self._compact = {"inst": inst[where], "u": u[where], "v": v[where], "z": self.z_cells[where],
+            stack = lambda columns: None if columns is None else columns[where]  # noqa: E731
+            self._compact = {**(self._compact or {}), "inst": inst[where], "u": u[where], "v": v[where],
+                             "z": self.z_cells[where],
                              "p0": stack(self.p0_cells), "q6": stack(self.q6_cells),
                              "valid": stack(self.valid_cells),
                              "offsets": np.searchsorted(inst[where], np.arange(len(counts) + 1)).astype(np.int64)}
@@ -166,7 +180,7 @@ def _hit_q0(xp, p0, slot, cols):
     return q0_columns(xp, p0, take("o0"), take("box_min"), take("box_max"))
 
 
-# Rays per device call: a bound on the GT pass's transient memory (about 70 bytes a ray)
+# Rays per device call: a bound on the GT pass's transient memory (about 130 bytes a ray)
 # whatever the frame, e.g. objects close to the camera or cut by the border of BOP's 3x canvas.
 WAVE_RAYS = 1 << 18
 
@@ -215,9 +229,8 @@ def split_at_image(box, width: int, height: int) -> tuple:
 def _no_hits(n_inst: int, with_q0: bool) -> FrameHits:
     empty = np.zeros(0, np.int32)
     none = np.zeros(n_inst + 1, np.int64)
-    planes = lambda c, dtype=float: tuple(np.zeros(0, dtype) for _ in range(c))  # noqa: E731
-    return FrameHits([None] * n_inst, none, np.zeros(0, bool), np.zeros(0), planes(3), empty, empty, empty, none,
-                     planes(6) if with_q0 else None, planes(3, bool) if with_q0 else None)
+    return FrameHits([None] * n_inst, none, np.zeros(0, bool), np.zeros((0, 10 if with_q0 else 4)),
+                     np.zeros((0, 3), bool) if with_q0 else None, empty, empty, empty, none)
 
 
 def _longest_ray(K: np.ndarray, window: tuple) -> float:
@@ -391,20 +404,22 @@ class RayCaster:
             windows.append(inner)
             outside += [(k, band) for band in bands]
         inside = [(k, box) for k, box in enumerate(windows) if box is not None]
-        parts = [self._intersect(u, v, inst, Kinv, per_inst, solve, face_start, True)
-                 for u, v, inst in ray_waves(inside, WAVE_RAYS)]
-        margin_parts = []
-        for u, v, inst in ray_waves(outside, WAVE_RAYS):
-            hit = self._intersect(u, v, inst, Kinv, per_inst, solve, face_start, False)
-            margin_parts.append((inst[hit], u[hit], v[hit]))
-        if parts:
-            floats, flags = ([np.concatenate(c) if len(parts) > 1 else c[0] for c in zip(*group)]
-                             for group in ([p[0] for p in parts], [p[1] for p in parts]))
-            hit, z, p0 = flags[0], floats[0], tuple(floats[1:4])
-            q6, valid = (tuple(floats[4:10]), tuple(flags[1:4])) if with_q0 else (None, None)
-        else:
-            empty = _no_hits(n_inst, with_q0)
-            hit, z, p0, q6, valid = empty.hit, empty.z_cells, empty.p0_cells, empty.q6_cells, empty.valid_cells
+        n_inside = sum((b[2] - b[0]) * (b[3] - b[1]) for _, b in inside)
+        # The image's rays, then the margin's, in the same waves: the margin's need only their
+        # hit flags, which is cheaper than a kernel of their own.
+        parts, margin_parts, cast = [], [], 0
+        for u, v, inst in ray_waves(inside + outside, WAVE_RAYS):
+            image = max(0, min(len(u), n_inside - cast))
+            hit, values, q_valid = self._intersect(u, v, inst, image, Kinv, per_inst, solve, face_start)
+            if image:
+                parts.append((hit[:image], values[:image], None if q_valid is None else q_valid[:image]))
+            where = image + np.flatnonzero(hit[image:])
+            margin_parts.append((inst[where], u[where], v[where]))
+            cast += len(u)
+        if not parts:
+            parts = [(np.zeros(0, bool), np.zeros((0, 10 if with_q0 else 4)), np.zeros((0, 3), bool) if with_q0 else None)]
+        hit, values, q_valid = (None if group[0] is None else np.concatenate(group) if len(parts) > 1 else group[0]
+                                for group in zip(*parts))
         areas = [0 if b is None else (b[2] - b[0]) * (b[3] - b[1]) for b in windows]
         offsets = np.concatenate([[0], np.cumsum(areas)]).astype(np.int64)
         if margin_parts:
@@ -415,19 +430,19 @@ class RayCaster:
         else:
             m_inst = m_u = m_v = np.zeros(0, np.int32)
         margin_offsets = np.searchsorted(m_inst, np.arange(n_inst + 1)).astype(np.int64)
-        return FrameHits(windows, offsets, hit, z, p0, m_inst, m_u, m_v, margin_offsets, q6, valid)
+        return FrameHits(windows, offsets, hit, values, q_valid, m_inst, m_u, m_v, margin_offsets)
 
-    def _intersect(self, u, v, inst, Kinv, per_inst, solve, face_start, dense: bool):
-        """One wave of rays (pixels u, v (M,) of instances inst (M,)).
-
-        dense: every ray's hit (M,) bool, depth (M,) and P0 (3 planes) in float64, and with
-        the cuboids in `solve` Q0's 6 planes and 3 validity planes, zeros where it misses;
-        else the indices of the rays that hit (their silhouette alone).
+    def _intersect(self, u, v, inst, image: int, Kinv, per_inst, solve, face_start):
+        """One wave of rays (pixels u, v (M,) of instances inst (M,)), the first `image` of
+        them in the image: hit (M,) bool; for those in the image values (M, 4 or 10) float64,
+        each hit's depth and P0 and, with the cuboids in `solve`, Q0's 6 channels, and
+        q_valid (M, 3) bool, each plane's validity (None without the cuboids); zeros where a
+        ray misses or lies in the margin, whose rays need their hit flags alone.
         per_inst: instance_rays' columns (float32 on the device); solve: surface_points'
         columns (float64); face_start (n,): each instance's first row in the plane table.
         """
         if self._ops is NUMPY_OPS:
-            return self._intersect_scalar(u, v, inst, Kinv, per_inst, solve, face_start, dense)
+            return self._intersect_scalar(u, v, inst, image, Kinv, per_inst, solve, face_start)
         mi, dr = self._mi, self._dr
         opaque = self._opaque
 
@@ -437,8 +452,8 @@ class RayCaster:
 
         if len(u) == 1:  # one-element arrays are literals compiled into the kernel: two at least
             u, v, inst = (np.repeat(a, 2) for a in (u, v, inst))
-            out = self._intersect(u, v, inst, Kinv, per_inst, solve, face_start, dense)
-            return tuple(tuple(c[:1] for c in group) for group in out) if dense else out[out < 1]
+            out = self._intersect(u, v, inst, 2 * image, Kinv, per_inst, solve, face_start)
+            return tuple(None if c is None else c[:1] for c in out)
         u32, v32 = mi.Float(u.astype(np.float32)), mi.Float(v.astype(np.float32))
         slot = mi.UInt32(inst.astype(np.uint32))
         live, origin, d, maxt, _ = instance_rays(
@@ -449,21 +464,35 @@ class RayCaster:
         ray.maxt = dr.select(live, maxt, 0.0)
         pi = self.scene.ray_intersect_preliminary(ray, coherent=False, active=live)
         valid = live & pi.is_valid()
-        if not dense:
-            return dr.compress(valid).numpy().astype(np.int64)
-        # Fields of missed rays hold garbage (UINT_MAX): they read triangle 0, then give zeros.
-        face = dr.gather(mi.UInt32, opaque(face_start, mi.UInt32, np.uint32), slot) + dr.select(valid, pi.prim_index, 0)
-        solve_cols = columns(solve, mi.Float64, np.float64)
-        p0, z = surface_points(self._ops, mi.Float64(u32), mi.Float64(v32), slot, face,
-                               self._constants(Kinv, mi.Float64, np.float64), solve_cols, self._planes_dr)
-        floats, flags = [z, *p0], [valid]
-        if "box_min" in solve:
-            channels, ok = _hit_q0(self._ops, p0, slot, solve_cols)
-            floats += list(channels)
-            flags += [m & valid for m in ok]
-        floats = [dr.select(valid, c, 0.0) for c in floats]
-        dr.eval(floats, flags)  # one kernel; the host then sees each plane without a copy
-        return tuple(np.asarray(c) for c in floats), tuple(np.asarray(c) for c in flags)
+        dr.eval(valid, pi.prim_index)
+        # The exact re-solve and Q0 of the image's hits alone (the fields of missed rays hold
+        # garbage, UINT_MAX), in a second kernel that writes them into their rows of the wave.
+        with_q0 = "box_min" in solve
+        n = len(u)
+        values = dr.zeros(mi.Float64, (10 if with_q0 else 4) * n)
+        q_valid = dr.zeros(mi.Bool, 3 * n) if with_q0 else None
+        first_margin = self._constants([image], mi.UInt32, np.uint32)[0]
+        hit = dr.compress(valid & (dr.arange(mi.UInt32, n) < first_margin))
+        if dr.width(hit):
+            slot = dr.gather(mi.UInt32, slot, hit)
+            face = dr.gather(mi.UInt32, opaque(face_start, mi.UInt32, np.uint32), slot) + dr.gather(
+                mi.UInt32, pi.prim_index, hit)
+            solve_cols = columns(solve, mi.Float64, np.float64)
+            p0, z = surface_points(
+                self._ops, mi.Float64(dr.gather(mi.Float, u32, hit)), mi.Float64(dr.gather(mi.Float, v32, hit)),
+                slot, face, self._constants(Kinv, mi.Float64, np.float64), solve_cols, self._planes_dr)
+            floats = [z, *p0]
+            # One scatter per array, of all its columns (a scatter per column into one array
+            # would launch a kernel each): the host sees (n, C) rows without a copy.
+            nested = sys.modules[mi.Float64.__module__]
+            if with_q0:
+                channels, ok = _hit_q0(self._ops, p0, slot, solve_cols)
+                floats += list(channels)
+                dr.scatter(q_valid, nested.ArrayXb(*ok), hit)
+            dr.scatter(values, nested.ArrayXf64(*floats), hit)
+        dr.eval(values, q_valid)
+        return (np.asarray(valid), np.asarray(values).reshape(n, -1),
+                None if q_valid is None else np.asarray(q_valid).reshape(n, 3))
 
     def _opaque(self, a, kind, dtype):
         """A device array of a's values. Opaque, so that new poses and cameras reuse the
@@ -491,7 +520,7 @@ class RayCaster:
         dr.eval(out)
         return out.numpy().reshape(rows, width)
 
-    def _intersect_scalar(self, u, v, inst, Kinv, per_inst, solve, face_start, dense: bool):
+    def _intersect_scalar(self, u, v, inst, image: int, Kinv, per_inst, solve, face_start):
         mi = self._mi
         live, origin, d, maxt, _ = instance_rays(NUMPY_OPS, u.astype(float), v.astype(float), inst, Kinv, per_inst)
         hit, prim = [], []
@@ -503,19 +532,19 @@ class RayCaster:
                 hit.append(k)
                 prim.append(int(pi.prim_index))
         hit, prim = np.array(hit, np.int64), np.array(prim, np.int64)
-        if not dense:
-            return hit
+        flag = np.zeros(len(u), bool)
+        flag[hit] = True
+        prim, hit = prim[hit < image], hit[hit < image]
         face = face_start[inst[hit]] + prim
         p0, z = surface_points(NUMPY_OPS, u[hit].astype(float), v[hit].astype(float), inst[hit], face, Kinv,
                                solve, self._planes)
-        floats, flags = [z, *p0], [np.ones(len(hit), bool)]
+        floats = [z, *p0]
+        values, q_valid = np.zeros((len(u), 10 if "box_min" in solve else 4)), None
         if "box_min" in solve:
             with np.errstate(divide="ignore", invalid="ignore"):
                 channels, ok = _hit_q0(NUMPY_OPS, p0, inst[hit], solve)
             floats += list(channels)
-            flags += list(ok)
-        out = tuple(np.zeros(len(u)) for _ in floats), tuple(np.zeros(len(u), bool) for _ in flags)
-        for planes, values in zip(out, (floats, flags)):
-            for plane, value in zip(planes, values):
-                plane[hit] = value
-        return out
+            q_valid = np.zeros((len(u), 3), bool)
+            q_valid[hit] = np.stack(ok, axis=1)
+        values[hit] = np.stack(floats, axis=1)
+        return flag, values, q_valid
