@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import sys
 import warnings
 
@@ -59,10 +60,14 @@ def info(bop_root):
 def targets(dataset_dir, split, objects, layout, workers, resume, models_dir, scale, dtype, variant, max_images,
             silhouette_every):
     """Write exact P0 and SO-Pose Q0 targets for a BOP scene-wise dataset."""
-    from .jobs.targets import run_targets
+    from .jobs.pool import targets_pool
 
-    report = run_targets(dataset_dir, split, _ids(objects), layout, workers, resume, models_dir, scale,
-                         variant, dtype, max_images=max_images, silhouette_every=silhouette_every)
+    # The workers start booting first; the job's modules load meanwhile.
+    with targets_pool(workers, variant) if workers > 1 else contextlib.nullcontext() as pool:
+        from .jobs.targets import run_targets
+
+        report = run_targets(dataset_dir, split, _ids(objects), layout, workers, resume, models_dir, scale,
+                             variant, dtype, max_images=max_images, silhouette_every=silhouette_every, pool=pool)
     click.echo(f"{report.images} images ({report.skipped} already done), {report.instances} instances, "
                f"{report.steady_images_per_s:.1f} images/s ({report.seconds:.1f} s in all); "
                f"visibility from {report.visibility}")

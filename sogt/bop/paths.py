@@ -140,8 +140,12 @@ def instance_name(im_id: int, gt_id: int) -> str:
     return f"{int(im_id):06d}_{int(gt_id):06d}"
 
 
+def mask_name(im_id: int, gt_id: int) -> str:
+    return f"{instance_name(im_id, gt_id)}.png"
+
+
 def mask_path(scene: str | Path, im_id: int, gt_id: int, kind: str = "mask_visib") -> Path:
-    return Path(scene) / kind / f"{instance_name(im_id, gt_id)}.png"
+    return Path(scene) / kind / mask_name(im_id, gt_id)
 
 
 def target_exr_path(scene: str | Path, im_id: int, gt_id: int) -> Path:

@@ -109,6 +109,14 @@ def _boot(handoff, boot: Callable, bootargs: tuple) -> None:
     init(*initargs)
 
 
+def targets_pool(workers: int, variant: str | None = None) -> "EarlyPool":
+    """The workers of `sogt targets`, started now: each starts Mitsuba's device (one thread
+    each, since one process per core) while the parent reads the split."""
+    from ..render.variant import start_device
+
+    return EarlyPool(workers, start_device, (variant, 1 if workers > 1 else None), TARGETS_PRELOAD)
+
+
 class EarlyPool:
     """Worker processes started at once, before their work is known, so that their start-up
     (interpreter, imports, Mitsuba's device) runs while the parent checks the input.

@@ -12,6 +12,7 @@ for it. The report is rewritten as the run goes, so `--resume` keeps what earlie
 
 from __future__ import annotations
 
+import contextlib
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -29,7 +30,7 @@ from ..fileio import ensure_writable_dir, read_json, remove_stale_temporaries, w
 from ..gt.frame import frame_gt
 from ..gt.targets import mask_iou
 from ..progress import progress
-from .pool import TARGETS_PRELOAD, EarlyPool
+from .pool import EarlyPool, targets_pool
 
 # Below this IoU between the cast silhouette and the dataset's mask, poses, models or units
 # are suspect (edge pixels alone cost a few percent on small objects).
@@ -167,22 +168,10 @@ class TargetResult:
 _worker: dict = {}
 
 
-def _boot_worker(variant: str | None, threads: int | None) -> None:
-    """What a worker can do before the split is read: start Mitsuba's device."""
-    from ..render.variant import set_variant
-
-    _worker["variant"] = set_variant(variant)
-    if threads is not None and not _worker["variant"].startswith("scalar"):
-        import drjit as dr
-
-        # One process per core: drjit's own pool would only oversubscribe.
-        dr.set_thread_count(threads)
-
-
-def _init_worker(objects: dict) -> None:
+def _init_worker(objects: dict, variant: str | None) -> None:
     from ..render.raycast import RayCaster
 
-    _worker["caster"] = RayCaster(objects, _worker["variant"])
+    _worker["caster"] = RayCaster(objects, variant)
 
 
 def _process(task: TargetTask) -> TargetResult:
@@ -226,30 +215,38 @@ def _process(task: TargetTask) -> TargetResult:
 
 def _check_masks(tasks: list[TargetTask], image_wh, workers: int, show_progress: bool) -> None:
     """Every mask the tasks will read exists and has the images' size (headers only)."""
+    import os
+
     needed = []
     listing: dict = {}
     for task in tasks:
-        for ins in task.frame.instances:
-            if task.obj_ids is None or ins.obj_id in task.obj_ids:
-                for kind in task.mask_kinds:
-                    folder = task.scene_dir / kind
-                    if folder not in listing:
-                        listing[folder] = {p.name for p in folder.iterdir()} if folder.is_dir() else set()
-                    path = paths.mask_path(task.scene_dir, task.frame.im_id, ins.gt_id, kind)
-                    if path.name not in listing[folder]:
-                        raise SogtError(f"missing mask {path}")
-                    needed.append(path)
+        for kind in task.mask_kinds:
+            folder = os.path.join(task.scene_dir, kind)
+            if folder not in listing:
+                listing[folder] = set(os.listdir(folder)) if os.path.isdir(folder) else set()
+            names = listing[folder]
+            for ins in task.frame.instances:
+                if task.obj_ids is None or ins.obj_id in task.obj_ids:
+                    name = paths.mask_name(task.frame.im_id, ins.gt_id)
+                    if name not in names:
+                        raise SogtError(f"missing mask {os.path.join(folder, name)}")
+                    needed.append(os.path.join(folder, name))
     if not needed:
         return
     bar = progress(len(needed), "checking masks", show_progress and len(needed) > 20000, unit="mask")
-    try:
-        with ThreadPoolExecutor(max(4, 2 * workers)) as pool:
-            for path, size in zip(needed, pool.map(mask_size, needed, chunksize=256)):
+    # Threads pay off where the headers come from disk (large splits); a few thousand in the
+    # page cache read faster in this thread, without the GIL's hand-overs.
+    many = len(needed) > 20000
+    with ThreadPoolExecutor(max(4, 2 * workers)) if many else contextlib.nullcontext() as pool:
+        sizes = pool.map(mask_size, needed, chunksize=256) if many else map(mask_size, needed)
+        try:
+            for path, size in zip(needed, sizes):
                 if size != tuple(image_wh):
-                    raise SogtError(f"mask {path} is {size[0]}x{size[1]}, the images are {image_wh[0]}x{image_wh[1]}")
+                    raise SogtError(f"mask {path} is {size[0]}x{size[1]}, "
+                                    f"the images are {image_wh[0]}x{image_wh[1]}")
                 bar.update(1)
-    finally:
-        bar.close()
+        finally:
+            bar.close()
 
 
 def _previous_report(path: Path, settings: dict) -> tuple[dict, set]:
@@ -292,6 +289,7 @@ def run_targets(
     show_progress: bool = True,
     max_images: int | None = None,
     silhouette_every: int = SILHOUETTE_EVERY,
+    pool: EarlyPool | None = None,
 ) -> TargetsReport:
     """Compute and write P0/Q0 targets for a split; returns a TargetsReport.
 
@@ -299,7 +297,8 @@ def run_targets(
     pickles) or 'both'. resume: skip images whose outputs all exist (or that an earlier run
     found to have none), keeping the earlier report's entries for them. silhouette_every:
     compare the cast silhouettes with the dataset's `mask` files on every N-th image of each
-    scene (1: every image, 0: never).
+    scene (1: every image, 0: never). pool: `jobs.pool.targets_pool(workers, variant)` started
+    earlier (the CLI starts it before it imports this module), else one is started here.
     """
     from ..render.variant import choose_variant
     from ..bop.targets_exr import FLOAT_TYPES
@@ -312,11 +311,13 @@ def run_targets(
     if dtype not in FLOAT_TYPES:
         raise SogtError(f"unknown --dtype '{dtype}' (choose from {', '.join(FLOAT_TYPES)})")
     choose_variant(variant)
-    # The workers start now and boot while the split is read and checked here.
-    with EarlyPool(workers, _boot_worker, (variant, 1 if workers > 1 else None), TARGETS_PRELOAD) as pool:
+    # The workers start now (or started with the CLI) and boot while the split is read and
+    # checked here; they get the models as soon as those are checked.
+    with pool or targets_pool(workers, variant) as pool:
         plan = _plan(Path(dataset_dir), split, obj_ids, layout, resume, models_dir, scale, dtype, max_images,
-                     silhouette_every, workers, show_progress)
-        return _run(plan, pool, split, show_progress)
+                     silhouette_every, workers, show_progress,
+                     lambda objects: pool.start(_init_worker, (objects, variant)))
+        return _run(plan, split, show_progress, pool)
 
 
 @dataclass
@@ -332,9 +333,10 @@ class TargetsPlan:
 
 
 def _plan(dataset_dir: Path, split, obj_ids, layout, resume, models_dir, scale, dtype, max_images,
-          silhouette_every, workers, show_progress) -> TargetsPlan:
+          silhouette_every, workers, show_progress, models_checked) -> TargetsPlan:
     """Read and check everything the run will use (scenes' JSON, models, masks, an earlier
-    report): bad input fails here, before anything is written."""
+    report): bad input fails here, before anything is written. models_checked(objects) runs
+    as soon as the models are (the workers can build their casters meanwhile)."""
     split_path = split_dir(dataset_dir, split)
     scene_dirs = list_scene_dirs(split_path)
     if not scene_dirs:
@@ -359,6 +361,7 @@ def _plan(dataset_dir: Path, split, obj_ids, layout, resume, models_dir, scale, 
         raise SogtError("no instance of the selected objects in this split")
     # Checking the models here (units, corrupt files) keeps errors out of the workers.
     objects = load_models_dir(models_dir, model_ids, scale).objects
+    models_checked(objects)
     image_wh = image_size(dataset_dir, next(iter(scenes.values())))
     visibility = "mask_visib files" if use_masks else "first hit among the GT instances (the split has no mask_visib)"
     settings = manifest.normalised({
@@ -398,7 +401,7 @@ def _plan(dataset_dir: Path, split, obj_ids, layout, resume, models_dir, scale, 
     return TargetsPlan(split_path, scenes, objects, layout, tasks, report)
 
 
-def _run(plan: TargetsPlan, pool: EarlyPool, split: str, show_progress: bool) -> TargetsReport:
+def _run(plan: TargetsPlan, split: str, show_progress: bool, pool: EarlyPool) -> TargetsReport:
     split_path, report = plan.split_path, plan.report
     report_path = split_path / paths.TARGETS_REPORT
     with locks.hold(split_path / paths.TARGETS_LOCK,
@@ -407,7 +410,6 @@ def _run(plan: TargetsPlan, pool: EarlyPool, split: str, show_progress: bool) ->
             for out_dir in paths.target_dirs(split_path, scene.scene_id, plan.layout):
                 ensure_writable_dir(out_dir)
                 remove_stale_temporaries(out_dir)
-        pool.start(_init_worker, (plan.objects,))
         start = last_write = time.perf_counter()
         bar = progress(len(plan.tasks), f"targets {split}", show_progress)
         try:

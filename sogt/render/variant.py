@@ -108,6 +108,16 @@ def set_variant(prefer: str | None = None) -> str:
     raise SogtError("no Mitsuba variant could be started")
 
 
+def start_device(prefer: str | None = None, threads: int | None = None) -> str:
+    """`set_variant`, then drjit's thread count (None: one per core); returns the variant."""
+    name = set_variant(prefer)
+    if threads is not None and not name.startswith("scalar"):
+        import drjit as dr
+
+        dr.set_thread_count(threads)
+    return name
+
+
 def active_variant() -> str | None:
     return _active
 
