@@ -61,8 +61,9 @@ def candidates(default: Sampling) -> list[Candidate]:
     rows += [Candidate(f"denoised {n} spp", Sampling(n, denoise=True)) for n in (1, 2, 4, 8, 16)]
     rows += [Candidate("denoised 4 spp, fast denoiser", Sampling(4, denoise=True, quality="fast"))]
     rows += [Candidate(f"denoised {a} spp, {b} in crops", Sampling(a, b, denoise=True))
-             for a, b in ((1, 4), (1, 8), (2, 8), (2, 16), (4, 16))]
-    rows += [Candidate("denoised 2 spp, 8 in crops, fast denoiser", Sampling(2, 8, True, "fast"))]
+             for a, b in ((1, 4), (1, 6), (1, 8), (2, 4), (2, 6), (2, 8), (2, 16), (4, 16))]
+    rows += [Candidate(f"denoised {a} spp, {b} in crops, fast denoiser", Sampling(a, b, True, "fast"))
+             for a, b in ((1, 8), (2, 6), (2, 8))]
     # BlenderProc renders at most 50 samples (adaptively) and denoises: 50 everywhere plus
     # the denoiser bounds what it reaches.
     rows += [Candidate("denoised 50 spp (BlenderProc's budget, not adaptive)", Sampling(50, denoise=True))]
@@ -250,6 +251,10 @@ def main():
             for c in rows:
                 image, seconds = render(view, c.sampling, 1 + k)
                 per_view[c].append({**scores(image, ref, view.masks), "seconds": seconds})
+            best = max(rows, key=lambda c: per_view[c][-1]["psnr_obj"])
+            print(f"    objects PSNR: plain 64 spp {per_view[plain64][-1]['psnr_obj']:.2f} dB, the default "
+                  f"{per_view[chosen][-1]['psnr_obj']:.2f} dB, best {best.name} {per_view[best][-1]['psnr_obj']:.2f} dB",
+                  flush=True)
             del view
         windows = float(np.mean(windows))
         print(f"{len(objects)} views; training windows cover {100 * windows:.1f}% of the image, visible objects "

@@ -191,6 +191,38 @@ def _members_but_rgb(shard: Path) -> dict:
                 if m.isfile() and not m.name.endswith(".rgb.jpg")}
 
 
+# The GT of the conftest render (every file but the RGB and the manifest, the shards' members
+# too): any change to the GT's bytes fails here. The GT is the same on AVX2 and AVX-512 x86 (the
+# SIMD test above). It changed once on purpose, from 8ce53a75002992d8 (137e32d and before):
+# the room now occludes like any other surface, so 3 pixels of an object resting 1-5 mm into
+# the floor (pybullet's contact) left its visible mask in one of the 4 images (docs/format.md).
+GT_DIGEST = "283b40c40b6e3e0ba8c81a301e1858713106f684d5772c343e4c7611a193e2a8"
+
+
+def gt_digest(root: Path) -> str:
+    files = {}
+    for p in sorted(root.rglob("*")):
+        rel = str(p.relative_to(root))
+        if not p.is_file() or "/rgb/" in rel or rel.endswith("sogt_render.json"):
+            continue
+        if rel.endswith(".tar"):
+            with tarfile.open(p) as tar:
+                for m in tar.getmembers():
+                    if m.isfile() and not m.name.endswith(".rgb.jpg"):
+                        files[rel + ":" + m.name] = hashlib.sha256(tar.extractfile(m).read()).hexdigest()
+            continue
+        files[rel] = hashlib.sha256(p.read_bytes()).hexdigest()
+    return hashlib.sha256(json.dumps(files, sort_keys=True).encode()).hexdigest()
+
+
+def test_the_gt_bytes_are_those_sogt_has_always_made(base):
+    import platform
+
+    if platform.machine() not in ("x86_64", "AMD64"):
+        pytest.skip("the digest was taken on x86")
+    assert gt_digest(base) == GT_DIGEST
+
+
 def test_webdataset_shards_read_back(base):
     import webdataset as wds
     from sogt.bop.rle import rle_to_binary_mask
