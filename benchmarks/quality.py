@@ -7,13 +7,15 @@
    folder loader.
 2. Reference: each view path traced at --reference-spp (1024) samples per pixel, cached on
    disk (~/.cache/sogt/quality, keyed by the view and by the code that draws it).
-3. Candidates: plain 16/64 spp, denoised 1/2/4/8/16 spp, and sampling that puts more samples
-   in the objects' training windows (`--crop-spp`). Each is scored against the reference:
+3. Candidates: plain 16/64 spp, denoised 1/2/4/8/16 spp, sampling that puts more samples in
+   the objects' training windows or on the visible objects (`--crop-spp`, `--crop-region`),
+   Open Image Denoise's quality modes, and the denoiser's guides from a first-hit pass of
+   their own (`--guide-spp`) instead of the colour's samples. Each is scored against the reference:
    PSNR of the 8-bit sRGB image over the whole image and inside the GT instances' visible
    masks (what a trainer's crops show), and SSIM (scikit-image) over both. Seconds per view
    of the RGB pass (both cores, this process).
-4. The whole command: `sogt render --objects demo --n N --workers 2` for today's default
-   (plain 64 spp), for the recipe's default, and for any --command rows, in fresh processes:
+4. The whole command: `sogt render --objects demo --n N --workers 2` for plain 64 spp (the
+   default before issue 28), for the recipe's default, and for any --command rows, in fresh processes:
    seconds per image, and the default's ratio against plain 64 spp.
 
 Run: python3 benchmarks/quality.py [--views 12] [--command-images 50] [--skip-command]
@@ -53,23 +55,31 @@ class Candidate:
     def flags(self) -> list[str]:
         s = self.sampling
         return ["--spp", str(s.spp), "--crop-spp", str(s.crop_spp), "--denoise" if s.denoise else "--no-denoise",
-                "--denoise-quality", s.quality]
+                "--denoise-quality", s.quality, "--guide-spp", str(s.guide_spp),
+                "--crop-region", s.crop_region]
 
 
 def candidates(default: Sampling) -> list[Candidate]:
     rows = [Candidate(f"plain {n} spp", Sampling(n)) for n in (16, 64)]
+    # The denoiser's guides (albedo, normals) from the colour's own samples ...
     rows += [Candidate(f"denoised {n} spp", Sampling(n, denoise=True)) for n in (1, 2, 4, 8, 16)]
     rows += [Candidate("denoised 4 spp, fast denoiser", Sampling(4, denoise=True, quality="fast"))]
-    rows += [Candidate(f"denoised {a} spp, {b} in crops", Sampling(a, b, denoise=True))
-             for a, b in ((1, 4), (1, 6), (1, 8), (2, 4), (2, 6), (2, 8), (2, 16), (4, 16))]
-    rows += [Candidate(f"denoised {a} spp, {b} in crops, fast denoiser", Sampling(a, b, True, "fast"))
-             for a, b in ((1, 8), (2, 6), (2, 8))]
-    # BlenderProc renders at most 50 samples (adaptively) and denoises: 50 everywhere plus
-    # the denoiser bounds what it reaches.
+    rows += [Candidate("denoised 1 spp, 8 in crops", Sampling(1, 8, denoise=True))]
+    # ... or from a first-hit pass of their own, clean (OIDN's cleanAux).
+    rows += [Candidate(f"denoised {a} spp, {b} in crops, guides {g} spp", Sampling(a, b, True, guide_spp=g))
+             for a, b, g in ((1, 0, 8), (1, 8, 8), (4, 16, 16))]
+    rows += [Candidate(f"denoised 1 spp, 8 in crops, guides 8 spp, {q} denoiser", Sampling(1, 8, True, q, 8))
+             for q in ("balanced", "fast")]
+    # The extra samples on the visible objects and a few pixels around them alone.
+    rows += [Candidate(f"denoised {a} spp, {b} on the objects, guides {g} spp, {q} denoiser",
+                       Sampling(a, b, True, q, g, "objects"))
+             for q in ("high", "balanced", "fast") for a, b, g in ((1, 8, 8), (1, 12, 8), (1, 16, 8))]
+    # BlenderProc renders at most 50 samples (adaptively) and denoises with guides of the same
+    # samples: 50 everywhere plus the denoiser bounds what it reaches.
     rows += [Candidate("denoised 50 spp (BlenderProc's budget, not adaptive)", Sampling(50, denoise=True))]
     if all(c.sampling != default for c in rows):
         rows.append(Candidate("the recipe's default", default))
-    return rows
+    return [Candidate(c.name.replace(", 0 in crops", ""), c.sampling) for c in rows]
 
 
 def cc_textures_folder(root: Path) -> Path:
@@ -95,7 +105,7 @@ class View:
     label: str
     scene: object
     masks: np.ndarray  # (H, W) bool, the union of the GT instances' visible masks
-    window: np.ndarray  # flat pixel indices of the training windows
+    regions: dict  # crop_region -> flat pixel indices that get crop_spp
     key: str
 
 
@@ -128,7 +138,6 @@ def make_views(n_views: int, tmp: Path):
     import gc
 
     from sogt.catalog import load_object_set
-    from sogt.gt.dzi import window_pixels
     from sogt.render.gtpass import frame_gt
     from sogt.render.raycast import RayCaster
     from sogt.render.rgb import build_scene, texture_atlas
@@ -136,7 +145,7 @@ def make_views(n_views: int, tmp: Path):
     from sogt.scene.layout import compose_scene
     from sogt.scene.material_folder import load_material, material_library
     from sogt.scene.procedural import FAMILIES, procedural_material
-    from sogt.scene.recipe import load_recipe
+    from sogt.scene.recipe import CROP_REGIONS, load_recipe
 
     objset = load_object_set("demo")
     atlas = texture_atlas(list(objset.objects.values()))
@@ -159,10 +168,10 @@ def make_views(n_views: int, tmp: Path):
         del caster
         gc.collect()
         masks = np.any(np.stack(gt.masks_visib), axis=0) if gt.masks_visib else np.zeros((HEIGHT, WIDTH), bool)
-        window = window_pixels([info["bbox_visib"] for info in gt.infos], (WIDTH, HEIGHT))
+        regions = {r: Sampling(1, crop_region=r).region(gt.infos, gt.masks_visib, (WIDTH, HEIGHT)) for r in CROP_REGIONS}
         scene = build_scene(layout, objset, [(R, t)], objset.K, WIDTH, HEIGHT, recipe, atlas=atlas)
         label = f"{k:2d} {'cc_textures ' + material.name.split('/')[-1] if folder else family}"
-        yield View(label, scene, masks, window, f"{k}-{fingerprint(scene, recipe['render']['max_depth'])}")
+        yield View(label, scene, masks, regions, f"{k}-{fingerprint(scene, recipe['render']['max_depth'])}")
         del scene
         gc.collect()
 
@@ -171,7 +180,7 @@ def render(view: View, sampling: Sampling, seed: int) -> tuple[np.ndarray, float
     from sogt.render.sampling import render_view
 
     start = time.perf_counter()
-    image = render_view(view.scene, 0, sampling, seed, view.window)
+    image = render_view(view.scene, 0, sampling, seed, view.regions[sampling.crop_region])
     return image, time.perf_counter() - start
 
 
@@ -234,19 +243,20 @@ def main():
         tmp = Path(tmp)
         plain64 = next(c for c in rows if c.sampling == Sampling(64))
         chosen = next(c for c in rows if c.sampling == default)
-        if args.command_only:
-            return time_commands([plain64] + [c for c in rows if c is not plain64], plain64, chosen,
-                                 args.command_images, tmp)
+        if args.command_only:  # today's default, the recipe's, and the rows --only names
+            extra = [c for c in rows if args.only and c not in (plain64, chosen)]
+            return time_commands([plain64, chosen, *extra], plain64, chosen, args.command_images, tmp)
         per_view: dict = {c: [] for c in rows}
-        windows, objects = [], []
+        covered: dict = {"crops": [], "objects": [], "masks": []}
         for k, view in enumerate(make_views(args.views, tmp)):
-            windows.append(len(view.window) / (WIDTH * HEIGHT))
-            objects.append(view.masks.mean())
+            for region, pixels in view.regions.items():
+                covered[region].append(len(pixels) / (WIDTH * HEIGHT))
+            covered["masks"].append(view.masks.mean())
             start = time.perf_counter()
             ref = reference(view, args.reference_spp)
-            print(f"view {view.label}: training windows {100 * windows[-1]:.0f}% of the image, visible objects "
-                  f"{100 * objects[-1]:.0f}%; reference at {args.reference_spp} spp in {time.perf_counter() - start:.0f} s "
-                  f"({CACHE})", flush=True)
+            print(f"view {view.label}: training crops {100 * covered['crops'][-1]:.0f}% of the image, objects and "
+                  f"their margin {100 * covered['objects'][-1]:.0f}%, visible objects {100 * covered['masks'][-1]:.0f}%; "
+                  f"reference at {args.reference_spp} spp in {time.perf_counter() - start:.0f} s ({CACHE})", flush=True)
             render(view, Sampling(1, 2, denoise=True), 0)  # compile the kernels, start the denoiser
             for c in rows:
                 image, seconds = render(view, c.sampling, 1 + k)
@@ -256,9 +266,10 @@ def main():
                   f"{per_view[chosen][-1]['psnr_obj']:.2f} dB, best {best.name} {per_view[best][-1]['psnr_obj']:.2f} dB",
                   flush=True)
             del view
-        windows = float(np.mean(windows))
-        print(f"{len(objects)} views; training windows cover {100 * windows:.1f}% of the image, visible objects "
-              f"{100 * float(np.mean(objects)):.1f}% (means)")
+        fraction = {region: float(np.mean(values)) for region, values in covered.items()}
+        print(f"{len(covered['masks'])} views; training crops cover {100 * fraction['crops']:.1f}% of the image, "
+              f"the objects and their margin {100 * fraction['objects']:.1f}%, the visible objects "
+              f"{100 * fraction['masks']:.1f}% (means)")
         results = {}
         for c in rows:
             results[c] = {key: float(np.mean([p[key] for p in per_view[c]])) for key in per_view[c][0]}
@@ -271,8 +282,8 @@ def main():
         print("|---|---|---|---|---|---|---|")
         for c, r in results.items():
             mark = " **(default)**" if c is chosen else ""
-            print(f"| {c.name}{mark} | {c.sampling.mean_spp(windows):.1f} | {r['psnr']:.2f} | {r['psnr_obj']:.2f} | "
-                  f"{r['ssim']:.4f} | {r['ssim_obj']:.4f} | {r['seconds']:.2f} |")
+            print(f"| {c.name}{mark} | {c.sampling.mean_spp(fraction[c.sampling.crop_region]):.1f} | {r['psnr']:.2f} | "
+                  f"{r['psnr_obj']:.2f} | {r['ssim']:.4f} | {r['ssim_obj']:.4f} | {r['seconds']:.2f} |")
         d, p = results[chosen], results[plain64]
         ok = d["psnr_obj"] >= p["psnr_obj"] and d["ssim_obj"] >= p["ssim_obj"]
         print(f"\n[default] {chosen.name}: objects PSNR {d['psnr_obj']:.2f} dB against plain 64 spp's "

@@ -139,12 +139,18 @@ def check(dataset_dir, split, models_dir, scale, max_images, iou_min, variant):
               help="Open Image Denoise on the colour, as Blender does (default: the recipe's).")
 @click.option("--denoise-quality", type=click.Choice(["high", "balanced", "fast"]), default=None,
               help="Open Image Denoise's quality mode (default: the recipe's).")
+@click.option("--guide-spp", type=int, default=None,
+              help="Samples per pixel of the denoiser's albedo and normal guides, from a first-hit pass of "
+                   "their own (0: from the colour's samples; default: the recipe's).")
+@click.option("--crop-region", type=click.Choice(["crops", "objects"]), default=None,
+              help="Where --crop-spp goes: the objects' DZI training crops, or the visible objects and a few "
+                   "pixels around them (default: the recipe's).")
 @click.option("--textures", default=None, metavar="DIR",
               help="Room materials: a cc_textures/ambientCG folder (*_Color, *_Roughness, *_NormalGL, ...) "
                    "or a folder of images (default: the recipe's, procedural).")
 def render(objects, n, out, seed, recipe, spp, crop_spp, fmt, layout, workers, shard, resume, bop_root, obj_ids, scale,
            variant, image_format, images_per_scene, split, executor, address, distractor_gt, denoise, denoise_quality,
-           textures):
+           guide_spp, crop_region, textures):
     """Render physically-based BOP training images with exact GT (masks, depth, P, Q)."""
     from .jobs.render import parse_shard, run_render
 
@@ -154,7 +160,9 @@ def render(objects, n, out, seed, recipe, spp, crop_spp, fmt, layout, workers, s
                         rgb_format=image_format, split=split, images_per_scene=images_per_scene,
                         distractor_gt=distractor_gt, denoise=denoise, textures=textures,
                         recipe_overrides={key: value for key, value in (("render.crop_spp", crop_spp),
-                                                                        ("render.denoise_quality", denoise_quality))
+                                                                        ("render.denoise_quality", denoise_quality),
+                                                                        ("render.guide_spp", guide_spp),
+                                                                        ("render.crop_region", crop_region))
                                           if value is not None})
     stages = ", ".join(f"{k} {v / max(report.images, 1):.2f}" for k, v in report.stage_seconds.items())
     click.echo(f"{report.images} images ({report.skipped_drops} drops already done), "

@@ -91,7 +91,7 @@ def real_objects() -> ObjectSet:
 
 # Small, fast scenes: a handful of objects, short physics, 2 views per drop and per folder.
 FAST = {"objects.targets": [3, 5], "objects.distractors": [1, 2], "physics.max_seconds": 1.0,
-        "cameras.per_scene": 2, "render.spp": 2}
+        "cameras.per_scene": 2, "render.crop_spp": 2, "render.guide_spp": 1, "render.denoise_quality": "fast"}
 
 
 def render(out, **kw):

@@ -152,7 +152,8 @@ def fast_recipe(t: Path) -> None:
     text = (Path(__file__).parents[1] / "scenes" / "bop.toml").read_text()
     for old, new in (("targets = [15, 21]", "targets = [3, 5]"), ("distractors = [6, 10]", "distractors = [1, 2]"),
                      ("max_seconds = 4.0", "max_seconds = 1.0"), ("per_scene = 25", "per_scene = 2"),
-                     ("spp = 64", "spp = 2")):
+                     ("crop_spp = 8", "crop_spp = 2"), ("guide_spp = 8", "guide_spp = 1"),
+                     ('denoise_quality = "balanced"', 'denoise_quality = "fast"')):
         assert old in text
         text = text.replace(old, new)
     (t / "fast.toml").write_text(text)
@@ -265,7 +266,7 @@ CASES = [
     ("render --out inside a file", ["render", "--out", "{t}/file/out"], write("file", "x"), r"cannot create .*file/out: .*file is a file"),
     ("render --resume, other seed", [*RENDERED, "--resume", "--seed", "4"], fast_recipe, r"other settings: seed: 3 there, 4 now"),
     ("render --resume, other --n", [*RENDERED, "--resume", "--n", "6"], fast_recipe, r"other settings: n: 4 there, 6 now"),
-    ("render --resume, other --spp", [*RENDERED, "--resume", "--spp", "5"], fast_recipe, r"other settings: recipe\.render\.spp: 2 there, 5 now"),
+    ("render --resume, other --spp", [*RENDERED, "--resume", "--spp", "5"], fast_recipe, r"other settings: recipe\.render\.spp: 1 there, 5 now"),
     ("render --resume, other layout", [*RENDERED, "--layout", "sogt", "--resume"], fast_recipe, r"other settings: layout: 'both' there, 'sogt' now"),
     ("render into a render without --resume", RENDERED, fast_recipe, r"r/train_pbr/000000 exists: pass --resume"),
     ("render into scene folders of another tool", ["render", "--out", "{t}/ds", "--split", "train_pbr"], None, r"train_pbr holds scene folders but .* has no sogt_render\.json"),

@@ -548,15 +548,18 @@ def test_the_texture_atlas_holds_each_texture_at_its_uv():
 
 
 def test_the_gt_does_not_depend_on_the_sampling(tmp_path):
-    """Masks, depth, gt_info and targets are the same bytes at any spp, crop_spp or denoiser."""
+    """Masks, depth, gt_info and targets are the same bytes at any spp, crop_spp, crop region,
+    guides or denoiser."""
     render(tmp_path / "a", n=2, fmt="bop", layout="sogt")
-    render(tmp_path / "b", n=2, fmt="bop", layout="sogt",
-           recipe_overrides={**FAST, "render.spp": 1, "render.crop_spp": 3, "render.denoise": True,
-                             "render.denoise_quality": "fast"})
-    a, b = digest(tmp_path / "a"), digest(tmp_path / "b")
-    assert a.keys() == b.keys()
-    for name in a:
-        assert (a[name] != b[name]) == ("/rgb/" in name or name == "sogt_render.json"), name
+    a = digest(tmp_path / "a")
+    for k, other in enumerate(({"render.spp": 3, "render.crop_spp": 0, "render.denoise": False},
+                               {"render.crop_spp": 4, "render.crop_region": "crops", "render.guide_spp": 0,
+                                "render.denoise_quality": "high"})):
+        render(tmp_path / f"b{k}", n=2, fmt="bop", layout="sogt", recipe_overrides={**FAST, **other})
+        b = digest(tmp_path / f"b{k}")
+        assert a.keys() == b.keys()
+        for name in a:
+            assert (a[name] != b[name]) == ("/rgb/" in name or name == "sogt_render.json"), name
 
 
 def test_denoised_renders_are_deterministic_across_workers(tmp_path):
@@ -565,7 +568,7 @@ def test_denoised_renders_are_deterministic_across_workers(tmp_path):
     render(tmp_path / "two", n=2, recipe_overrides=overrides, fmt="bop", layout="sogt", workers=2)
     assert digest(tmp_path / "one") == digest(tmp_path / "two")
     # Denoising changes the colour images only: GT, targets and metadata keep their bytes.
-    render(tmp_path / "plain", n=2, fmt="bop", layout="sogt")
+    render(tmp_path / "plain", n=2, fmt="bop", layout="sogt", recipe_overrides={**FAST, "render.denoise": False})
     denoised, plain = digest(tmp_path / "one"), digest(tmp_path / "plain")
     assert denoised.keys() == plain.keys()
     for name in denoised:

@@ -1,6 +1,6 @@
 """Dynamic zoom-in (DZI, CDPN/GDR-Net) windows: the square crops around each object that a
-trainer sees, and the pixels they cover. The trainer crops with them (`train.zoom`), the
-renderer puts more samples in them (`render.sampling`)."""
+trainer sees, and the pixels they cover. The trainer crops with them (`train.zoom`); the
+renderer puts more samples in them, or only on the objects in them (`render.sampling`)."""
 
 from __future__ import annotations
 
@@ -37,7 +37,7 @@ def zoom_box(bbox_xywh, rng: np.random.Generator | None, image_wh: tuple[int, in
 
 
 def window_pixels(boxes_xywh, image_wh: tuple[int, int], pad_scale: float = DZI_PAD_SCALE) -> np.ndarray:
-    """Flat indices v * W + u (ascending, int64) of the pixels inside any centred DZI window
+    """Flat indices v * W + u (ascending, uint32) of the pixels inside any centred DZI window
     (`zoom_box` without jitter) of the (x, y, w, h) boxes; boxes with w or h below 0 (BOP's
     [-1, -1, -1, -1]) have none."""
     width, height = image_wh
@@ -48,4 +48,18 @@ def window_pixels(boxes_xywh, image_wh: tuple[int, int], pad_scale: float = DZI_
         center, side = zoom_box(box, None, image_wh, pad_scale=pad_scale)
         x0, y0 = (int(c) for c in center - (side - 1) / 2.0)
         inside[max(y0, 0):max(y0 + int(side), 0), max(x0, 0):max(x0 + int(side), 0)] = True
-    return np.flatnonzero(inside)
+    return np.flatnonzero(inside).astype(np.uint32)
+
+
+def object_pixels(masks, margin: int) -> np.ndarray:
+    """Flat indices (ascending, uint32) of the pixels within `margin` pixels (a square) of any
+    of the (H, W) bool masks: the objects a trainer's crops centre on, and their edges."""
+    from scipy.ndimage import binary_dilation
+
+    masks = list(masks)
+    if not masks:
+        return np.zeros(0, np.uint32)
+    union = np.logical_or.reduce(masks)
+    if margin > 0:
+        union = binary_dilation(union, np.ones((2 * margin + 1, 2 * margin + 1), bool))
+    return np.flatnonzero(union).astype(np.uint32)

@@ -152,7 +152,6 @@ def _render_drop(g: int) -> dict:
     which get more samples), then, with the GT scene gone, the RGB. Mitsuba traces every
     shape and BSDF it holds into each RGB kernel, so the caster's meshes would make a kernel
     of each drop's own instead of one that every drop shares."""
-    from ..gt.dzi import window_pixels
     from ..render.gtpass import frame_gt
     from ..render.raycast import RayCaster
     from ..render.rgb import build_scene
@@ -173,6 +172,7 @@ def _render_drop(g: int) -> dict:
     cameras = sample_cameras(layout, objset, cfg["recipe"], cfg["radius"], K, W, H, plan.views(g), rng)
     stages["physics"] = time.perf_counter() - start
     frag = {"scene_gt": {}, "scene_camera": {}, "scene_gt_info": {}, "coco_images": [], "coco_annotations": []}
+    sampling = Sampling.of_recipe(cfg["recipe"]["render"])
     windows = []
     caster = RayCaster({**objset.objects, **layout.distractors}, cfg["variant"])
     for view, (R_w2c, t_w2c) in enumerate(cameras):
@@ -181,7 +181,7 @@ def _render_drop(g: int) -> dict:
         gt = frame_gt(caster, layout, R_w2c, t_w2c, K, W, H)
         _release_device_memory()
         t1 = time.perf_counter()
-        windows.append(window_pixels([info["bbox_visib"] for info in gt.infos], (W, H)))
+        windows.append(sampling.region(gt.infos, gt.masks_visib, (W, H)))
         depth_scale = depth_scale_for(float(gt.depth.max()))
         write_gt_images(scene_dir, im_id, gt.depth, depth_scale, gt.masks_full, gt.masks_visib)
         write_targets(split_path, scene_id, im_id, gt.targets, cfg["layout"], (W, H))
@@ -200,7 +200,6 @@ def _render_drop(g: int) -> dict:
     del caster, gt
     gc.collect()
     scene = build_scene(layout, objset, cameras, K, W, H, cfg["recipe"], cfg["variant"], _worker.get("atlas"))
-    sampling = Sampling.of_recipe(cfg["recipe"]["render"])
     for view, window in enumerate(windows):
         t0 = time.perf_counter()
         rgb = render_view(scene, view, sampling, int(np.random.default_rng([cfg["seed"], g, view]).integers(2**31)),

@@ -19,6 +19,7 @@ from ..camera import camera_center_in_model, check_intrinsics, check_poses
 from ..catalog.mesh import ObjectModel
 from ..gt.selfocc import q0_columns
 from ..linalg import matvec
+from .variant import device_array
 from .variant import mesh_buffer as _buffer
 from .variant import set_variant
 
@@ -290,8 +291,8 @@ class RayCaster:
             self._dr = dr
             self._ops = drjit_ops(dr)
             self._planes_dr = {
-                "normal": [mi.Float64(c) for c in self._planes["normal"]],
-                "level": mi.Float64(self._planes["level"]),
+                "normal": [device_array(mi.Float64, c) for c in self._planes["normal"]],
+                "level": device_array(mi.Float64, self._planes["level"]),
             }
 
     def slot(self, obj_id: int) -> int:
@@ -454,8 +455,7 @@ class RayCaster:
             u, v, inst = (np.repeat(a, 2) for a in (u, v, inst))
             out = self._intersect(u, v, inst, 2 * image, Kinv, per_inst, solve, face_start)
             return tuple(None if c is None else c[:1] for c in out)
-        u32, v32 = mi.Float(u.astype(np.float32)), mi.Float(v.astype(np.float32))
-        slot = mi.UInt32(inst.astype(np.uint32))
+        u32, v32, slot = device_array(mi.Float, u), device_array(mi.Float, v), device_array(mi.UInt32, inst)
         live, origin, d, maxt, _ = instance_rays(
             self._ops, u32, v32, slot, self._constants(Kinv, mi.Float, np.float32),
             columns(per_inst, mi.Float, np.float32),
@@ -497,8 +497,8 @@ class RayCaster:
     def _opaque(self, a, kind, dtype):
         """A device array of a's values. Opaque, so that new poses and cameras reuse the
         compiled kernel; drjit treats one-element arrays as literals, hence the padding."""
-        a = np.ascontiguousarray(a, dtype).ravel()
-        x = kind(np.append(a, a[-1:]) if a.size == 1 else a)
+        a = np.asarray(a, dtype).ravel()
+        x = device_array(kind, np.append(a, a[-1:]) if a.size == 1 else a)
         self._dr.make_opaque(x)
         return x
 

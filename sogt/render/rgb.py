@@ -18,6 +18,7 @@ import numpy as np
 from ..camera import camera_center_in_model, transform
 from ..catalog.mesh import ObjectModel
 from ..scene.material import RoomMaterial
+from .variant import device_array
 from .variant import mesh_buffer as _buffer
 from .variant import set_variant
 
@@ -219,7 +220,7 @@ def object_meshes(layout, objset, atlas: TextureAtlas | None = None) -> dict:
         scalar = mi.variant().startswith("scalar")
         for key, values in attributes.items():
             flat = np.ascontiguousarray(values, np.float32).ravel()
-            mesh.add_attribute(key, 1 if values.ndim == 1 else values.shape[1], flat.tolist() if scalar else mi.Float(flat))
+            mesh.add_attribute(key, 1 if values.ndim == 1 else values.shape[1], flat.tolist() if scalar else device_array(mi.Float, flat))
         mesh.set_bsdf(mi.load_dict(_object_bsdf(base)))
         meshes[name] = mesh
     return meshes

@@ -14,6 +14,8 @@ import subprocess
 import warnings
 from pathlib import Path
 
+import numpy as np
+
 from ..errors import SogtError, SogtWarning
 
 MIN_LLVM = 16
@@ -122,7 +124,26 @@ def active_variant() -> str | None:
     return _active
 
 
+# drjit maps a contiguous numpy buffer instead of copying it, and its LLVM kernels load whole
+# packets of lanes (16 with AVX-512): a mapped array that ends inside a packet is read past its
+# end, a segfault where that is the end of a page. 64 elements bound every packet width.
+_PACKET = 64
+
+
+def device_array(kind, values):
+    """A drjit array of type `kind` holding numpy `values` (flattened, cast to kind's element
+    type), in a buffer padded to whole LLVM packets so that no kernel reads past its end."""
+    import drjit as dr
+
+    dtype = {dr.VarType.Float32: np.float32, dr.VarType.Float64: np.float64, dr.VarType.UInt32: np.uint32,
+             dr.VarType.Int32: np.int32, dr.VarType.Bool: np.bool_}[dr.type_v(kind)]
+    values = np.asarray(values).ravel()
+    padded = np.zeros(-(-max(len(values), 1) // _PACKET) * _PACKET, dtype)
+    padded[:len(values)] = values
+    return kind(padded[:len(values)])
+
+
 def mesh_buffer(params, key: str, values):
     """A flat array for a mesh parameter, in the parameter's own type (the array types differ
     between the scalar and the JIT variants)."""
-    return type(params[key])(values)
+    return device_array(type(params[key]), values)

@@ -77,10 +77,11 @@ _NUMBERS = (
     ("room", "half_size", "positive", False), ("room", "height", "positive", False),
     ("cameras", "per_scene", 1, True), ("cameras", "poi_objects", 1, True),
     ("cameras", "min_obstacle_distance", 0.0, False), ("cameras", "min_visible_targets", 0, True),
-    ("render", "spp", 1, True), ("render", "crop_spp", 0, True),
+    ("render", "spp", 1, True), ("render", "crop_spp", 0, True), ("render", "guide_spp", 0, True),
 )
-# Open Image Denoise's quality modes.
+# Open Image Denoise's quality modes, and where a render's crop_spp goes (render.sampling).
 DENOISE_QUALITIES = ("high", "balanced", "fast")
+CROP_REGIONS = ("crops", "objects")
 
 
 def _number(value, whole: bool) -> bool:
@@ -140,6 +141,9 @@ def _check(recipe: dict, path: Path) -> None:
     for section, key in (("render", "denoise"), ("room", "same_material")):
         if not isinstance(recipe[section].get(key, False), bool):
             raise SogtError(f"recipe {path}: {section}.{key} must be true or false")
+    region = recipe["render"].get("crop_region", "crops")
+    if region not in CROP_REGIONS:
+        raise SogtError(f"recipe {path}: render.crop_region must be one of {', '.join(CROP_REGIONS)}, not {region!r}")
     quality = recipe["render"].get("denoise_quality", "high")
     if quality not in DENOISE_QUALITIES:
         raise SogtError(f"recipe {path}: render.denoise_quality must be one of {', '.join(DENOISE_QUALITIES)}, "
