@@ -20,7 +20,7 @@ D=$OUT/data
 if [ ! -f "$OUT/rendered" ]; then
   resume=(); [ -d "$D" ] && resume=(--resume)
   rm -f "$OUT/data.digests.json"  # the digests of an earlier render
-  python3 cli.py render --obj-ids 1 --n "$IMAGES" --spp 1 --images-per-scene $PER_SCENE --workers 2 --seed 0 \
+  python3 cli.py render --obj-ids 1 --n "$IMAGES" --spp 1 --crop-spp 0 --no-denoise --images-per-scene $PER_SCENE --workers 2 --seed 0 \
     --out "$D" "${resume[@]}"
   touch "$OUT/rendered"
 fi

@@ -61,8 +61,9 @@ def main():
         data = args.data or tmp / "data"
         start = time.perf_counter()
         if not (data / "models").is_dir():
-            run_render(data, n=args.images, seed=0, obj_ids=[OBJECT], spp=args.spp,
-                       images_per_scene=args.images_per_scene, workers=args.workers, show_progress=False)
+            run_render(data, n=args.images, seed=0, obj_ids=[OBJECT], spp=args.spp, denoise=False,
+                       images_per_scene=args.images_per_scene, workers=args.workers, show_progress=False,
+                       recipe_overrides={"render.crop_spp": 0})  # plain spp, as the recorded runs
         print(f"data: {data}, scenes {train_scenes} to train, {test_scenes} held out ({time.perf_counter() - start:.0f} s)")
         run = args.run or tmp / "run"
         cfg = TrainConfig(data=str(data), out=str(run), scenes=train_scenes, preset="cpu-mini", batch=args.batch,

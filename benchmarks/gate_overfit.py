@@ -36,7 +36,8 @@ OBJECT = 1  # the duck: asymmetric, so ADD(-S) is ADD and the rotation error is 
 def render_one_object(out: Path, n_images: int, spp: int, workers: int) -> Path:
     """n_images PBR images with one OBJECT each, in one scene folder."""
     run_render(out, n=n_images, seed=0, obj_ids=[OBJECT], spp=spp, images_per_scene=n_images, workers=workers,
-               show_progress=False, recipe_overrides={"objects.targets": [1, 1]})
+               show_progress=False, denoise=False,  # plain spp, as the recorded runs
+               recipe_overrides={"objects.targets": [1, 1], "render.crop_spp": 0})
     return out
 
 

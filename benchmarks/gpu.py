@@ -147,7 +147,6 @@ def run(variant: str) -> None:
 
     print(f"variant: {set_variant(variant)}")
     from sogt.catalog import load_object_set
-    from sogt.gt.dzi import window_pixels
     from sogt.render.gtpass import frame_gt
     from sogt.render.raycast import RayCaster
     from sogt.render.rgb import build_scene
@@ -163,10 +162,10 @@ def run(variant: str) -> None:
     scene = build_scene(layout, objset, cams[:3], objset.K, 640, 480, recipe, variant)
     print(f"[image] scene built in {time.perf_counter() - start:.2f} s")
     caster = RayCaster({**objset.objects, **layout.distractors}, variant)
-    windows = [window_pixels([i["bbox_visib"] for i in frame_gt(caster, layout, R, t, objset.K, 640, 480).infos],
-                             (640, 480)) for R, t in cams[:3]]
+    gts = [frame_gt(caster, layout, R, t, objset.K, 640, 480) for R, t in cams[:3]]
     default = Sampling.of_recipe(load_recipe("bop")["render"])
     for name, sampling in (("plain 64 spp", Sampling(64)), ("plain 16 spp", Sampling(16)), ("the default", default)):
+        windows = [sampling.region(gt.infos, gt.masks_visib, (640, 480)) for gt in gts]
         render_view(scene, 0, sampling, 0, windows[0])  # compile
         start = time.perf_counter()
         for view in (1, 2):

@@ -41,7 +41,7 @@ def render_demo(out: Path, n: int) -> Path:
     from sogt.jobs.render import run_render
 
     run_render(out, n=n, seed=0, show_progress=False, images_per_scene=n,
-               recipe_overrides={"render.spp": 2, "cameras.per_scene": 5})
+               recipe_overrides={"render.spp": 2, "render.crop_spp": 0, "render.denoise": False, "cameras.per_scene": 5})
     return out
 
 

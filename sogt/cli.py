@@ -112,7 +112,7 @@ def check(dataset_dir, split, models_dir, scale, max_images, iou_min, variant):
 @click.option("--recipe", default="bop", show_default=True, help="A preset in scenes/ (bop, lm_upright) or a .toml file.")
 @click.option("--spp", type=int, default=None, help="Samples per pixel everywhere (default: the recipe's).")
 @click.option("--crop-spp", type=int, default=None,
-              help="At least this many samples per pixel inside the objects' training crops (default: the recipe's).")
+              help="At least this many samples per pixel in --crop-region (default: the recipe's).")
 @click.option("--format", "fmt", type=click.Choice(["bop", "wds", "both"]), default="bop", show_default=True,
               help="BOP scene-wise folders, webdataset shards too (wds, both).")
 @click.option("--layout", type=click.Choice(["sogt", "sopose", "both"]), default="sogt", show_default=True,
