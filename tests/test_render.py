@@ -678,3 +678,13 @@ def test_a_plan_of_twenty_million_images_starts_at_once(tmp_path, monkeypatch):
         render(tmp_path / "big", n=20_000_000, images_per_scene=1000, fmt="bop")
     assert rendered_drops == [0]
     assert not (tmp_path / "big" / "train_pbr").exists()
+
+
+def test_a_scene_size_that_drops_cannot_fill_is_announced(tmp_path):
+    """Drops hold cameras.per_scene views: folders of another size are said, in one line."""
+    from sogt.errors import SogtWarning
+
+    with pytest.warns(SogtWarning, match=r"--images-per-scene 3 is not a multiple of the 2 views of a drop "
+                                         r"\(cameras.per_scene\): scene folders will hold 2 images"):
+        render(tmp_path / "odd", n=2, images_per_scene=3, fmt="bop", layout="sogt")
+    assert sorted(p.name for p in (tmp_path / "odd" / "train_pbr").iterdir() if p.is_dir()) == ["000000"]

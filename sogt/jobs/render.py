@@ -372,6 +372,10 @@ def prepare_render(
         rec["room"]["textures"] = str((base / rec["room"]["textures"]).resolve())
     plan = RenderPlan(int(n), int(rec["cameras"]["per_scene"]), int(images_per_scene))
     plan.check()
+    if plan.images_per_scene % plan.per_drop:
+        warnings.warn(f"--images-per-scene {plan.images_per_scene} is not a multiple of the {plan.per_drop} views of a "
+                      f"drop (cameras.per_scene): scene folders will hold {plan.drops_per_scene * plan.per_drop} images",
+                      SogtWarning, stacklevel=2)
     library = None if rec["room"]["textures"] == "procedural" else material_library(rec["room"]["textures"])
     objset = load_object_set(objects, bop_root, obj_ids, scale)
     if objset.K is None:
