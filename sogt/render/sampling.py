@@ -1,8 +1,8 @@
 """The RGB pass's samples: how many go where, one Mitsuba kernel per wave, and denoising.
 
-A view is path traced with `spp` samples in every pixel and at least `crop_spp` inside the
-objects' training windows (the DZI crops a trainer sees, known from the GT pass before the
-RGB pass), then optionally denoised by Intel Open Image Denoise, as Blender (and so
+A view is path traced with `spp` samples in every pixel and at least `crop_spp` in its crop
+region (the objects' DZI training crops or the visible objects, known from the GT pass
+before the RGB pass), then optionally denoised by Intel Open Image Denoise, as Blender (and so
 BlenderProc) do, guided by albedo and normals from a first-hit pass of `guide_spp` samples
 (clean guides keep the texture a denoiser would blur). Each pixel's samples are consecutive
 lanes of a wave and are summed by numpy in a fixed order, so the image is the same bytes
@@ -156,8 +156,8 @@ def render_linear(scene, index: int, sampling: Sampling, seed: int, window: np.n
     """(H, W, 3) float32 linear colour of sensor `index` (the scene's sensors sorted by name),
     denoised when sampling.denoise.
 
-    window: flat pixel indices (ascending) of the training windows (`gt.dzi.window_pixels`),
-    which get sampling.crop_spp; None: none. seed: the view's; each wave draws from a stream
+    window: flat pixel indices (ascending) of the crop region (`Sampling.region`), which get
+    sampling.crop_spp; None: none. seed: the view's; each wave draws from a stream
     of its own.
     """
     sensor = scene.sensors()[index]
