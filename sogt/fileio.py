@@ -5,14 +5,21 @@ from __future__ import annotations
 import contextlib
 import errno
 import json
-import math
 import os
 import shutil
+import stat
 import tempfile
 from pathlib import Path
 from typing import Any, Iterator
 
 from .errors import SogtError
+
+# The most bytes sogt reads from one file of each kind: far above any real dataset's, below
+# what would exhaust memory. Pillow refuses larger images by their pixels as decompression bombs.
+MAX_JSON_BYTES = 1 << 30
+MAX_IMAGE_BYTES = 1 << 28  # colour, depth, masks, textures
+MAX_TARGET_BYTES = 1 << 28  # a target EXR or pickle
+MAX_MESH_BYTES = 1 << 31
 
 
 def _os_error(path: Path, exc: OSError) -> SogtError:
@@ -96,21 +103,69 @@ def create_json(path: str | os.PathLike, obj: Any) -> bool:
             os.unlink(tmp)
 
 
-def _refuse_constant(name: str):
-    raise ValueError(f"{name} is not JSON")
+_KINDS = ((stat.S_ISDIR, "a folder"), (stat.S_ISFIFO, "a FIFO"), (stat.S_ISSOCK, "a socket"),
+          (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"))
 
 
-def read_text(path: str | os.PathLike, what: str = "file") -> str:
-    """A UTF-8 text file's content; a missing, unreadable or non-UTF-8 file raises SogtError."""
+def _kind(mode: int) -> str:
+    return next((name for test, name in _KINDS if test(mode)), "not a regular file")
+
+
+def _read_error(path: Path, what: str, exc: OSError) -> SogtError:
+    if isinstance(exc, FileNotFoundError):
+        return SogtError(f"missing {what}: {path}")
+    if exc.errno == errno.ENAMETOOLONG:
+        return SogtError(f"cannot read {what} {path}: a name in the path is too long")
+    return SogtError(f"cannot read {what} {path}: {exc.strerror or exc}")
+
+
+def regular_file(path: str | os.PathLike, what: str = "file", most_bytes: int | None = None) -> Path:
+    """`path` if it is a regular file (through links) of at most most_bytes; SogtError naming
+    it otherwise. Call it before handing a path to a library that opens it: a FIFO would make
+    that library wait for ever."""
     path = Path(path)
     try:
-        data = path.read_bytes()
-    except FileNotFoundError:
-        raise SogtError(f"missing {what}: {path}") from None
-    except IsADirectoryError:
-        raise SogtError(f"{path} is a folder, not a {what}") from None
-    except OSError as exc:
-        raise SogtError(f"cannot read {path}: {exc.strerror or exc}") from None
+        st = os.stat(path)
+    except (OSError, ValueError) as exc:  # ValueError: a NUL byte in the path
+        raise _read_error(path, what, exc if isinstance(exc, OSError) else OSError(str(exc))) from None
+    if not stat.S_ISREG(st.st_mode):
+        raise SogtError(f"{path} is {_kind(st.st_mode)}, not a {what}")
+    if most_bytes is not None and st.st_size > most_bytes:
+        raise SogtError(f"{path} holds {st.st_size} bytes, more than a {what} may ({most_bytes})")
+    return path
+
+
+def read_bytes(path: str | os.PathLike, what: str = "file", most_bytes: int = MAX_JSON_BYTES,
+               head: int | None = None) -> bytes:
+    """The content (its first `head` bytes, if given) of a regular file of at most most_bytes;
+    SogtError naming it otherwise.
+
+    Opened without blocking and checked on the open descriptor, so that a FIFO or a device
+    put in a file's place is refused at once, whatever it was when the caller looked.
+    """
+    path = Path(path)
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+    except (OSError, ValueError) as exc:
+        raise _read_error(path, what, exc if isinstance(exc, OSError) else OSError(str(exc))) from None
+    st = os.fstat(fd)
+    if not stat.S_ISREG(st.st_mode) or st.st_size > most_bytes:
+        os.close(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise SogtError(f"{path} is {_kind(st.st_mode)}, not a {what}")
+        raise SogtError(f"{path} holds {st.st_size} bytes, more than a {what} may ({most_bytes})")
+    with os.fdopen(fd, "rb") as f:
+        try:
+            return f.read(most_bytes + 1 if head is None else head)
+        except OSError as exc:
+            raise _read_error(path, what, exc) from None
+
+
+def read_text(path: str | os.PathLike, what: str = "file", most_bytes: int = MAX_JSON_BYTES) -> str:
+    """A UTF-8 text file's content; a missing, unreadable, special, over-long or non-UTF-8
+    file raises SogtError."""
+    path = Path(path)
+    data = read_bytes(path, what, most_bytes)
     try:
         return data.decode("utf-8")
     except UnicodeDecodeError as exc:
@@ -118,60 +173,18 @@ def read_text(path: str | os.PathLike, what: str = "file") -> str:
 
 
 def parse_json(text: str | bytes, where: str) -> Any:
-    """Strict JSON (no NaN or Infinity) from text or UTF-8 bytes; SogtError naming `where`."""
-    try:
-        return json.loads(text, parse_constant=_refuse_constant)
-    except json.JSONDecodeError as exc:
-        raise SogtError(f"malformed JSON in {where} (line {exc.lineno}: {exc.msg}); is it truncated?") from None
-    except (ValueError, UnicodeDecodeError) as exc:
-        raise SogtError(f"malformed JSON in {where}: {exc}") from None
-    except RecursionError:
-        raise SogtError(f"malformed JSON in {where}: nested too deeply") from None
+    """Strict JSON (no NaN or Infinity, no duplicate keys) from text or UTF-8 bytes; SogtError
+    naming `where`."""
+    from .schema import strict_json
+
+    return strict_json(text, where)
 
 
 def read_json(path: str | os.PathLike) -> Any:
-    """Read a strict JSON file (no NaN or Infinity); a missing, non-UTF-8 or malformed file
+    """Read a strict JSON file (`parse_json`); a missing, special, non-UTF-8 or malformed file
     raises SogtError naming it."""
     path = Path(path)
-    return parse_json(read_text(path), str(path))
-
-
-def is_number(x) -> bool:
-    """A finite JSON number (not a bool, not a string)."""
-    return type(x) in (int, float) and math.isfinite(x)
-
-
-def is_count(x) -> bool:
-    """A whole JSON number >= 0."""
-    return type(x) is int and x >= 0
-
-
-def are_numbers(value, n: int) -> bool:
-    """A JSON list of n finite numbers."""
-    return isinstance(value, list) and len(value) == n and all(is_number(x) for x in value)
-
-
-def object_problem(entry, keys) -> str | None:
-    """Why `entry` is not a JSON object holding `keys` (None if it is)."""
-    if not isinstance(entry, dict):
-        return "is not a JSON object"
-    missing = [k for k in keys if k not in entry]
-    return f"lacks {', '.join(missing)}" if missing else None
-
-
-def read_id_keyed_json(path: str | os.PathLike, id_name: str) -> dict[int, Any]:
-    """A JSON file holding an object keyed by whole numbers (image ids, obj_ids) as {id: value};
-    SogtError naming the file otherwise. id_name names the ids in messages."""
-    path = Path(path)
-    data = read_json(path)
-    if not isinstance(data, dict):
-        raise SogtError(f"{path} must hold a JSON object keyed by {id_name}")
-    out = {}
-    for key, value in data.items():
-        if not (key.isdigit() and key.isascii()):
-            raise SogtError(f"{path}: key '{key}' is not an {id_name}")
-        out[int(key)] = value
-    return out
+    return parse_json(read_text(path, "JSON file"), str(path))
 
 
 def ensure_writable_dir(path: str | os.PathLike) -> Path:

@@ -8,7 +8,7 @@ import imageio.v3 as iio
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from .bop import paths
+from .bop import paths, records
 from .bop.writer import write_models
 from .camera import pixel_rays
 from .catalog.objectset import ObjectSet
@@ -53,7 +53,7 @@ def make_bop_dataset(
     write_models(root / paths.MODELS, objset.objects)
     K = objset.K
     W, H = objset.width, objset.height
-    write_json(root / paths.CAMERA, {"cx": K[0, 2], "cy": K[1, 2], "fx": K[0, 0], "fy": K[1, 1],
+    records.CAMERA.write(root / paths.CAMERA, {"cx": K[0, 2], "cy": K[1, 2], "fx": K[0, 0], "fy": K[1, 1],
                                       "width": W, "height": H, "depth_scale": depth_scale})
     caster = RayCaster(objset.objects)
     rng = np.random.default_rng(seed)
@@ -84,9 +84,9 @@ def make_bop_dataset(
                     iio.imwrite(_mk(paths.mask_path(sdir, im_id, k, "mask_visib")), visib[k].astype(np.uint8) * 255)
             infos = gt_infos(full_px, visib_px, n, W, H, depth > 0)
             scene_info[str(im_id)] = infos
-        write_json(sdir / paths.SCENE_CAMERA, scene_cam)
-        write_json(sdir / paths.SCENE_GT_INFO, scene_info)
-        write_json(sdir / paths.SCENE_GT, scene_gt)
+        records.SCENE_CAMERA.write(sdir / paths.SCENE_CAMERA, scene_cam)
+        records.SCENE_GT_INFO.write(sdir / paths.SCENE_GT_INFO, scene_info)
+        records.SCENE_GT.write(sdir / paths.SCENE_GT, scene_gt)
     return root
 
 
@@ -114,8 +114,8 @@ def gt_box_pose_errors(checkpoint, data: str | Path, split: str, scene_ids, dete
         scene = SceneReader(paths.scene_dir(split_dir(data, split), scene_id))
         for im_id in scene.im_ids:
             for ins, info in zip(scene.frame(im_id).instances, scene.gt_info(im_id)):
-                if info["visib_fract"] >= min_visib:
-                    boxes[(scene_id, im_id, ins.obj_id, tuple(info["bbox_visib"]))] = ins
+                if info.visib_fract >= min_visib:
+                    boxes[(scene_id, im_id, ins.obj_id, tuple(info.bbox_visib))] = ins
     write_json(detections_path, [{"scene_id": s, "image_id": i, "category_id": obj, "bbox": list(box), "score": 1.0}
                                  for s, i, obj, box in boxes])
     estimates = predict(checkpoint, data, split, detections=detections_path, scenes=list(scene_ids),

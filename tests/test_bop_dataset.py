@@ -28,9 +28,9 @@ def test_masks_depth_and_gt_info(dataset):
             visib = scene.mask(im_id, ins.gt_id, "mask_visib")
             assert not (visib & ~full).any()
             union += visib
-            assert info["px_count_visib"] == visib.sum()
-            assert info["visib_fract"] == pytest.approx(info["px_count_visib"] / info["px_count_all"])
-            assert info["px_count_all"] >= full.sum()
+            assert info.px_count_visib == visib.sum()
+            assert info.visib_fract == pytest.approx(info.px_count_visib / info.px_count_all)
+            assert info.px_count_all >= full.sum()
             # The pose reprojects onto the mask: the projected model origin's box overlaps it.
             uv = project(frame.K, transform(ins.R, ins.t, np.zeros((1, 3))))[0]
             if full.any():
@@ -62,6 +62,7 @@ def test_check_counts_the_silhouette_beyond_the_image(tmp_path):
     there, margin included."""
     from sogt.fileio import write_json
     from sogt.jobs.check import run_check
+    from sogt.schema import plain
 
     root = make_bop_dataset(tmp_path / "ds", load_object_set("demo"), n_images=3, per_image=4, seed=5,
                             centres=(-0.05, 1.05))
@@ -69,7 +70,7 @@ def test_check_counts_the_silhouette_beyond_the_image(tmp_path):
     assert report.ok and not report.warnings, report.summary()
     # What a tool that counts only the image's pixels would write is caught.
     scene = SceneReader(list_scene_dirs(split_dir(root, "train_pbr"))[0])
-    infos, cut = scene.scene_gt_info, 0
+    infos, cut = plain(scene.scene_gt_info), 0
     for im_id in scene.im_ids:
         for ins, info in zip(scene.frame(im_id).instances, infos[im_id]):
             inside = int(scene.mask(im_id, ins.gt_id, "mask").sum())

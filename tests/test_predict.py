@@ -26,15 +26,15 @@ def test_gt_poses_in_the_gt_boxes_score_every_recall_at_100_percent(tmp_path):
     for (scene_id, im_id), items in boxes.items():
         scene = scenes[scene_id]
         seen = [(ins, info) for ins, info in zip(scene.frame(im_id).instances, scene.gt_info(im_id))
-                if info["px_count_visib"] > 0]
+                if info.px_count_visib > 0]
         assert [ins.obj_id for ins, _ in seen] == [obj_id for obj_id, _, _ in items]
         for (ins, info), (obj_id, _, score) in zip(seen, items):
             estimates.append(Estimate(scene_id, im_id, obj_id, score, ins.R, ins.t))
-            faint_beside_seen += info["visib_fract"] < 0.1 and any(
-                o.obj_id == obj_id and i["visib_fract"] >= 0.1 for o, i in seen)
+            faint_beside_seen += info.visib_fract < 0.1 and any(
+                o.obj_id == obj_id and i.visib_fract >= 0.1 for o, i in seen)
     assert faint_beside_seen, "the case needs faint instances beside seen ones of their object"
     scores = score_results(estimates, root, "train_pbr", use_vsd=False)
     recalls = {k: v for k, v in scores["overall"].items() if k not in ("instances", "AR_VSD")}
     assert recalls and all(v == 1.0 for v in recalls.values()), recalls
     assert scores["overall"]["instances"] == sum(
-        info["visib_fract"] >= 0.1 for s in scenes.values() for im in s.im_ids for info in s.gt_info(im))
+        info.visib_fract >= 0.1 for s in scenes.values() for im in s.im_ids for info in s.gt_info(im))

@@ -63,8 +63,8 @@ def test_visible_pixels_are_first_hits_and_depth_is_exact(base):
                 assert not (visib & ~full).any()
                 union += visib
                 info = scene.gt_info(im_id)[k]
-                assert info["px_count_visib"] == visib.sum()
-                assert info["visib_fract"] == pytest.approx(visib.sum() / max(info["px_count_all"], 1))
+                assert info.px_count_visib == visib.sum()
+                assert info.visib_fract == pytest.approx(visib.sum() / max(info.px_count_all, 1))
                 sl = hits.of(k)
                 own = np.zeros((480, 640))
                 own[hits.v[sl], hits.u[sl]] = hits.z[sl]

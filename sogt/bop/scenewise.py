@@ -3,12 +3,14 @@
 Layout (see `paths`): DATASET/SPLIT/{scene:06d}/{scene_gt.json, scene_camera.json,
 scene_gt_info.json, rgb/, depth/, mask/, mask_visib/}; depth_png × depth_scale = mm.
 
-A scene's JSON files are checked whole when the scene is opened (types, finiteness, ranges,
-one camera per image, rotations), so that a job refuses bad input before it writes anything.
+A scene's JSON files are checked whole when the scene is opened (the types and ranges that
+`records` declares, one camera per image, rotations), so that a job refuses bad input before it
+writes anything.
 """
 
 from __future__ import annotations
 
+import io
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -18,12 +20,11 @@ from PIL import Image
 
 from ..camera import check_intrinsics, check_poses
 from ..errors import SogtError
-from ..fileio import are_numbers, is_count, is_number, object_problem, read_id_keyed_json, read_json
-from . import paths
+from ..fileio import MAX_IMAGE_BYTES, read_bytes, regular_file
+from . import paths, records
+from .records import MAX_IMAGE_SIDE, GtInfo
 
 SPLITS = ("train", "train_pbr", "val", "test")
-GT_INFO_KEYS = ("bbox_obj", "bbox_visib", "px_count_all", "px_count_valid", "px_count_visib", "visib_fract")
-MAX_IMAGE_SIDE = 1 << 16
 
 
 @dataclass
@@ -80,17 +81,19 @@ def image_size(dataset_dir: str | Path, scene: "SceneReader | None" = None) -> t
     """(width, height) from DATASET/camera.json, else from the first image of `scene`."""
     cam = Path(dataset_dir) / paths.CAMERA
     if cam.exists():
-        info = read_json(cam)
-        if not isinstance(info, dict):
-            raise SogtError(f"{cam} must hold a JSON object")
-        if "width" in info or "height" in info:
-            return check_image_size(info.get("width"), info.get("height"), str(cam))
+        info = records.CAMERA.read(cam)
+        if (info.width is None) != (info.height is None):
+            raise SogtError(f"{cam}: gives one of width and height, not both")
+        if info.width is not None:
+            return info.width, info.height
     if scene is not None:
         for sub in (*paths.RGB_DIRS, paths.DEPTH_DIR, *paths.MASK_KINDS):
             files = sorted((scene.path / sub).glob("*.*")) if (scene.path / sub).is_dir() else []
             if files:
                 try:
-                    props = iio.improps(files[0])
+                    props = iio.improps(regular_file(files[0], "image", MAX_IMAGE_BYTES))
+                except SogtError:
+                    raise
                 except Exception:
                     raise SogtError(f"cannot read image {files[0]}") from None
                 return check_image_size(int(props.shape[1]), int(props.shape[0]), str(files[0]))
@@ -108,25 +111,26 @@ class SceneReader:
         self.path = Path(path)
         self.scene_id = int(self.path.name)
         gt_path, cam_path = self.path / paths.SCENE_GT, self.path / paths.SCENE_CAMERA
-        scene_gt = read_id_keyed_json(gt_path, "image id")
-        cameras = read_id_keyed_json(cam_path, "image id")
+        scene_gt = records.SCENE_GT.read(gt_path)
+        cameras = records.SCENE_CAMERA.read(cam_path)
         self.im_ids = sorted(scene_gt)
         self._K, self._depth_scale = {}, {}
         for im_id in self.im_ids:
             if im_id not in cameras:
                 raise SogtError(f"{cam_path} has no camera for image {im_id}")
-            self._K[im_id], self._depth_scale[im_id] = _camera(cameras[im_id], f"{cam_path} image {im_id}")
+            try:
+                self._K[im_id] = check_intrinsics(cameras[im_id].cam_K)
+            except SogtError as exc:
+                raise SogtError(f"{cam_path} image {im_id}: {exc}") from None
+            self._depth_scale[im_id] = cameras[im_id].depth_scale
         self._start, rows = {}, []
         for im_id in self.im_ids:
-            entries = scene_gt[im_id]
-            if not isinstance(entries, list):
-                raise SogtError(f"{gt_path} image {im_id}: must be a list of instances")
             self._start[im_id] = len(rows)
-            rows += [_gt_row(e, f"{gt_path} image {im_id} gt {k}") for k, e in enumerate(entries)]
+            rows += scene_gt[im_id]
         self._end = {im_id: self._start[im_id] + len(scene_gt[im_id]) for im_id in self.im_ids}
-        self._obj_ids = [r[0] for r in rows]
-        Rs = np.array([r[1] for r in rows], np.float64).reshape(-1, 3, 3)
-        ts = np.array([r[2] for r in rows], np.float64).reshape(-1, 3)
+        self._obj_ids = [r.obj_id for r in rows]
+        Rs = np.array([r.cam_R_m2c for r in rows], np.float64).reshape(-1, 3, 3)
+        ts = np.array([r.cam_t_m2c for r in rows], np.float64).reshape(-1, 3)
         try:
             self._R, self._t = check_poses(Rs, ts)
         except SogtError as exc:
@@ -137,8 +141,12 @@ class SceneReader:
         self.scene_gt_info = None
         info_path = self.path / paths.SCENE_GT_INFO
         if info_path.exists():
-            self.scene_gt_info = read_id_keyed_json(info_path, "image id")
-            self.gt_info_problem = self._gt_info_problem(info_path)
+            try:
+                self.scene_gt_info = records.SCENE_GT_INFO.read(info_path)
+            except SogtError as exc:
+                self.scene_gt_info, self.gt_info_problem = {}, str(exc)
+            else:
+                self.gt_info_problem = self._gt_info_problem(info_path)
 
     @property
     def obj_ids(self) -> set[int]:
@@ -151,16 +159,11 @@ class SceneReader:
     def _gt_info_problem(self, info_path: Path) -> str | None:
         for im_id in self.im_ids:
             entries = self.scene_gt_info.get(im_id)
-            where = f"{info_path} image {im_id}"
-            if not isinstance(entries, list) or len(entries) != self.n_instances(im_id):
-                return f"{where}: does not list one entry per GT instance of scene_gt.json"
-            for k, entry in enumerate(entries):
-                problem = _gt_info_entry_problem(entry)
-                if problem:
-                    return f"{where} gt {k}: {problem}"
+            if entries is None or len(entries) != self.n_instances(im_id):
+                return f"{info_path} image {im_id}: does not list one entry per GT instance of scene_gt.json"
         return None
 
-    def gt_info(self, im_id: int) -> list[dict]:
+    def gt_info(self, im_id: int) -> list[GtInfo]:
         """The image's checked scene_gt_info entries; SogtError if the scene has none or they
         do not match scene_gt."""
         if self.scene_gt_info is None:
@@ -187,49 +190,21 @@ class SceneReader:
         size = (width, height)) of another size."""
         return read_mask(self.mask_path(im_id, gt_id, kind), size)
 
-    def depth(self, im_id: int, dtype=np.float64) -> np.ndarray:
+    def depth(self, im_id: int, dtype=np.float64, size: tuple[int, int] | None = None) -> np.ndarray:
         """(H, W) depth in mm (0 where invalid), computed in `dtype` (bop_toolkit's scorer
-        reads it as float32 times the float32 depth_scale)."""
+        reads it as float32 times the float32 depth_scale); with size = (width, height), a
+        depth image of another size raises SogtError."""
         path = paths.depth_path(self.path, im_id)
+        data = read_bytes(path, "depth image", MAX_IMAGE_BYTES)
         try:
-            raw = iio.imread(path)
+            raw = iio.imread(data)
         except Exception:
             raise SogtError(f"cannot read depth image {path}") from None
         if raw.ndim != 2:
             raise SogtError(f"depth image {path} must have one channel")
+        if size is not None and raw.shape != (size[1], size[0]):
+            raise SogtError(f"depth image {path} is {raw.shape[1]}x{raw.shape[0]}, the images are {size[0]}x{size[1]}")
         return raw.astype(dtype) * np.dtype(dtype).type(self._depth_scale[int(im_id)])
-
-
-def _camera(entry, where: str) -> tuple[np.ndarray, float]:
-    if object_problem(entry, ("cam_K",)):
-        raise SogtError(f"{where}: the entry {object_problem(entry, ('cam_K',))}")
-    values = entry["cam_K"]
-    if not are_numbers(values, 9):
-        raise SogtError(f"{where}: cam_K must be 9 finite numbers, not {values!r}"[:300])
-    try:
-        K = check_intrinsics(values)
-    except SogtError as exc:
-        raise SogtError(f"{where}: {exc}") from None
-    scale = entry.get("depth_scale", 1.0)
-    if not (is_number(scale) and scale > 0):
-        raise SogtError(f"{where}: depth_scale must be a number > 0, not {scale!r}")
-    return K, float(scale)
-
-
-def _gt_row(entry, where: str) -> tuple[int, list, list]:
-    if not isinstance(entry, dict):
-        raise SogtError(f"{where}: each instance must be a JSON object, not {entry!r}"[:300])
-    problem = object_problem(entry, ("cam_R_m2c", "cam_t_m2c", "obj_id"))
-    if problem:
-        raise SogtError(f"{where}: the instance {problem}")
-    R, t, obj_id = entry["cam_R_m2c"], entry["cam_t_m2c"], entry["obj_id"]
-    if not are_numbers(R, 9):
-        raise SogtError(f"{where}: cam_R_m2c must be 9 finite numbers, not {R!r}"[:300])
-    if not are_numbers(t, 3):
-        raise SogtError(f"{where}: cam_t_m2c must be 3 finite numbers (mm), not {t!r}"[:300])
-    if not is_count(obj_id):
-        raise SogtError(f"{where}: obj_id must be a whole number >= 0, not {obj_id!r}")
-    return obj_id, R, t
 
 
 def _first_bad_pose(Rs: np.ndarray, ts: np.ndarray) -> int:
@@ -241,32 +216,14 @@ def _first_bad_pose(Rs: np.ndarray, ts: np.ndarray) -> int:
     return 0
 
 
-def _gt_info_entry_problem(entry) -> str | None:
-    problem = object_problem(entry, GT_INFO_KEYS)
-    if problem:
-        return problem
-    for key in ("bbox_obj", "bbox_visib"):
-        box = entry[key]
-        if not (isinstance(box, list) and len(box) == 4 and all(type(x) is int for x in box)):
-            return f"{key} must be 4 whole numbers [x, y, w, h], not {box!r}"
-    for key in ("px_count_all", "px_count_valid", "px_count_visib"):
-        if not is_count(entry[key]):
-            return f"{key} must be a whole number >= 0, not {entry[key]!r}"
-    fract = entry["visib_fract"]
-    if not (is_number(fract) and 0.0 <= fract <= 1.0):
-        return f"visib_fract must be a number from 0 to 1, not {fract!r}"
-    return None
-
-
 def read_mask(path: Path, size: tuple[int, int] | None = None) -> np.ndarray:
     """(H, W) bool mask from a BOP mask PNG (any non-zero value is inside); with size =
     (width, height), a mask of another size raises SogtError."""
+    data = read_bytes(path, "mask", MAX_IMAGE_BYTES)
     try:
         # Pillow directly: imageio's plugin layer costs more than the decode of a mask.
-        with Image.open(path) as im:
+        with Image.open(io.BytesIO(data)) as im:
             image = np.asarray(im)
-    except FileNotFoundError:
-        raise SogtError(f"missing mask {path}") from None
     except Exception:
         raise SogtError(f"cannot read mask {path}") from None
     if image.ndim == 3:
@@ -285,17 +242,11 @@ def mask_size(path: Path) -> tuple[int, int]:
     A PNG's size sits at a fixed place in its first 24 bytes: reading them is 4x faster than
     Pillow's open, which matters when a job checks a million masks before it starts.
     """
-    try:
-        with open(path, "rb") as f:
-            head = f.read(24)
-    except FileNotFoundError:
-        raise SogtError(f"missing mask {path}") from None
-    except OSError:
-        raise SogtError(f"cannot read mask {path}") from None
+    head = read_bytes(path, "mask", MAX_IMAGE_BYTES, head=24)
     if len(head) == 24 and head[:16] == _PNG_HEAD:
         return int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
     try:
-        with Image.open(path) as im:
+        with Image.open(io.BytesIO(read_bytes(path, "mask", MAX_IMAGE_BYTES))) as im:
             return im.size
     except Exception:
         raise SogtError(f"cannot read mask {path}") from None

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import SogtError
-from ..fileio import write_bytes
+from ..fileio import MAX_TARGET_BYTES, read_bytes, write_bytes
 
 MM_TO_M = 1e-3
 PROTOCOL = 3  # Python >= 3.0; its GLOBAL opcodes name modules as text, rewritten below
@@ -95,10 +95,9 @@ def read_pickle(source: Path | bytes, name: str = "") -> object:
     try:
         if isinstance(source, bytes):
             return _ArrayUnpickler(io.BytesIO(source)).load()
-        with open(source, "rb") as f:
-            return _ArrayUnpickler(f).load()
-    except FileNotFoundError:
-        raise SogtError(f"missing {name}") from None
+        return _ArrayUnpickler(io.BytesIO(read_bytes(source, "pickle", MAX_TARGET_BYTES))).load()
+    except SogtError:
+        raise
     except pickle.UnpicklingError as exc:
         raise SogtError(f"refused pickle {name}: {exc}") from None
     except Exception:

@@ -15,7 +15,7 @@ import Imath
 import OpenEXR
 
 from ..errors import SogtError
-from ..fileio import atomic_path
+from ..fileio import MAX_TARGET_BYTES, atomic_path, regular_file
 from ..gt.selfocc import Q_CHANNELS
 from ..gt.targets import InstanceTargets
 
@@ -86,7 +86,7 @@ def read_target_exr(path: str | Path, parts=tuple(PARTS)) -> InstanceTargets:
     Reading only the parts needed (the trainer needs P0 and the masks) saves about half of
     the time: OpenEXR then converts only those channels.
     """
-    path = Path(path)
+    path = regular_file(path, "target", MAX_TARGET_BYTES)
     try:
         exr = OpenEXR.InputFile(str(path))
         try:

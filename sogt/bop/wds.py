@@ -15,8 +15,8 @@ from pathlib import Path
 from typing import Iterator
 
 from ..errors import SogtError
-from ..fileio import atomic_path, read_json
-from . import paths
+from ..fileio import atomic_path, regular_file
+from . import paths, records
 from .rle import binary_mask_to_rle
 from .scenewise import read_mask
 
@@ -37,8 +37,9 @@ def _add(tar: tarfile.TarFile, name: str, data: bytes) -> None:
 def write_scene_shard(split_path: Path, scene_dir: Path, shard_path: Path, layout: str) -> list[str]:
     """Write one scene folder as a shard, atomically; returns the keys it holds."""
     scene_id = int(scene_dir.name)
-    gt, cam = read_json(scene_dir / paths.SCENE_GT), read_json(scene_dir / paths.SCENE_CAMERA)
-    info = read_json(scene_dir / paths.SCENE_GT_INFO)
+    gt = records.SCENE_GT.read(scene_dir / paths.SCENE_GT, plain=True)
+    cam = records.SCENE_CAMERA.read(scene_dir / paths.SCENE_CAMERA, plain=True)
+    info = records.SCENE_GT_INFO.read(scene_dir / paths.SCENE_GT_INFO, plain=True)
     keys = []
     with atomic_path(shard_path) as tmp:
         with tarfile.open(tmp, "w", format=tarfile.USTAR_FORMAT) as tar:
@@ -84,9 +85,20 @@ def write_key_to_shard(path: Path, scenes: range, keys_of) -> None:
         out.write("{}\n" if sep == "{\n" else "\n}\n")
 
 
-def _check_member(shard: Path, member: tarfile.TarInfo) -> tuple[str, str]:
-    """(KEY, suffix) of a shard member; SogtError unless it is a plain file named KEY.SUFFIX."""
+# The largest member sogt reads (an image, a target EXR); a larger one is not sogt's.
+MAX_MEMBER_BYTES = 1 << 28
+
+
+def _check_member(shard: Path, member: tarfile.TarInfo, seen: set) -> tuple[str, str]:
+    """(KEY, suffix) of a shard member; SogtError unless it is a plain file named KEY.SUFFIX,
+    of at most MAX_MEMBER_BYTES, whose name is not in `seen` (to which it is added)."""
     name = member.name
+    if name in seen:
+        raise SogtError(f"{shard}: two members are named '{name}' (a reader would keep either; refused)")
+    seen.add(name)
+    if member.size > MAX_MEMBER_BYTES:
+        raise SogtError(f"{shard}: member '{name}' holds {member.size} bytes, more than a member may "
+                        f"({MAX_MEMBER_BYTES})")
     if not member.isfile():
         raise SogtError(f"{shard}: member '{name}' is not a plain file (links and folders are refused)")
     if "/" in name or "\\" in name or ".." in name:
@@ -107,14 +119,15 @@ def check_shard(path: str | Path) -> int:
     """Check a shard's member list without reading the members' data (`read_shard`'s rules,
     and every member's data within the file); returns how many members it holds."""
     path = Path(path)
+    size = regular_file(path, "shard").stat().st_size
     try:
-        size = path.stat().st_size
         with tarfile.open(path, "r:") as tar:
             members = tar.getmembers()
     except (tarfile.TarError, EOFError, OSError) as exc:
         raise _tar_error(path, exc) from None
+    seen: set = set()
     for member in members:
-        _check_member(path, member)
+        _check_member(path, member, seen)
         if member.offset_data + member.size > size:
             raise SogtError(f"{path} is truncated (member '{member.name}' ends past the end of the file)")
     return len(members)
@@ -127,11 +140,12 @@ def read_shard(path: str | Path) -> Iterator[tuple[str, dict[str, bytes]]]:
     name with '..' or one that is no sogt key, and a truncated or corrupt tar raise SogtError.
     """
     path = Path(path)
-    key, record = None, {}
+    key, record, seen = None, {}, set()
     try:
+        regular_file(path, "shard")
         with tarfile.open(path, "r|") as tar:
             for member in tar:
-                member_key, suffix = _check_member(path, member)
+                member_key, suffix = _check_member(path, member, seen)
                 if member_key != key:
                     if key is not None:
                         yield key, record

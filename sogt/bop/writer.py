@@ -18,8 +18,8 @@ import imageio.v3 as iio
 import numpy as np
 
 from ..errors import SogtError
-from ..fileio import read_json, remove_stale_temporaries, write_bytes, write_json
-from . import paths
+from ..fileio import remove_stale_temporaries, write_bytes
+from . import paths, records
 from .rle import binary_mask_to_rle
 
 IMAGES_PER_SCENE = 1000
@@ -40,7 +40,7 @@ def write_models(models_dir: Path, objects: dict) -> None:
                 mesh, vertex_colors=np.round(obj.vertex_colors * 255).astype(np.uint8))
         data = mesh.export(file_type="ply", encoding="binary")  # as BOP ships them; 10x faster to load
         write_bytes(paths.mesh_path(models_dir, obj_id), data.encode() if isinstance(data, str) else data)
-    write_json(models_dir / paths.MODELS_INFO, {str(i): objects[i].info for i in sorted(objects)})
+    records.MODELS_INFO.write(models_dir / paths.MODELS_INFO, {str(i): objects[i].info for i in sorted(objects)})
 
 
 def depth_scale_for(max_depth_mm: float) -> float:
@@ -97,7 +97,7 @@ def coco_entries(im_id: int, obj_ids: list, masks_visib: list, infos: list, widt
 
 def write_fragment(scene_dir: Path, drop_in_scene: int, fragment: dict) -> None:
     """One drop's share of the scene JSON files; written last, so it marks the drop done."""
-    write_json(paths.fragment_path(scene_dir, drop_in_scene), fragment, indent=None)
+    records.FRAGMENT.write(paths.fragment_path(scene_dir, drop_in_scene), fragment, indent=None)
 
 
 def scene_complete(scene_dir: Path) -> bool:
@@ -128,7 +128,7 @@ def merge_scene(scene_dir: Path, n_drops: int, object_names: dict) -> None:
     merged = {"scene_gt": {}, "scene_camera": {}, "scene_gt_info": {}}
     images, annotations = [], []
     for d in range(n_drops):
-        frag = read_json(paths.fragment_path(scene_dir, d))
+        frag = records.FRAGMENT.read(paths.fragment_path(scene_dir, d), plain=True)
         for key in merged:
             merged[key].update(frag[key])
         images += frag["coco_images"]
@@ -139,10 +139,10 @@ def merge_scene(scene_dir: Path, n_drops: int, object_names: dict) -> None:
         "categories": [{"id": i, "name": str(name), "supercategory": "object"} for i, name in sorted(object_names.items())],
         "images": images, "annotations": annotations,
     }
-    write_json(scene_dir / paths.SCENE_GT_COCO, coco, indent=None)
-    write_json(scene_dir / paths.SCENE_CAMERA, order(merged["scene_camera"]))
-    write_json(scene_dir / paths.SCENE_GT_INFO, order(merged["scene_gt_info"]))
-    write_json(scene_dir / paths.SCENE_GT, order(merged["scene_gt"]))
+    records.SCENE_GT_COCO.write(scene_dir / paths.SCENE_GT_COCO, coco, indent=None)
+    records.SCENE_CAMERA.write(scene_dir / paths.SCENE_CAMERA, order(merged["scene_camera"]))
+    records.SCENE_GT_INFO.write(scene_dir / paths.SCENE_GT_INFO, order(merged["scene_gt_info"]))
+    records.SCENE_GT.write(scene_dir / paths.SCENE_GT, order(merged["scene_gt"]))
 
 
 def retire_fragments(scene_dir: Path) -> None:

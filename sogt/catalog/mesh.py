@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..errors import SogtError
+from ..fileio import MAX_MESH_BYTES, regular_file
 from .models_info import bounding_vertices, compute_models_info, hull_vertices
 
 if TYPE_CHECKING:
@@ -96,8 +97,9 @@ def load_mesh(path: str | Path, scale: float = 1.0) -> trimesh.Trimesh:
     import trimesh
 
     path = Path(path)
-    if not path.is_file():
+    if not path.exists():
         raise SogtError(f"mesh file not found: {path}")
+    regular_file(path, "mesh", MAX_MESH_BYTES)
     try:
         # trimesh logs a traceback for each texture a PLY names but does not ship.
         logging.getLogger("trimesh").setLevel(logging.CRITICAL)

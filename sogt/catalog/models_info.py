@@ -7,41 +7,13 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import SogtError
-from ..fileio import are_numbers, is_number, object_problem, read_id_keyed_json
-
-INFO_KEYS = ("diameter", "min_x", "min_y", "min_z", "size_x", "size_y", "size_z")
-
-
-def _entry_problem(entry) -> str | None:
-    problem = object_problem(entry, INFO_KEYS)
-    if problem:
-        return problem
-    bad = [k for k in INFO_KEYS if not is_number(entry[k])]
-    if bad:
-        return f"{', '.join(bad)} must be finite numbers (mm)"
-    if entry["diameter"] <= 0 or min(entry["size_x"], entry["size_y"], entry["size_z"]) < 0:
-        return "needs diameter > 0 and sizes >= 0"
-    discrete = entry.get("symmetries_discrete", [])
-    if not (isinstance(discrete, list) and all(are_numbers(m, 16) for m in discrete)):
-        return "symmetries_discrete must be a list of 16-number (4x4 row-major) matrices"
-    continuous = entry.get("symmetries_continuous", [])
-    if not (isinstance(continuous, list) and all(
-            isinstance(c, dict) and are_numbers(c.get("axis"), 3) and are_numbers(c.get("offset"), 3)
-            and any(c["axis"]) for c in continuous)):
-        return "symmetries_continuous must be a list of {axis: 3 numbers (not all 0), offset: 3 numbers}"
-    return None
-
+from ..bop.records import MODELS_INFO
 
 def read_models_info(path: str | Path) -> dict[int, dict]:
-    """models_info.json as {obj_id: entry}, every entry checked (INFO_KEYS finite numbers,
-    diameter > 0, well-formed symmetries); SogtError naming the file and obj_id otherwise."""
-    entries = read_id_keyed_json(path, "obj_id")
-    for obj_id, entry in entries.items():
-        problem = _entry_problem(entry)
-        if problem:
-            raise SogtError(f"{path}: the entry of obj_id {obj_id} {problem}")
-    return entries
+    """models_info.json as {obj_id: entry}, every entry checked against `records.ModelInfo`
+    (finite numbers, diameter > 0, rigid discrete symmetries, continuous axes not 0); the
+    entries stay as the file gives them, since an object's digest covers them."""
+    return {int(k): v for k, v in MODELS_INFO.read(path, plain=True).items()}
 
 
 def hull_vertices(vertices: np.ndarray) -> np.ndarray:

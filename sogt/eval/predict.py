@@ -16,7 +16,7 @@ import torch
 
 from ..bop.scenewise import SceneReader, list_scene_dirs, split_dir
 from ..errors import SogtError
-from ..fileio import are_numbers, is_number, read_json
+from ..schema import Finite, Id, OpenRecord, Schema, numbers
 from ..gt.dzi import zoom_box
 from ..progress import progress
 from ..train.dataset import rgb_path, read_rgb
@@ -28,21 +28,28 @@ from .results import Estimate
 BOX_NOISE = 0.1
 
 
+class Detection(OpenRecord):
+    """One entry of a BOP detections JSON (the challenge's 2D detection format; its other
+    keys, such as time and segmentation, are not used)."""
+
+    scene_id: Id
+    image_id: Id
+    category_id: Id
+    bbox: numbers(4)
+    score: Finite = 1.0
+
+    def __post_init__(self):
+        if not (self.bbox[2] > 0 and self.bbox[3] > 0):
+            raise ValueError("bbox [x, y, w, h] needs w, h > 0")
+
+
+DETECTIONS = Schema("detections file", list[Detection], ("detection",))
+
+
 def read_detections(path) -> list[tuple[tuple[int, int], int, list, float]]:
     """((scene_id, im_id), obj_id, bbox xywh, score) of each detection of a BOP detections
     JSON, every entry checked."""
-    listed = read_json(path)
-    if not isinstance(listed, list):
-        raise SogtError(f"{path} must hold a JSON list of detections")
-    out = []
-    for n, d in enumerate(listed):
-        ok = isinstance(d, dict) and all(type(d.get(k)) is int for k in ("scene_id", "image_id", "category_id"))
-        box, score = (d.get("bbox"), d.get("score", 1.0)) if ok else (None, None)
-        if not (ok and are_numbers(box, 4) and box[2] > 0 and box[3] > 0 and is_number(score)):
-            raise SogtError(f"{path}: detection {n} needs integer scene_id, image_id, category_id, "
-                            f"a bbox [x, y, w, h] with w, h > 0 and a finite score")
-        out.append(((d["scene_id"], d["image_id"]), d["category_id"], box, float(score)))
-    return out
+    return [((d.scene_id, d.image_id), d.category_id, d.bbox, d.score) for d in DETECTIONS.read(path)]
 
 
 def detection_boxes(scenes: dict, obj_ids: list[int], detections, seed: int):
@@ -60,13 +67,13 @@ def detection_boxes(scenes: dict, obj_ids: list[int], detections, seed: int):
             raise SogtError(f"{scene.path} has no scene_gt_info.json; pass --detections")
         for im_id in scene.im_ids:
             for ins, info in zip(scene.frame(im_id).instances, scene.gt_info(im_id)):
-                if ins.obj_id in obj_ids and info["px_count_visib"] > 0:
-                    x, y, w, h = info["bbox_visib"]
+                if ins.obj_id in obj_ids and info.px_count_visib > 0:
+                    x, y, w, h = info.bbox_visib
                     rng = np.random.default_rng([seed, scene_id, im_id, ins.obj_id, x, y])
                     s = 1.0 + BOX_NOISE * (2 * rng.random() - 1)
                     dx, dy = BOX_NOISE * (2 * rng.random(2) - 1) * np.array([w, h])
                     box = [x + dx + w * (1 - s) / 2, y + dy + h * (1 - s) / 2, w * s, h * s]
-                    boxes.setdefault((scene_id, im_id), []).append((ins.obj_id, box, float(info["visib_fract"])))
+                    boxes.setdefault((scene_id, im_id), []).append((ins.obj_id, box, float(info.visib_fract)))
     return boxes
 
 

@@ -213,7 +213,7 @@ def score_results(estimates: list[Estimate], data_dir, split: str, obj_ids=None,
             frame = scene.frame(im_id)
             cameras[(scene.scene_id, im_id)] = frame.K
             for ins, info in zip(frame.instances, scene.gt_info(im_id)):
-                if (obj_ids is None or ins.obj_id in obj_ids) and info["visib_fract"] >= visib_min:
+                if (obj_ids is None or ins.obj_id in obj_ids) and info.visib_fract >= visib_min:
                     gts_by_image[(scene.scene_id, im_id, ins.obj_id)].append(
                         GroundTruth(scene.scene_id, im_id, ins.gt_id, ins.obj_id, ins.R, ins.t))
     if not gts_by_image:

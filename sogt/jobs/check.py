@@ -175,10 +175,10 @@ def _check_image(report, scene, im_id, caster, objset, W, H, iou_min):
                     report.errors.append(f"{here}: mask_visib has {outside} pixels outside mask")
         if info is not None:
             entry = info[ins.gt_id]
-            all_, vis = entry["px_count_all"], entry["px_count_visib"]
+            all_, vis = entry.px_count_all, entry.px_count_visib
             fract = vis / all_ if all_ > 0 else 0.0
-            if abs(entry["visib_fract"] - fract) > 1e-6:
-                report.errors.append(f"{here}: visib_fract {entry['visib_fract']} != px_count_visib/px_count_all {fract:.6f}")
+            if abs(entry.visib_fract - fract) > 1e-6:
+                report.errors.append(f"{here}: visib_fract {entry.visib_fract} != px_count_visib/px_count_all {fract:.6f}")
             if visib is not None and abs(np.count_nonzero(visib) - vis) > max(2, 0.01 * vis):
                 report.errors.append(f"{here}: px_count_visib {vis} but mask_visib has {np.count_nonzero(visib)} pixels")
             margin = hits.margin_of(slot)

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import __version__, locks, manifest
-from ..bop import paths
+from ..bop import paths, records
 from ..bop.targets_out import write_targets
 from ..bop.wds import write_key_to_shard, write_scene_shard
 from ..bop.writer import (IMAGES_PER_SCENE, clear_killed_writes, coco_entries, depth_scale_for, merge_scene,
@@ -33,7 +33,7 @@ from ..bop.writer import (IMAGES_PER_SCENE, clear_killed_writes, coco_entries, d
 from ..catalog.lookup import load_object_set
 from ..catalog.presets import PRESETS
 from ..errors import SogtError, SogtWarning, check_at_least
-from ..fileio import create_json, ensure_writable_dir, read_json, remove_stale_temporaries, write_json
+from ..fileio import create_json, ensure_writable_dir, remove_stale_temporaries
 from ..progress import follow, progress
 from .pool import SharedCount, ordered_map, ray_map
 
@@ -459,7 +459,7 @@ def _claim(job: RenderJob, resume: bool) -> None:
                         f"(an older sogt's render, or another tool's): render into a new --out")
     if create_json(path, job.manifest):
         return
-    found = manifest.differences(read_json(path), job.manifest)
+    found = manifest.differences(records.RENDER_MANIFEST.read(path), job.manifest)
     if found:
         raise SogtError(f"{job.out} holds a render with other settings: {manifest.summary(found)}; "
                         f"use the same settings to continue it, or a new --out")
@@ -479,7 +479,7 @@ def _write_shared(job: RenderJob) -> None:
             remove_stale_temporaries(folder)
     write_models(out / paths.MODELS, job.models)
     K = job.objset.K
-    write_json(out / paths.CAMERA, {"cx": K[0, 2], "cy": K[1, 2], "fx": K[0, 0], "fy": K[1, 1],
+    records.CAMERA.write(out / paths.CAMERA, {"cx": K[0, 2], "cy": K[1, 2], "fx": K[0, 0], "fy": K[1, 1],
                                     "width": job.objset.width, "height": job.objset.height, "depth_scale": 0.1})
     if job.fmt in ("wds", "both"):
         wds = out / paths.WDS_DIR

@@ -19,7 +19,7 @@ from ..bop.targets_exr import read_target_exr
 from ..camera import project, transform
 from ..catalog.objectset import load_models_dir
 from ..errors import SogtError, check_at_least
-from ..fileio import write_bytes
+from ..fileio import MAX_IMAGE_BYTES, read_bytes, write_bytes
 
 _EDGES = [(0, 1), (0, 2), (0, 4), (1, 3), (1, 5), (2, 3), (2, 6), (3, 7), (4, 5), (4, 6), (5, 7), (6, 7)]
 _PALETTE = np.array([[230, 25, 75], [60, 180, 75], [255, 225, 25], [0, 130, 200], [245, 130, 48],
@@ -51,7 +51,9 @@ def sheet(scene: SceneReader, im_id: int, objset) -> Image.Image:
     if rgb_path is None:
         raise SogtError(f"no rgb image {im_id} in {scene.path}")
     try:
-        rgb = np.atleast_3d(iio.imread(rgb_path))[..., :3]
+        rgb = np.atleast_3d(iio.imread(read_bytes(rgb_path, "image", MAX_IMAGE_BYTES)))[..., :3]
+    except SogtError:
+        raise
     except Exception:
         raise SogtError(f"cannot read image {rgb_path}") from None
     if rgb.dtype != np.uint8:

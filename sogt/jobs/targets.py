@@ -21,15 +21,16 @@ from pathlib import Path
 import numpy as np
 
 from .. import locks, manifest
-from ..bop import paths
+from ..bop import paths, records
 from ..bop.scenewise import Frame, SceneReader, image_size, list_scene_dirs, mask_size, read_mask, split_dir
 from ..bop.targets_out import remove_targets, write_targets
 from ..catalog.objectset import available_obj_ids, load_models_dir
 from ..errors import SogtError, check_at_least
-from ..fileio import ensure_writable_dir, read_json, remove_stale_temporaries, write_json
+from ..fileio import ensure_writable_dir, remove_stale_temporaries
 from ..gt.frame import frame_gt
 from ..gt.targets import mask_iou
 from ..progress import progress
+from ..schema import plain
 from .pool import EarlyPool, targets_pool
 
 # Below this IoU between the cast silhouette and the dataset's mask, poses, models or units
@@ -252,27 +253,17 @@ def _check_masks(tasks: list[TargetTask], image_wh, workers: int, show_progress:
 def _previous_report(path: Path, settings: dict) -> tuple[dict, set]:
     """The entries of an earlier run's report, keyed by (scene_id, im_id), and the images it
     holds the outcome of, if its settings are this run's; SogtError if they are not."""
-    recorded = read_json(path)
-    if not isinstance(recorded, dict):
-        raise SogtError(f"{path} is not a targets report")
-    found = manifest.differences(recorded.get("settings", {}), settings)
+    recorded = records.TARGETS_REPORT.read(path)
+    found = manifest.differences(recorded.settings, settings)
     if found:
         raise SogtError(f"{path.parent} holds targets made with other settings: {manifest.summary(found)}; "
                         f"run without --resume to redo them all")
     entries: dict = {}
     for kind in ENTRY_KINDS:
-        listed = recorded.get(kind, [])
-        if not isinstance(listed, list):
-            raise SogtError(f"{path}: '{kind}' is not a list")
-        for e in listed:
-            if not (isinstance(e, dict) and all(type(e.get(k)) is int for k in ("scene_id", "im_id", "gt_id", "obj_id"))):
-                raise SogtError(f"{path}: malformed '{kind}' entry {e!r}"[:200])
+        for e in getattr(recorded, kind):
+            e = {k: v for k, v in plain(e).items() if v is not None}
             entries.setdefault((e["scene_id"], e["im_id"]), {k: [] for k in ENTRY_KINDS})[kind].append(e)
-    done = recorded.get("done", {})
-    if not (isinstance(done, dict) and all(k.isdigit() and isinstance(v, list) and all(type(i) is int for i in v)
-                                           for k, v in done.items())):
-        raise SogtError(f"{path}: 'done' is not a map of scene ids to image ids")
-    return entries, {(int(k), i) for k, v in done.items() for i in v}
+    return entries, {(s, i) for s, ims in recorded.done.items() for i in ims}
 
 
 def run_targets(
@@ -418,12 +409,12 @@ def _run(plan: TargetsPlan, split: str, show_progress: bool, pool: EarlyPool) ->
                 bar.update(1)
                 if report.images == 1 or time.perf_counter() - last_write > REPORT_EVERY_S:
                     report.seconds = time.perf_counter() - start
-                    write_json(report_path, report.as_dict())
+                    records.TARGETS_REPORT.write(report_path, report.as_dict())
                     last_write = time.perf_counter()
         finally:
             bar.close()
         report.seconds = time.perf_counter() - start
-        write_json(report_path, report.as_dict())
+        records.TARGETS_REPORT.write(report_path, report.as_dict())
     return report
 
 

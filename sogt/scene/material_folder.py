@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import SogtError
+from ..fileio import MAX_IMAGE_BYTES, read_bytes, regular_file
 from .material import CC_SPECULAR, DEFAULT_ROUGHNESS, RoomMaterial, normal_map
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
@@ -123,8 +124,7 @@ def material_library(folder: str | Path, check: bool = True) -> MaterialLibrary:
     for path in sorted(used):
         if check:
             _check_header(path)
-        with open(path, "rb") as f:
-            head = f.read(DIGEST_HEAD)
+        head = read_bytes(path, "texture", MAX_IMAGE_BYTES, head=DIGEST_HEAD)
         sha.update(f"{path.relative_to(folder).as_posix()}:{path.stat().st_size}:".encode() + head)
     return MaterialLibrary(folder, tuple(materials), bool(colors), sha.hexdigest())
 
@@ -132,6 +132,7 @@ def material_library(folder: str | Path, check: bool = True) -> MaterialLibrary:
 def _check_header(path: Path) -> None:
     from PIL import Image
 
+    regular_file(path, "texture", MAX_IMAGE_BYTES)
     try:
         with Image.open(path) as im:
             if im.width < 1 or im.height < 1:
@@ -146,6 +147,7 @@ def read_map(path: Path, channels: int, max_texels: int = MAX_TEXELS) -> np.ndar
     `channels`."""
     from PIL import Image
 
+    regular_file(path, "texture", MAX_IMAGE_BYTES)
     try:
         with Image.open(path) as im:
             if max(im.size) > max_texels:

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 from PIL import Image
 
-from ..bop import paths
+from ..bop import paths, records
 from ..bop.scenewise import SceneReader, list_scene_dirs, split_dir
 from ..bop.sopose import MM_TO_M, read_crop
 from ..bop.targets_exr import read_target_exr
@@ -26,7 +26,7 @@ from ..bop.wds import check_shard, read_shard
 from ..camera import check_intrinsics, check_pose
 from ..catalog.objectset import load_models_dir
 from ..errors import SogtError
-from ..fileio import parse_json
+from ..fileio import MAX_IMAGE_BYTES, parse_json, read_bytes
 from ..gt.targets import InstanceTargets
 from .sample import SampleConfig, make_sample, region_centers
 
@@ -100,9 +100,9 @@ def rgb_path(scene_dir: Path, im_id: int) -> Path:
 
 def read_rgb(path_or_bytes, name: str = "") -> np.ndarray:
     """(H, W, 3) uint8 RGB image from a JPEG/PNG path or its bytes (named `name` in errors)."""
-    src = io.BytesIO(path_or_bytes) if isinstance(path_or_bytes, bytes) else path_or_bytes
+    data = path_or_bytes if isinstance(path_or_bytes, bytes) else read_bytes(path_or_bytes, "image", MAX_IMAGE_BYTES)
     try:
-        with Image.open(src) as im:
+        with Image.open(io.BytesIO(data)) as im:
             return np.array(im if im.mode == "RGB" else im.convert("RGB"))
     except Exception:
         raise SogtError(f"cannot read image {name or path_or_bytes}") from None
@@ -157,9 +157,9 @@ class SceneDataset(torch.utils.data.Dataset):
                 continue
             scene = SceneReader(scene_dir)
             for im_id in scene.im_ids:
-                chosen = [(ins.gt_id, ins.obj_id, info["bbox_visib"])
+                chosen = [(ins.gt_id, ins.obj_id, info.bbox_visib)
                           for ins, info in zip(scene.frame(im_id).instances, scene.gt_info(im_id))
-                          if ins.obj_id in table.obj_ids and info["visib_fract"] >= visib_min]
+                          if ins.obj_id in table.obj_ids and info.visib_fract >= visib_min]
                 if chosen:
                     self.images.append((str(scene_dir), im_id, chosen))
         if not self.images:
@@ -249,15 +249,15 @@ class ShardDataset(torch.utils.data.IterableDataset):
         needed = (paths.CAMERA_MEMBER, paths.GT_MEMBER, paths.GT_INFO_MEMBER)
         if rgb_member is None or any(m not in record for m in needed):
             raise SogtError(f"{where}: the image lacks one of rgb.*, {', '.join(needed)}")
+        cam = records.IMAGE_CAMERA.decode(record[paths.CAMERA_MEMBER], f"{where} {paths.CAMERA_MEMBER}")
+        gts = records.IMAGE_GT.decode(record[paths.GT_MEMBER], f"{where} {paths.GT_MEMBER}")
+        infos = records.IMAGE_GT_INFO.decode(record[paths.GT_INFO_MEMBER], f"{where} {paths.GT_INFO_MEMBER}")
         try:
-            cam, gts, infos = (parse_json(record[m], f"{where} {m}") for m in needed)
-            K = check_intrinsics(cam["cam_K"])
-            rows = [(int(gt["obj_id"]), *check_pose(gt["cam_R_m2c"], gt["cam_t_m2c"]), float(info["visib_fract"]),
-                     info["bbox_visib"]) for gt, info in zip(gts, infos)]
+            K = check_intrinsics(cam.cam_K)
+            rows = [(gt.obj_id, *check_pose(gt.cam_R_m2c, gt.cam_t_m2c), info.visib_fract, info.bbox_visib)
+                    for gt, info in zip(gts, infos)]
         except SogtError as exc:
             raise SogtError(f"{where}: {exc}") from None
-        except (ValueError, KeyError, TypeError, AttributeError):
-            raise SogtError(f"{where}: malformed camera, gt or gt_info member") from None
         if len(gts) != len(infos):
             raise SogtError(f"{where}: gt and gt_info list different numbers of instances")
         rgb, visible = None, None
