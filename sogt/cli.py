@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import os
 import sys
 import warnings
 
@@ -302,13 +303,35 @@ def evaluate(data, split, checkpoint, detections, results, csv_out, objects, sce
         write_json(out, json_scores(scores))
 
 
-def _one_line(exc: SogtError) -> str:
-    """The message of a SogtError; one raised in a DataLoader worker comes back wrapped with
-    the worker's traceback, whose last line is the original message."""
-    lines = [line for line in str(exc).splitlines() if line.strip()]
-    if len(lines) <= 1:
-        return lines[0] if lines else type(exc).__name__
-    return lines[-1].split("SogtError: ", 1)[-1]
+def one_line(exc: BaseException) -> str:
+    """An exception's message on one line. One raised in a DataLoader worker comes back wrapped
+    with the worker's traceback, whose last line is the original message; any other newline
+    (a path may hold one) is shown as \\n, so that nothing of the message is lost."""
+    text = str(exc).strip()
+    if "Traceback (most recent call last)" in text:
+        text = text.splitlines()[-1].split("Error: ", 1)[-1]
+    if isinstance(exc, OSError) and exc.filename is not None:
+        text = f"{exc.filename}: {exc.strerror or text}"
+    return (text or type(exc).__name__).replace("\r", "\\r").replace("\n", "\\n")
+
+
+def _internal_error(exc: BaseException) -> int:
+    """Log a bug's traceback to a file, say where in one line; exit code INTERNAL_ERROR."""
+    import tempfile
+    import traceback
+
+    text = "".join(traceback.format_exception(exc))
+    if os.environ.get("SOGT_DEBUG") == "1":
+        click.echo(text, err=True, nl=False)
+    try:
+        fd, log = tempfile.mkstemp(prefix="sogt-internal-error-", suffix=".log")
+        with os.fdopen(fd, "w") as f:
+            f.write(f"sogt {__version__}, {' '.join(sys.argv)}\n{text}")
+    except OSError:
+        log = "nowhere: no temporary folder is writable"
+    click.echo(f"internal error: {type(exc).__name__}: {one_line(exc)[:300]} (traceback in {log}; "
+               f"SOGT_DEBUG=1 shows it here)", err=True)
+    return INTERNAL_ERROR
 
 
 def _show_warning(message, category, filename, lineno, file=None, line=None):
@@ -321,13 +344,20 @@ def _show_warning(message, category, filename, lineno, file=None, line=None):
 _default_show_warning = warnings.showwarning
 
 
+# Exit codes: 0 done, 1 done but the data failed a check (targets, check), 2 bad input or
+# usage, INTERNAL_ERROR a bug in sogt, 130 interrupted.
+INTERNAL_ERROR = 3
+
+
 def main(argv=None):
-    """Entry point: user errors print one line and exit 2; sogt's warnings print one line."""
+    """Entry point, and the one error boundary: a user's mistake (SogtError, or an OSError or
+    ValueError that reading their input raised) prints one line and exits 2; anything else is
+    a bug, logged with its traceback, and exits INTERNAL_ERROR. Warnings print one line."""
     warnings.showwarning = _show_warning
     try:
         cli.main(args=argv, prog_name="sogt", standalone_mode=False)
-    except SogtError as exc:
-        click.echo(f"error: {_one_line(exc)}", err=True)
+    except (SogtError, OSError, ValueError) as exc:
+        click.echo(f"error: {one_line(exc)}", err=True)
         sys.exit(2)
     except click.exceptions.Exit as exc:
         sys.exit(exc.exit_code)
@@ -335,11 +365,13 @@ def main(argv=None):
         # One line too for click's own usage errors (an unknown option, a bad choice).
         ctx = getattr(exc, "ctx", None)
         hint = f"; see '{ctx.command_path} --help'" if isinstance(exc, click.UsageError) and ctx else ""
-        click.echo(f"error: {exc.format_message().rstrip('.')}{hint}", err=True)
+        click.echo(f"error: {one_line(exc.format_message()).rstrip('.')}{hint}", err=True)
         sys.exit(2)
-    except click.exceptions.Abort:
+    except (click.exceptions.Abort, KeyboardInterrupt):
         click.echo("aborted", err=True)
         sys.exit(130)
+    except Exception as exc:  # noqa: BLE001 (the boundary)
+        sys.exit(_internal_error(exc))
     sys.exit(0)
 
 

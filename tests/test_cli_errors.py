@@ -110,3 +110,61 @@ def test_check_exit_codes(capsys, dataset):
     assert code == 1
     code, err = run_cli(capsys, "check", str(dataset), "--split", "val")
     assert code == 2 and "split 'val' not found" in err
+
+
+def test_a_message_with_newlines_stays_one_line_and_whole(capsys, tmp_path):
+    code, err = run_cli(capsys, "show", str(tmp_path / "such\nfolder"))
+    assert code == 2 and len(err.splitlines()) == 1
+    assert err == f"error: dataset folder not found: {tmp_path}/such\\nfolder"
+
+
+def test_an_os_error_from_reading_input_is_one_line_naming_the_file(capsys, monkeypatch, tmp_path):
+    import sogt.jobs.info
+
+    def unreadable(_):
+        raise PermissionError(13, "Permission denied", str(tmp_path / "x.json"))
+
+    monkeypatch.setattr(sogt.jobs.info, "info_lines", unreadable)
+    code, err = run_cli(capsys, "info")
+    assert (code, err) == (2, f"error: {tmp_path}/x.json: Permission denied")
+
+
+@pytest.mark.parametrize("debug", ["0", "1"])
+def test_a_bug_is_one_line_with_its_traceback_in_a_file(capsys, monkeypatch, tmp_path, debug):
+    import sogt.jobs.info
+    from sogt.cli import INTERNAL_ERROR
+
+    def bug(_):
+        raise KeyError("a\nb")
+
+    monkeypatch.setattr(sogt.jobs.info, "info_lines", bug)
+    monkeypatch.setenv("SOGT_DEBUG", debug)
+    monkeypatch.setenv("TMPDIR", str(tmp_path))
+    import tempfile
+    monkeypatch.setattr(tempfile, "tempdir", None)
+    code, err = run_cli(capsys, "info")
+    last = err.splitlines()[-1]
+    assert code == INTERNAL_ERROR != 2
+    assert last.startswith("internal error: KeyError: 'a\\nb' (traceback in ") and "SOGT_DEBUG=1" in last
+    log = Path(last.split("traceback in ")[1].split(";")[0])
+    assert log.parent == tmp_path and "Traceback (most recent call last)" in log.read_text()
+    assert ("Traceback" in err) == (debug == "1")
+    if debug == "0":
+        assert len(err.splitlines()) == 1
+
+
+def test_train_that_fails_on_its_first_batch_leaves_no_run_folder(capsys, dataset, tmp_path):
+    """The dataset has no targets: the index is fine, the first batch is not."""
+    pytest.importorskip("torch")
+    run = tmp_path / "run"
+    code, err = run_cli(capsys, "train", "--data", str(dataset), "--out", str(run), "--preset", "cpu-mini",
+                        "--steps", "2", "--batch", "2", "--workers", "0")
+    last = err.splitlines()[-1]  # after the progress bar
+    assert code == 2 and last.startswith("error: missing target") and "run `sogt targets`" in last, err
+    assert not run.exists()
+
+
+def test_train_with_a_wrong_data_folder_says_so_at_once(capsys, tmp_path):
+    code, err = run_cli(capsys, "train", "--data", str(tmp_path / "nothing"), "--out", str(tmp_path / "run"))
+    assert (code, err) == (2, f"error: dataset folder not found: {tmp_path}/nothing")
+    assert not (tmp_path / "run").exists()

@@ -9,19 +9,24 @@ import io
 import itertools
 import math
 import os
+import shutil
 import time
 import warnings
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Annotated, Any
 
+import msgspec
 import numpy as np
 import torch
 
 from .. import locks
 from ..bop import paths
+from ..bop.scenewise import split_dir
 from ..errors import SogtError, SogtWarning, check_at_least
 from ..fileio import atomic_path, ensure_writable_dir, keep_copy, write_bytes, write_json
 from ..progress import progress
+from ..schema import Count, Id, OpenRecord, Schema
 from .augment import augment_batch
 from .dataset import ObjectTable, SceneDataset, ShardDataset
 from .divergence import DivergenceGuard
@@ -218,7 +223,11 @@ def shard_paths(data: Path) -> list[str] | None:
 def make_dataset(cfg: TrainConfig, sample_cfg: SampleConfig, n_regions: int):
     """(ObjectTable, dataset) for --data: scene-wise folders, or shards beside ../models."""
     data = Path(cfg.data)
+    if not data.exists():
+        raise SogtError(f"dataset folder not found: {data}")
     shards = shard_paths(data)
+    if not shards:
+        split_dir(data, cfg.split)  # the dataset and its split, before its models
     models_dir = (data.parent if data.is_file() or shards else data) / paths.MODELS
     table = ObjectTable.from_models(models_dir, cfg.objects, n_regions=n_regions)
     if shards:
@@ -300,8 +309,17 @@ def trim_log(log_path: Path, step: int) -> None:
 def train(cfg: TrainConfig, resume: bool = False, show_progress: bool = True, log_every: int = 10) -> dict:
     """Train; returns {"steps", "seconds", "last": {term: value}, "checkpoint"}. A run folder
     that holds a checkpoint is continued only with resume=True, and by one process at a time."""
-    with contextlib.ExitStack() as held:  # the run folder's lock, taken once the folder exists
-        return _train(cfg, resume, show_progress, log_every, held)
+    out = Path(cfg.out)
+    fresh = not out.exists()
+    try:
+        with contextlib.ExitStack() as held:  # the run folder's lock, taken once the folder exists
+            return _train(cfg, resume, show_progress, log_every, held)
+    except BaseException:
+        # A run that fails before its first checkpoint (bad data met in the first batches)
+        # leaves nothing: not a folder that looks like a run.
+        if fresh and out.is_dir() and not (out / CHECKPOINT).exists():
+            shutil.rmtree(out, ignore_errors=True)
+        raise
 
 
 def _train(cfg: TrainConfig, resume: bool, show_progress: bool, log_every: int, held: contextlib.ExitStack) -> dict:
@@ -332,7 +350,7 @@ def _train(cfg: TrainConfig, resume: bool, show_progress: bool, log_every: int, 
 
     step, epoch, start_in_epoch, shuffled = 0, 0, 0, None
     if state is not None:
-        if state["config"]["preset"] != cfg.preset or state["config"]["use_q"] != cfg.use_q:
+        if state["config"].get("preset") != cfg.preset or state["config"].get("use_q") != cfg.use_q:
             raise SogtError(f"{ckpt_path} was trained with another preset or --no-q; use a new --out")
         try:
             net.load_state_dict(state["model"])
@@ -449,6 +467,20 @@ def _train(cfg: TrainConfig, resume: bool, show_progress: bool, log_every: int, 
 CHECKPOINT_KEYS = ("model", "optimizer", "scheduler", "step", "epoch", "in_epoch", "config", "net_config", "obj_ids")
 
 
+class CheckpointHead(OpenRecord):
+    """The plain part of a checkpoint (beside its tensors), as `train` writes it."""
+
+    step: Count
+    epoch: Count
+    in_epoch: Count
+    config: dict[str, Any]
+    net_config: NetConfig
+    obj_ids: Annotated[list[Id], msgspec.Meta(min_length=1)]
+
+
+CHECKPOINT_HEAD = Schema("checkpoint", CheckpointHead)
+
+
 def read_checkpoint(path: str | Path, device="cpu") -> dict:
     """A `sogt train` checkpoint, loaded with torch's weights_only unpickler (tensors and
     plain containers only: a crafted file cannot run code); SogtError if it is not one."""
@@ -462,14 +494,15 @@ def read_checkpoint(path: str | Path, device="cpu") -> dict:
         raise SogtError(f"cannot read checkpoint {path} (only tensors and plain data are loaded): {first}") from None
     if not isinstance(state, dict) or any(k not in state for k in CHECKPOINT_KEYS):
         raise SogtError(f"{path} is not a `sogt train` checkpoint")
-    return state
+    head = CHECKPOINT_HEAD.convert({k: state[k] for k in CheckpointHead.__struct_fields__}, str(path))
+    return {**state, "net_config": head.net_config, "obj_ids": head.obj_ids}
 
 
 def load_network(checkpoint: str | Path, device="cpu") -> tuple[SOPoseNet, dict]:
     """The network of a checkpoint, in eval mode, and the checkpoint's dict."""
     state = read_checkpoint(checkpoint, device)
     try:
-        net = SOPoseNet(NetConfig(**state["net_config"]))
+        net = SOPoseNet(state["net_config"])
         net.load_state_dict(state["model"])
     except (TypeError, RuntimeError, KeyError) as exc:
         raise SogtError(f"{checkpoint} does not fit this network: {str(exc).splitlines()[0][:160]}") from None

@@ -6,6 +6,9 @@ both layers and regresses the allocentric rot6d and SITE translation.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Annotated, Literal
+
+import msgspec
 
 import torch
 import torch.nn as nn
@@ -23,11 +26,12 @@ class NetConfig:
     """backbone: a torchvision ResNet; in_res: input side (out_res = in_res / 4);
     width: decoder channels; use_q: the self-occlusion layer (False: GDR-Net-style baseline)."""
 
-    n_objects: int
-    backbone: str = "resnet34"
-    in_res: int = 256
-    width: int = 256
-    n_regions: int = 64
+    # Declared with their ranges: a checkpoint's net_config is read back through them.
+    n_objects: Annotated[int, msgspec.Meta(ge=1, le=1 << 20)]
+    backbone: Literal["resnet18", "resnet34", "resnet50"] = "resnet34"
+    in_res: Annotated[int, msgspec.Meta(ge=32, le=2048, multiple_of=32)] = 256
+    width: Annotated[int, msgspec.Meta(ge=1, le=4096)] = 256
+    n_regions: Annotated[int, msgspec.Meta(ge=1, le=4096)] = 64
     use_q: bool = True
 
     @property
