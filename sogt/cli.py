@@ -11,6 +11,7 @@ import click
 
 from . import __version__
 from .errors import SogtError, SogtWarning
+from .scene.recipe import CROP_REGIONS, DENOISE_QUALITIES
 
 
 def _ids(text: str | None, option: str = "--objects") -> list[int] | None:
@@ -138,12 +139,12 @@ def check(dataset_dir, split, models_dir, scale, max_images, iou_min, variant):
               help="Give the distractors GT too (they are then listed in models/ with obj_id 100000 + index).")
 @click.option("--denoise/--no-denoise", default=None,
               help="Open Image Denoise on the colour, as Blender does (default: the recipe's).")
-@click.option("--denoise-quality", type=click.Choice(["high", "balanced", "fast"]), default=None,
+@click.option("--denoise-quality", type=click.Choice(DENOISE_QUALITIES), default=None,
               help="Open Image Denoise's quality mode (default: the recipe's).")
 @click.option("--guide-spp", type=int, default=None,
               help="Samples per pixel of the denoiser's albedo and normal guides, from a first-hit pass of "
                    "their own (0: from the colour's samples; default: the recipe's).")
-@click.option("--crop-region", type=click.Choice(["crops", "objects"]), default=None,
+@click.option("--crop-region", type=click.Choice(CROP_REGIONS), default=None,
               help="Where --crop-spp goes: the objects' DZI training crops, or the visible objects and a few "
                    "pixels around them (default: the recipe's).")
 @click.option("--textures", default=None, metavar="DIR",
@@ -165,6 +166,9 @@ def render(objects, n, out, seed, recipe, spp, crop_spp, fmt, layout, workers, s
                                                                         ("render.guide_spp", guide_spp),
                                                                         ("render.crop_region", crop_region))
                                           if value is not None})
+    if report.images == 0 and report.skipped_drops:
+        click.echo(f"the render in {out} is complete ({report.skipped_drops} drops): nothing left to do")
+        return
     stages = ", ".join(f"{k} {v / max(report.images, 1):.2f}" for k, v in report.stage_seconds.items())
     click.echo(f"{report.images} images ({report.skipped_drops} drops already done), "
                f"{report.images_per_s:.2f} images/s; seconds per image: {stages}")

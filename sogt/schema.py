@@ -81,7 +81,7 @@ _WORDS = (("`int | null`", "a whole number"), ("`float | null`", "a number"), ("
           ("`object`", "a JSON object"), ("`float`", "a number"), ("`int`", "a whole number"), ("`str`", "a string"),
           ("`bool`", "true or false"), ("`null`", "null"), ("Expected", "expected"),
           ("Object missing required field", "lacks"), ("Object contains unknown field", "has an unknown key"),
-          ("Number out of range", "out of range"))
+          ("Number out of range", "out of range"), ("Invalid enum value", "an unknown value"))
 
 
 def _words(text: str) -> str:
@@ -92,16 +92,22 @@ def _words(text: str) -> str:
 
 def _place(path: str, names: tuple[str, ...], key: str | None) -> str:
     """msgspec's `$[...][0].obj_id` as 'image 3 gt 0 obj_id', naming map keys and list
-    indices by `names` in turn ('image', 'gt')."""
-    parts, level = [], 0
+    indices by `names` in turn ('image', 'gt'); fields past them as room.tile_size[0]."""
+    out, last, level = "", None, 0
     for index, field in _TOKEN.findall(path):
         if field:
-            parts.append(field)
+            out += {None: "", "named": " "}.get(last, ".") + field
+            last = "field"
             continue
         index = key if index == "..." and key is not None else index
-        parts.append(f"{names[level]} {index}" if level < len(names) else f"[{index}]")
+        if level < len(names):
+            out += (" " if out else "") + f"{names[level]} {index}"
+            last = "named"
+        else:
+            out += f"[{index}]"
+            last = "index"
         level += 1
-    return " ".join(parts)
+    return out
 
 
 def _message(exc: msgspec.ValidationError, where: str, names: tuple[str, ...] = (), key: str | None = None) -> str:
@@ -183,5 +189,5 @@ class Schema(Generic[T]):
 
 
 def plain(record) -> Any:
-    """A record as JSON-like builtins (dicts, lists, numbers, strings)."""
-    return msgspec.to_builtins(record)
+    """A record as it reads back from JSON: dicts (string keys), lists, numbers, strings."""
+    return msgspec.json.decode(msgspec.json.encode(record))

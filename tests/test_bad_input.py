@@ -36,8 +36,8 @@ def pristine(tmp_path_factory):
 
 
 def tree(root: Path) -> dict:
-    return {str(p.relative_to(root)): "dir" if p.is_dir() else hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(root.rglob("*"))}
+    return {str(p.relative_to(root)): "dir" if p.is_dir() else "fifo" if p.is_fifo() else
+            hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(root.rglob("*"))}
 
 
 # Helpers that break one file; `t` is the case's folder, holding the dataset copy in t/ds.
@@ -145,6 +145,68 @@ def truncated_shard(t: Path) -> None:
     shard([("000000_000000.rgb.png", tarfile.REGTYPE, b"x" * 5000)])(t)
     path = t / "wds" / "shard-000000.tar"
     path.write_bytes(path.read_bytes()[:3000])
+
+
+def fifo(rel: str):
+    """Put a FIFO where t/rel was: a reader that opens it without looking would wait for ever."""
+    def setup(t: Path):
+        (t / rel).unlink()
+        os.mkfifo(t / rel)
+    return setup
+
+
+def duplicate_image_key(t: Path) -> None:
+    path = t / SCENE / "scene_gt.json"
+    path.write_text(path.read_text().replace('"1":', '"0": [], "1":', 1))
+
+
+def huge_translation(t: Path) -> None:
+    set_gt("cam_t_m2c", [0.0, 0.0, "BIG"])(t)
+    path = t / SCENE / "scene_gt.json"
+    path.write_text(path.read_text().replace('"BIG"', "9" * 401))
+
+
+def recipe_edit(name: str, old: str, new: str):
+    """t/NAME: the bop preset with one line changed."""
+    text = (Path(__file__).parents[1] / "scenes/bop.toml").read_text()
+    assert old in text
+    return write(name, text.replace(old, new, 1))
+
+
+def checkpoint_with(**changes):
+    """t/c.pt: a checkpoint of plain data whose fields are those of `sogt train`, changed."""
+    def setup(t: Path):
+        import torch
+
+        state = {"model": {}, "optimizer": {}, "scheduler": {}, "step": 1, "epoch": 0, "in_epoch": 0, "config": {},
+                 "net_config": {"n_objects": 1, "backbone": "resnet18", "in_res": 96, "width": 32, "n_regions": 16,
+                                "use_q": True}, "obj_ids": [1]}
+        for key, value in changes.items():
+            if key == "backbone":
+                state["net_config"]["backbone"] = value
+            else:
+                state[key] = value
+        torch.save(state, t / "c.pt")
+    return setup
+
+
+def fragment_without(t: Path, key: str) -> None:
+    """Scene 0 of the render in t/r as a killed run leaves it after its last drop: the drop's
+    fragment in .parts/, the scene files not yet merged; the fragment lacks `key`."""
+    scene = t / "r" / "train_pbr" / "000000"
+    coco = json.loads((scene / "scene_gt_coco.json").read_text())
+    fragment = {name: json.loads((scene / f"{name}.json").read_text()) for name in ("scene_gt", "scene_camera", "scene_gt_info")}
+    fragment.update(coco_images=coco["images"], coco_annotations=coco["annotations"])
+    del fragment[key]
+    (scene / ".parts").mkdir()
+    (scene / ".parts" / "0000.json").write_text(json.dumps(fragment))
+    (scene / "scene_gt.json").unlink()
+
+
+def depth_of_size(t: Path) -> None:
+    import imageio.v3 as iio
+
+    iio.imwrite(t / SCENE / "depth" / "000000.png", np.zeros((240, 320), np.uint16))
 
 
 def fast_recipe(t: Path) -> None:
@@ -258,8 +320,8 @@ CASES = [
     ("render corrupt texture", ["render", "--out", OUT, "--recipe", "{t}/tex.toml"], lambda t: (write("tex.toml", (Path(__file__).parents[1] / "scenes/bop.toml").read_text().replace('textures = "procedural"', f'textures = "{t}/tx"'))(t), write("tx/wood.jpg", b"\xff\xd8 not a jpeg")(t)), r"cannot read texture .*wood\.jpg"),
     ("render --textures missing folder", ["render", "--out", OUT, "--textures", "{t}/nocc"], None, r"texture folder not found: .*nocc"),
     ("render --textures broken roughness map", ["render", "--out", OUT, "--textures", "{t}/cc"], lambda t: (write("cc/W1/W1_Color.png", (Path(__file__).parents[1] / "docs/images/demo_000000_000000.png").read_bytes())(t), write("cc/W1/W1_Roughness.jpg", b"\xff\xd8 not a jpeg")(t)), r"cannot read texture .*W1_Roughness\.jpg"),
-    ("render recipe tile_size", ["render", "--out", OUT, "--recipe", "{t}/tile.toml"], write("tile.toml", (Path(__file__).parents[1] / "scenes/bop.toml").read_text().replace("tile_size = [500.0, 2000.0]", "tile_size = [0.0, 10.0]")), r"room\.tile_size must be a range \[a, b\] of numbers with a <= b, above 0"),
-    ("render recipe same_material", ["render", "--out", OUT, "--recipe", "{t}/same.toml"], write("same.toml", (Path(__file__).parents[1] / "scenes/bop.toml").read_text().replace("same_material = true", "same_material = 1")), r"room\.same_material must be true or false"),
+    ("render recipe tile_size", ["render", "--out", OUT, "--recipe", "{t}/tile.toml"], write("tile.toml", (Path(__file__).parents[1] / "scenes/bop.toml").read_text().replace("tile_size = [500.0, 2000.0]", "tile_size = [0.0, 10.0]")), r"room\.tile_size\[0\]: expected a number > 0"),
+    ("render recipe same_material", ["render", "--out", OUT, "--recipe", "{t}/same.toml"], write("same.toml", (Path(__file__).parents[1] / "scenes/bop.toml").read_text().replace("same_material = true", "same_material = 1")), r"room\.same_material: expected true or false, got a whole number"),
     ("render unknown object set", ["render", "--out", OUT, "--objects", "{t}/nomodels"], None, r"unknown object set .*nomodels"),
     ("render lmo without BOP root", ["render", "--out", OUT, "--objects", "lmo", "--bop-root", "{t}/bop"], None, r"lmo models not found .*lmo_models\.zip"),
     ("render --out names a file", ["render", "--out", "{t}/file"], write("file", "x"), r"file is a file, not a folder"),
@@ -268,7 +330,8 @@ CASES = [
     ("render --resume, other --n", [*RENDERED, "--resume", "--n", "6"], fast_recipe, r"other settings: n: 4 there, 6 now"),
     ("render --resume, other --spp", [*RENDERED, "--resume", "--spp", "5"], fast_recipe, r"other settings: recipe\.render\.spp: 1 there, 5 now"),
     ("render --resume, other layout", [*RENDERED, "--layout", "sogt", "--resume"], fast_recipe, r"other settings: layout: 'both' there, 'sogt' now"),
-    ("render into a render without --resume", RENDERED, fast_recipe, r"r/train_pbr/000000 exists: pass --resume"),
+    ("render into a finished render", RENDERED, fast_recipe, r"r holds this render, complete: nothing to do"),
+    ("render into an unfinished render without --resume", RENDERED, lambda t: (fast_recipe(t), fragment_without(t, "coco_images")), r"r/train_pbr/000000 exists: pass --resume"),
     ("render into scene folders of another tool", ["render", "--out", "{t}/ds", "--split", "train_pbr"], None, r"train_pbr holds scene folders but .* has no sogt_render\.json"),
     # --- show, check ---------------------------------------------------------------------------
     ("show with a bad cam_K", ["show", DS, "--out", "{t}/sheets"], set_cam("cam_K", "x"), r"scene_camera\.json image 1 cam_K: expected a list"),
@@ -293,7 +356,7 @@ CASES = [
     ("eval a crafted checkpoint", ["eval", "--data", DS, "--split", "train_pbr", "--checkpoint", "{t}/evil.pt"], evil_checkpoint("evil.pt"), r"cannot read checkpoint .*evil\.pt"),
     ("eval a missing checkpoint", ["eval", "--data", DS, "--split", "train_pbr", "--checkpoint", "{t}/none.pt"], None, r"checkpoint not found: .*none\.pt"),
     # --- train -------------------------------------------------------------------------------------
-    ("train on an empty folder", ["train", "--data", "{t}/empty", "--out", "{t}/run"], lambda t: (t / "empty").mkdir(), r"models folder not found: .*empty/models"),
+    ("train on an empty folder", ["train", "--data", "{t}/empty", "--out", "{t}/run"], lambda t: (t / "empty").mkdir(), r"split 'train_pbr' not found in .*empty \(found: none\)"),
     ("train --resume a crafted checkpoint", ["train", "--data", DS, "--out", "{t}/run", "--resume", "--preset", "cpu-mini"], evil_checkpoint("run/last.pt"), r"cannot read checkpoint .*run/last\.pt"),
     ("train crafted backbone weights", ["train", "--data", DS, "--out", "{t}/run", "--backbone-weights", "{t}/w.pt", "--preset", "cpu-mini"], evil_checkpoint("w.pt"), r"cannot read backbone weights .*w\.pt"),
     ("train backbone weights of another network", ["train", "--data", DS, "--out", "{t}/run", "--backbone-weights", "{t}/w.pt", "--preset", "cpu-mini"], unfitting_weights, r"backbone weights .*w\.pt do not fit the network: \d+ missing \(bn1\.bias"),
@@ -301,6 +364,30 @@ CASES = [
     ("train a shard member /abs", ["train", "--data", "{t}/wds", "--out", "{t}/run", "--preset", "cpu-mini"], shard([("/etc/cron.d/x", tarfile.REGTYPE, b"abc")]), r"shard-000000\.tar: member name '/etc/cron\.d/x' is a path"),
     ("train a shard member that is a link", ["train", "--data", "{t}/wds", "--out", "{t}/run", "--preset", "cpu-mini"], shard([("000000_000000.rgb.png", tarfile.SYMTYPE, b"")]), r"shard-000000\.tar: member '000000_000000\.rgb\.png' is not a plain file"),
     ("train a truncated shard", ["train", "--data", "{t}/wds", "--out", "{t}/run", "--preset", "cpu-mini"], truncated_shard, r"shard-000000\.tar is truncated"),
+    # --- found by a newcomer's hostile inputs (issue 29) -------------------------------------
+    ("scene_camera.json is a FIFO", ["targets", DS], fifo(f"{SCENE}/scene_camera.json"), r"scene_camera\.json is a FIFO, not a scene_camera\.json"),
+    ("models_info.json is a FIFO", ["targets", DS], fifo("ds/models/models_info.json"), r"models_info\.json is a FIFO"),
+    ("a mask is a FIFO", ["targets", DS], fifo(f"{SCENE}/mask_visib/000000_000001.png"), r"000000_000001\.png is a FIFO, not a mask"),
+    ("a duplicate image key in scene_gt", ["targets", DS], duplicate_image_key, r"scene_gt\.json: the key '0' appears twice"),
+    ("a duplicate key in an instance", ["targets", DS], lambda t: (t / SCENE / "scene_gt.json").write_text((t / SCENE / "scene_gt.json").read_text().replace('"obj_id":', '"obj_id": 1, "obj_id":', 1)), r"the key 'obj_id' appears twice"),
+    ("a 401-digit translation", ["targets", DS], huge_translation, r"scene_gt\.json image 0 gt 0 cam_t_m2c\[2\]: out of range"),
+    ("a symmetry that scales by 2", ["targets", DS], set_info(lambda e: e.__setitem__("symmetries_discrete", [[2, 0, 0, 0, 0, 2, 0, 0, 0, 0, 2, 0, 0, 0, 0, 1]])), r"models_info\.json obj 5: symmetries_discrete\[0\] is not a rigid motion"),
+    ("a symmetry that mirrors", ["targets", DS], set_info(lambda e: e.__setitem__("symmetries_discrete", [[-1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1]])), r"symmetries_discrete\[0\] is not a rigid motion"),
+    ("a path component of 300 bytes", ["targets", DS, "--models", "{t}/" + 'nnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnn'], None, r"a name in the path is too long|File name too long"),
+    ("render --out with a 300-byte name", ["render", "--out", "{t}/" + 'nnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnnn'], None, r"File name too long|name in the path is too long"),
+    ("render --out a folder of something else", ["render", "--out", "{t}/other"], write("other/notes.txt", "mine"), r"other is not empty \(notes\.txt\) and holds no sogt render"),
+    ("render recipe distractor_gt as a string", ["render", "--out", OUT, "--recipe", "{t}/x.toml"], recipe_edit("x.toml", "distractor_gt = false", 'distractor_gt = "false"'), r"objects\.distractor_gt: expected true or false, got a string"),
+    ("render recipe with a typo", ["render", "--out", OUT, "--recipe", "{t}/x.toml"], recipe_edit("x.toml", "spp = 1\n", "spp = 1\nsamples = 16\n"), r"unknown key render\.samples; did you mean render\.spp\?"),
+    ("render recipe with an unknown table", ["render", "--out", OUT, "--recipe", "{t}/x.toml"], recipe_edit("x.toml", "[render]", "[rendering]"), r"unknown table \[rendering\]; did you mean render\?"),
+    ("render recipe is a FIFO", ["render", "--out", OUT, "--recipe", "{t}/x.toml"], lambda t: os.mkfifo(t / "x.toml"), r"x\.toml is a FIFO, not a recipe"),
+    ("eval a checkpoint with an unknown backbone", ["eval", "--data", DS, "--split", "train_pbr", "--checkpoint", "{t}/c.pt"], checkpoint_with(backbone="resnet99"), r"c\.pt net_config\.backbone: an unknown value 'resnet99'"),
+    ("eval a checkpoint whose obj_ids are not numbers", ["eval", "--data", DS, "--split", "train_pbr", "--checkpoint", "{t}/c.pt"], checkpoint_with(obj_ids=["ape"]), r"c\.pt obj_ids\[0\]: expected a whole number, got a string"),
+    ("eval a depth image of the wrong size", ["eval", "--data", DS, "--split", "train_pbr", "--results", "{t}/r.csv"], lambda t: (write("r.csv", results_csv(f"0,0,1,1.0,{GOOD_R},0 0 500,-1"))(t), depth_of_size(t)), r"depth image .*000000\.png is 320x240, the images are"),
+    ("train --device cuda:99", ["train", "--data", DS, "--out", "{t}/run", "--device", "cuda:99"], None, r"--device cuda:99: this machine has"),
+    ("train --device nonsense", ["train", "--data", DS, "--out", "{t}/run", "--device", "gpu0"], None, r"--device gpu0: not a device"),
+    ("train a shard with two members of one name", ["train", "--data", "{t}/wds", "--out", "{t}/run", "--preset", "cpu-mini"], shard([("000000_000000.rgb.png", tarfile.REGTYPE, b"a"), ("000000_000000.rgb.png", tarfile.REGTYPE, b"b")]), r"two members are named '000000_000000\.rgb\.png'"),
+    ("render --resume over a fragment without a key", [*RENDERED, "--resume"], lambda t: (fast_recipe(t), fragment_without(t, "coco_images")), r"\.parts/0000\.json: lacks coco_images"),
+
 ]
 
 

@@ -45,6 +45,7 @@ def test_broken_meshes_are_excluded_and_named_once(tmp_path, monkeypatch):
     distractor_pool.cache_clear()
     cached = distractor_pool(str(folder))
     assert cached == pool and list((tmp_path / "cache" / "sogt").glob("distractor-pool-*.json"))
+    assert cached.warning() is None  # said once per cache of the check, not on every run
     assert [cached.draw(np.random.default_rng([7, k])) for k in range(300)] == draws
     unchecked = replace(pool, broken={})
     for k in range(300):
@@ -92,9 +93,10 @@ def test_the_drop_that_drew_the_broken_mesh_renders(tmp_path):
     out = tmp_path / "x"
     cmd = [sys.executable, str(ROOT / "cli.py"), "render", "--objects", "demo", "--n", "3925",
            "--images-per-scene", "25", "--shard", "156/157", "--spp", "1", "--out", str(out)]
-    proc = subprocess.run(cmd, env=dict(os.environ, PYTHONPATH=str(ROOT)), capture_output=True, text=True)
+    env = dict(os.environ, PYTHONPATH=str(ROOT), XDG_CACHE_HOME=str(tmp_path / "cache"))  # a first check
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr[-2000:]
-    assert "168 (has NaN" in proc.stderr  # named once, as a warning
-    assert proc.stderr.count("broken distractor") == 1
+    assert "random_urdfs/168 (has NaN" in proc.stderr  # named once, as a warning
+    assert proc.stderr.count("cannot be used and will never be drawn") == 1
     assert len(list((out / "train_pbr" / "000156" / "rgb").glob("*.jpg"))) == 25
     assert (out / "train_pbr" / "000156" / "scene_gt.json").exists()

@@ -108,6 +108,10 @@ def read_target_exr(path: str | Path, parts=tuple(PARTS)) -> InstanceTargets:
         raise SogtError(f"cannot read target EXR {path}") from None
     if units != "mm":
         raise SogtError(f"target EXR {path} is not in mm (sogt_units {units!r})")
+    if not (display.min.x == display.min.y == 0 and 0 <= box.min.x <= box.max.x <= display.max.x
+            and 0 <= box.min.y <= box.max.y <= display.max.y):
+        raise SogtError(f"target EXR {path}: its crop [{box.min.x}, {box.min.y}, {box.max.x}, {box.max.y}] "
+                        f"lies outside its {display.max.x + 1}x{display.max.y + 1} image")
     out: dict = {}
     for part in parts:
         stack = [ch[n] for n in PARTS[part]]

@@ -222,7 +222,8 @@ def score_results(estimates: list[Estimate], data_dir, split: str, obj_ids=None,
     models_dir = Path(models_dir) if models_dir else paths.eval_models_dir(data_dir)
     scorer = Scorer(load_models_dir(models_dir, used), use_vsd,
                     pixel_centres)
-    width, _ = image_size(data_dir, next(iter(scenes.values())))
+    image_wh = image_size(data_dir, next(iter(scenes.values())))
+    width = image_wh[0]
 
     flags = defaultdict(lambda: defaultdict(list))
     aucs = defaultdict(lambda: ([], []))
@@ -234,7 +235,7 @@ def score_results(estimates: list[Estimate], data_dir, split: str, obj_ids=None,
         depth = None
         if has_vsd and ests:
             if (scene_id, im_id) not in depth_of:
-                depth_of = {(scene_id, im_id): scene.depth(im_id, np.float32)}
+                depth_of = {(scene_id, im_id): scene.depth(im_id, np.float32, size=image_wh)}
             depth = depth_of[(scene_id, im_id)]
         err = scorer.image_errors(ests, gts, cameras[(scene_id, im_id)], depth, width)
         diameter = scorer.objset[obj_id].diameter

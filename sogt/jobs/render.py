@@ -457,6 +457,11 @@ def _claim(job: RenderJob, resume: bool) -> None:
     if not path.exists() and split_path.is_dir() and any(paths.is_scene_name(p.name) for p in split_path.iterdir()):
         raise SogtError(f"{split_path} holds scene folders but {job.out} has no {paths.RENDER_MANIFEST} "
                         f"(an older sogt's render, or another tool's): render into a new --out")
+    if not path.exists():
+        others = sorted(p.name for p in job.out.iterdir() if not p.name.startswith(".sogt-"))
+        if others:
+            raise SogtError(f"{job.out} is not empty ({', '.join(others[:3])}{', ...' if len(others) > 3 else ''}) "
+                            f"and holds no sogt render: render into a new or empty --out")
     if create_json(path, job.manifest):
         return
     found = manifest.differences(records.RENDER_MANIFEST.read(path), job.manifest)
@@ -464,10 +469,11 @@ def _claim(job: RenderJob, resume: bool) -> None:
         raise SogtError(f"{job.out} holds a render with other settings: {manifest.summary(found)}; "
                         f"use the same settings to continue it, or a new --out")
     if not resume:
-        for s in job.scenes:
-            if paths.scene_dir(split_path, s).exists():
-                raise SogtError(f"{paths.scene_dir(split_path, s)} exists: pass --resume to continue that run, "
-                                f"or a new --out")
+        existing = [paths.scene_dir(split_path, s) for s in job.scenes if paths.scene_dir(split_path, s).exists()]
+        if existing and len(existing) == len(job.scenes) and all(scene_complete(d) for d in existing):
+            raise SogtError(f"{job.out} holds this render, complete: nothing to do (another render needs a new --out)")
+        if existing:
+            raise SogtError(f"{existing[0]} exists: pass --resume to continue that run, or a new --out")
 
 
 def _write_shared(job: RenderJob) -> None:

@@ -94,9 +94,7 @@ def sheet(scene: SceneReader, im_id: int, objset) -> Image.Image:
                               (tg.q6[..., 2 * a + 1] - obj.box_min[c]) / size[c],
                               np.full(vis.shape, 0.35)], axis=-1)
                 img[y1:y2 + 1, x1:x2 + 1][ok] = (np.clip(q[ok], 0, 1) * 255).astype(np.uint8)
-    depth = scene.depth(im_id) if (scene.path / paths.DEPTH_DIR).is_dir() else np.zeros((H, W))
-    if depth.shape != (H, W):
-        raise SogtError(f"depth image {im_id} of {scene.path} is not {W}x{H}")
+    depth = scene.depth(im_id, size=(W, H)) if (scene.path / paths.DEPTH_DIR).is_dir() else np.zeros((H, W))
     panels = [rgb, overlay.astype(np.uint8), depth_colors(depth), p_img, qx_img, qz_img]
     titles = ["RGB", "mask_visib + cuboids", "depth", "P0 (xyz in the cuboid)", "Q0 plane x (y, z)", "Q0 plane z (x, y)"]
     canvas = Image.new("RGB", (3 * W, 2 * H))

@@ -42,9 +42,8 @@ class Sampling:
     @classmethod
     def of_recipe(cls, render: dict) -> "Sampling":
         """The sampling of a recipe's [render] table."""
-        return cls(int(render["spp"]), int(render.get("crop_spp", 0)), bool(render.get("denoise", False)),
-                   str(render.get("denoise_quality", "high")), int(render.get("guide_spp", 0)),
-                   str(render.get("crop_region", "crops")))
+        return cls(render["spp"], render["crop_spp"], render["denoise"], render["denoise_quality"],
+                   render["guide_spp"], render["crop_region"])
 
     def region(self, infos: list, masks_visib: list, image_wh: tuple[int, int]) -> np.ndarray:
         """The flat pixel indices that get crop_spp in a view with these GT instances (their

@@ -48,9 +48,9 @@ def sample_cameras(
     centres = np.array([p.t for p in layout.placements])
     radii = np.array([layout.model(objset, p.key).diameter / 2 for p in layout.placements])
     target_centres = np.array([p.t for p in targets])
-    min_gap = float(cfg.get("min_obstacle_distance", 300.0))
-    need = min(int(cfg.get("min_visible_targets", 1)), len(targets))
-    k_poi = max(1, min(int(cfg.get("poi_objects", 10)), len(targets)))
+    min_gap = float(cfg["min_obstacle_distance"])
+    need = min(cfg["min_visible_targets"], len(targets))
+    k_poi = max(1, min(cfg["poi_objects"], len(targets)))
     poses = []
     for _ in range(max_tries):
         if len(poses) == n:

@@ -30,12 +30,14 @@ CHECK_VERSION = 1  # bump when _problem changes, so that cached checks are redon
 @dataclass(frozen=True)
 class DistractorPool:
     """The random_urdfs shapes in `folder` a scene may draw: `size` indices, of which
-    `broken` (index -> why) are never drawn; digest: SHA-256 of the pool's mesh files."""
+    `broken` (index -> why) are never drawn; digest: SHA-256 of the pool's mesh files;
+    checked_now: whether this process checked the pool (the check is cached on disk)."""
 
     folder: str
     size: int
     broken: dict = field(default_factory=dict)
     digest: str = ""
+    checked_now: bool = field(default=False, compare=False)
 
     def draw(self, rng: np.random.Generator) -> int:
         """A usable index, uniform over the pool: broken draws are drawn again, so the draws
@@ -46,11 +48,13 @@ class DistractorPool:
                 return index
 
     def warning(self) -> str | None:
-        """One line naming the excluded shapes, or None."""
-        if not self.broken:
+        """One line naming the excluded shapes when the pool was checked now (once per cache
+        of the check), else None. It is a fact of pybullet_data, not a fault of the install."""
+        if not (self.broken and self.checked_now):
             return None
-        names = ", ".join(f"{i:03d} ({why})" for i, why in sorted(self.broken.items()))
-        return f"{len(self.broken)} broken distractor mesh(es) in {self.folder} never drawn: {names}"
+        names = ", ".join(f"random_urdfs/{i:03d} ({why})" for i, why in sorted(self.broken.items()))
+        return (f"distractors: {names} of pybullet_data cannot be used and will never be drawn; the other "
+                f"{self.size - len(self.broken)} shapes are (said once; the check is cached)")
 
     def load(self, index: int, diameter: float, color: np.ndarray) -> ObjectModel:
         """Shape `index` as an ObjectModel of size `diameter` (`load_distractor`) and flat colour."""
@@ -88,14 +92,17 @@ def distractor_pool(root: str | None = None) -> DistractorPool:
     sha.update(f"check {CHECK_VERSION}".encode())
     digest = sha.hexdigest()
 
+    checked = []
+
     def check() -> dict:
+        checked.append(True)
         problems = {index: _problem(_mesh_file(folder, index)) for index in indices}
         return {str(i): why for i, why in problems.items() if why}
 
     broken = {int(k): str(v) for k, v in cached_json("distractor-pool", digest, check).items()}
     if len(broken) == len(indices):
         raise SogtError(f"no usable distractor mesh in {folder}")
-    return DistractorPool(str(folder), len(indices), broken, digest)
+    return DistractorPool(str(folder), len(indices), broken, digest, checked_now=bool(checked))
 
 
 def load_distractor(index: int, diameter: float, color: np.ndarray, folder: str | None = None) -> ObjectModel:

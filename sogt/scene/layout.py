@@ -72,7 +72,7 @@ def _range(rng, pair) -> float:
 
 def distractors_have_gt(recipe: dict) -> bool:
     """Whether the recipe gives distractors GT (`objects.distractor_gt`, off by default)."""
-    return bool(recipe["objects"].get("distractor_gt", False))
+    return recipe["objects"]["distractor_gt"]
 
 
 def draw_objects(recipe: dict, objset: ObjectSet, rng: np.random.Generator,
@@ -88,7 +88,7 @@ def draw_objects(recipe: dict, objset: ObjectSet, rng: np.random.Generator,
     n_targets = int(rng.integers(int(obj_cfg["targets"][0]), int(obj_cfg["targets"][1]) + 1))
     keys = [int(k) for k in rng.choice(objset.obj_ids, size=n_targets, replace=True)]
     n_distractors = int(rng.integers(int(obj_cfg["distractors"][0]), int(obj_cfg["distractors"][1]) + 1))
-    sizes = obj_cfg.get("distractor_diameter", (60, 200))
+    sizes = obj_cfg["distractor_diameter"]
     if n_distractors and pool is None:
         pool = distractor_pool()
     specs = []
@@ -143,12 +143,12 @@ def compose_scene(recipe: dict, objset: ObjectSet, rng: np.random.Generator,
         distractors[model.obj_id] = model
         keys.append(model.obj_id)
     models = [distractors[k] if k in distractors else objset[k] for k in keys]
-    area = tuple(phys.get("drop_area", (-200.0, 200.0)))
+    area = tuple(phys["drop_area"])
     seconds = 0.0
     if phys["mode"] == "drop":
-        poses, seconds = drop(models, rng, area, tuple(phys.get("drop_height", (50.0, 600.0))),
-                              float(room["half_size"]), float(phys.get("max_seconds", 4.0)),
-                              float(phys.get("settle_speed", 0.005)))
+        poses, seconds = drop(models, rng, area, tuple(phys["drop_height"]),
+                              float(room["half_size"]), float(phys["max_seconds"]),
+                              float(phys["settle_speed"]))
     else:
         poses = upright(models, rng, area)
     placements = [

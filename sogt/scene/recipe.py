@@ -1,13 +1,17 @@
-"""Render recipes: the scene presets in scenes/*.toml, with their defaults and checks."""
+"""Render recipes: the scene presets in scenes/*.toml, and the declared schema every recipe meets."""
 
 from __future__ import annotations
 
-import copy
 import tomllib
 from importlib import resources
 from pathlib import Path
+from typing import Annotated, Literal, get_args, get_type_hints
+
+import msgspec
 
 from ..errors import SogtError
+from ..fileio import read_text
+from ..schema import Finite, Fraction, NonNegative, Positive, Record, Schema, plain, suggest
 
 
 def presets_dir() -> Path:
@@ -23,7 +27,7 @@ def presets_dir() -> Path:
 def recipe_path(name_or_path: str) -> Path:
     """A recipe file: a path, or the name of a preset in scenes/ (bop, lm_upright)."""
     path = Path(name_or_path)
-    if path.suffix == ".toml" and path.is_file():
+    if path.suffix == ".toml" and path.exists():  # a FIFO or folder is refused when read
         return path
     candidate = presets_dir() / f"{name_or_path}.toml"
     if candidate.is_file():
@@ -32,122 +36,135 @@ def recipe_path(name_or_path: str) -> Path:
     raise SogtError(f"unknown recipe '{name_or_path}' (presets: {', '.join(known)}, or a .toml file)")
 
 
-# Keys added after the first recipes: a recipe without them gets these (BlenderProc's values).
-DEFAULTS = {
-    "objects": {"grey": [0.1, 0.9]},
-    "room": {"tile_size": [500.0, 2000.0], "same_material": True},
-    "lights": {"point_color": [0.5, 1.0]},
-}
+# Open Image Denoise's quality modes, and where a render's crop_spp goes (render.sampling).
+DenoiseQuality = Literal["high", "balanced", "fast"]
+CropRegion = Literal["crops", "objects"]
+DENOISE_QUALITIES, CROP_REGIONS = get_args(DenoiseQuality), get_args(CropRegion)
+
+Whole1 = Annotated[int, msgspec.Meta(ge=1, le=1 << 20)]
+Whole0 = Annotated[int, msgspec.Meta(ge=0, le=1 << 20)]
+Degrees = Annotated[float, msgspec.Meta(ge=-90.0, le=90.0)]
+
+
+def span(of=Finite):
+    """A uniform range [a, b] of numbers of type `of`, a <= b (checked by Section)."""
+    return tuple[of, of]
+
+
+class Section(Record):
+    """A recipe table: its keys are declared, an unknown one is refused; every range a <= b."""
+
+    def __post_init__(self):
+        for name in self.__struct_fields__:
+            value = getattr(self, name)
+            if isinstance(value, tuple) and len(value) == 2 and value[0] > value[1]:
+                raise ValueError(f"{name} must be a range [a, b] with a <= b, not {list(value)}")
+
+
+class Objects(Section):
+    targets: span(Whole1)  # target objects per scene, drawn with replacement
+    distractors: span(Whole0)
+    roughness: span(Fraction)
+    specular: span(Fraction)
+    distractor_diameter: span(Positive) = (60.0, 200.0)
+    distractor_gt: bool = False
+    grey: span(Fraction) = (0.1, 0.9)  # BlenderProc's grey of untextured models
+
+
+class Physics(Section):
+    mode: Literal["drop", "upright"]
+    drop_area: span() = (-200.0, 200.0)
+    drop_height: span(NonNegative) = (50.0, 600.0)
+    max_seconds: Positive = 4.0
+    settle_speed: Positive = 0.005
+
+
+class Room(Section):
+    half_size: Positive
+    height: Positive
+    textures: Annotated[str, msgspec.Meta(min_length=1)]  # "procedural" or a folder
+    tile_size: span(Positive) = (500.0, 2000.0)
+    same_material: bool = True
+
+
+class Lights(Section):
+    ceiling_strength: span(NonNegative)
+    ceiling_color: span(NonNegative)
+    point_strength: span(NonNegative)
+    point_shell: span(Positive)
+    point_elevation: span(Degrees)
+    point_color: span(NonNegative) = (0.5, 1.0)
+
+
+class Cameras(Section):
+    per_scene: Whole1
+    radius: Literal["preset"] | span(Positive)  # mm; "preset": the object set's (BlenderProc's)
+    elevation: span(Degrees)
+    inplane: span()
+    poi_objects: Whole1 = 10
+    min_obstacle_distance: NonNegative = 300.0
+    min_visible_targets: Whole0 = 1
+
+
+class Render(Section):
+    spp: Whole1
+    max_depth: Annotated[int, msgspec.Meta(ge=-1, le=1024)]  # -1: unbounded
+    crop_spp: Whole0 = 0
+    crop_region: CropRegion = "crops"
+    denoise: bool = False
+    denoise_quality: DenoiseQuality = "high"
+    guide_spp: Whole0 = 0
+
+    def __post_init__(self):
+        super().__post_init__()
+        if self.max_depth == 0:
+            raise ValueError("max_depth must be >= 1 (or -1: unbounded), not 0")
+
+
+class Recipe(Record):
+    """A render recipe (scenes/*.toml): lengths in mm, angles in degrees, [a, b] uniform ranges.
+    The defaults are those of keys added after the first recipes (BlenderProc's values)."""
+
+    objects: Objects
+    physics: Physics
+    room: Room
+    lights: Lights
+    cameras: Cameras
+    render: Render
+
+
+RECIPE = Schema("recipe", Recipe)
+
+
+# What Blender, BlenderProc and Mitsuba call some of the keys, for the suggestion.
+OTHER_NAMES = {"samples": "spp", "sample_count": "spp", "max_bounces": "max_depth", "bounces": "max_depth",
+               "use_denoising": "denoise", "denoiser": "denoise"}
+
+
+def _unknown_key(recipe: dict, path: Path) -> None:
+    """SogtError for the first key that Recipe does not declare, with the nearest one."""
+    sections = get_type_hints(Recipe)
+    for section, table in recipe.items():
+        if section not in sections:
+            raise SogtError(f"recipe {path}: unknown table [{section}]{suggest(section, sections)}")
+        known = sections[section].__struct_fields__
+        for key in table if isinstance(table, dict) else ():
+            if key not in known:
+                near = (f"; did you mean {OTHER_NAMES[key]}?" if OTHER_NAMES.get(key) in known
+                        else suggest(key, known)).replace("mean ", f"mean {section}.")
+                raise SogtError(f"recipe {path}: unknown key {section}.{key}{near}")
 
 
 def load_recipe(name_or_path: str = "bop", overrides: dict | None = None) -> dict:
-    """The recipe as a nested dict, with `overrides` ({"render.spp": 16, ...}) applied."""
+    """The recipe as a nested dict with every key of `Recipe` (defaults filled in), with
+    `overrides` ({"render.spp": 16, ...}) applied; SogtError naming the first wrong key."""
     path = recipe_path(name_or_path)
     try:
-        recipe = tomllib.loads(path.read_text())
+        recipe = tomllib.loads(read_text(path, "recipe"))
     except tomllib.TOMLDecodeError as exc:
         raise SogtError(f"malformed recipe {path}: {exc}") from None
-    recipe = copy.deepcopy(recipe)
-    for section, values in DEFAULTS.items():  # keys that recipes written before them lack
-        for key, value in values.items():
-            recipe.setdefault(section, {}).setdefault(key, copy.deepcopy(value))
     for key, value in (overrides or {}).items():
         section, _, field = key.partition(".")
         recipe.setdefault(section, {})[field] = value
-    _check(recipe, path)
-    return recipe
-
-
-# Ranges [a, b] (a <= b) and numbers a recipe may hold: (section, key, least, most, whole).
-# `least` is inclusive except where the name says positive (then 0 is refused too).
-_RANGES = (
-    ("objects", "targets", 1, None, True), ("objects", "distractors", 0, None, True),
-    ("objects", "distractor_diameter", "positive", None, False),
-    ("objects", "roughness", 0.0, 1.0, False), ("objects", "specular", 0.0, 1.0, False),
-    ("objects", "grey", 0.0, 1.0, False), ("room", "tile_size", "positive", None, False),
-    ("lights", "point_color", 0.0, None, False),
-    ("physics", "drop_area", None, None, False), ("physics", "drop_height", 0.0, None, False),
-    ("lights", "ceiling_strength", 0.0, None, False), ("lights", "ceiling_color", 0.0, None, False),
-    ("lights", "point_strength", 0.0, None, False), ("lights", "point_shell", "positive", None, False),
-    ("lights", "point_elevation", -90.0, 90.0, False),
-    ("cameras", "elevation", -90.0, 90.0, False), ("cameras", "inplane", None, None, False),
-)
-_NUMBERS = (
-    ("physics", "max_seconds", "positive", False), ("physics", "settle_speed", "positive", False),
-    ("room", "half_size", "positive", False), ("room", "height", "positive", False),
-    ("cameras", "per_scene", 1, True), ("cameras", "poi_objects", 1, True),
-    ("cameras", "min_obstacle_distance", 0.0, False), ("cameras", "min_visible_targets", 0, True),
-    ("render", "spp", 1, True), ("render", "crop_spp", 0, True), ("render", "guide_spp", 0, True),
-)
-# Open Image Denoise's quality modes, and where a render's crop_spp goes (render.sampling).
-DENOISE_QUALITIES = ("high", "balanced", "fast")
-CROP_REGIONS = ("crops", "objects")
-
-
-def _number(value, whole: bool) -> bool:
-    """Whether value is a number (an int with `whole`): TOML's bools and NaN are not."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        return False
-    return isinstance(value, int) if whole else value == value  # no NaN
-
-
-def _at_least(value, least) -> bool:
-    return least is None or (value > 0 if least == "positive" else value >= least)
-
-
-def _check_ranges(recipe: dict, path: Path) -> None:
-    for section, key, least, most, whole in _RANGES:
-        value = recipe.get(section, {}).get(key)
-        if value is None:
-            continue
-        if not (isinstance(value, list) and len(value) == 2 and all(_number(v, whole) for v in value)
-                and value[0] <= value[1] and _at_least(value[0], least) and (most is None or value[1] <= most)):
-            bounds = {None: "", "positive": ", above 0"}.get(least, f", from {least}")
-            bounds += f" to {most}" if most is not None else ""
-            kind = "whole numbers" if whole else "numbers"
-            raise SogtError(f"recipe {path}: {section}.{key} must be a range [a, b] of {kind} with a <= b{bounds}, "
-                            f"not {value!r}")
-    radius = recipe["cameras"]["radius"]
-    if radius != "preset" and not (isinstance(radius, list) and len(radius) == 2
-                                   and all(_number(r, False) and r > 0 for r in radius) and radius[0] <= radius[1]):
-        raise SogtError(f"recipe {path}: cameras.radius must be \"preset\" or a range [a, b] of mm with 0 < a <= b, "
-                        f"not {radius!r}")
-    for section, key, least, whole in _NUMBERS:
-        value = recipe.get(section, {}).get(key)
-        if value is not None and not (_number(value, whole) and _at_least(value, least)):
-            kind = "a whole number" if whole else "a number"
-            raise SogtError(f"recipe {path}: {section}.{key} must be {kind} {'> 0' if least == 'positive' else f'>= {least}'}, "
-                            f"not {value!r}")
-
-
-def _check(recipe: dict, path: Path) -> None:
-    need = {
-        "objects": ("targets", "distractors", "roughness", "specular"),
-        "physics": ("mode",),
-        "room": ("half_size", "height", "textures"),
-        "lights": ("ceiling_strength", "ceiling_color", "point_strength", "point_shell", "point_elevation"),
-        "cameras": ("per_scene", "radius", "elevation", "inplane"),
-        "render": ("spp", "max_depth"),
-    }
-    for section, keys in need.items():
-        for key in keys:
-            if key not in recipe.get(section, {}):
-                raise SogtError(f"recipe {path} lacks [{section}] {key}")
-    if recipe["physics"]["mode"] not in ("drop", "upright"):
-        raise SogtError(f"recipe {path}: physics.mode must be 'drop' or 'upright'")
-    depth = recipe["render"]["max_depth"]
-    if not (_number(depth, True) and (depth >= 1 or depth == -1)):
-        raise SogtError(f"recipe {path}: render.max_depth must be a whole number >= 1 (or -1: unbounded), not {depth!r}")
-    for section, key in (("render", "denoise"), ("room", "same_material")):
-        if not isinstance(recipe[section].get(key, False), bool):
-            raise SogtError(f"recipe {path}: {section}.{key} must be true or false")
-    region = recipe["render"].get("crop_region", "crops")
-    if region not in CROP_REGIONS:
-        raise SogtError(f"recipe {path}: render.crop_region must be one of {', '.join(CROP_REGIONS)}, not {region!r}")
-    quality = recipe["render"].get("denoise_quality", "high")
-    if quality not in DENOISE_QUALITIES:
-        raise SogtError(f"recipe {path}: render.denoise_quality must be one of {', '.join(DENOISE_QUALITIES)}, "
-                        f"not {quality!r}")
-    if not isinstance(recipe["room"]["textures"], str) or not recipe["room"]["textures"]:
-        raise SogtError(f"recipe {path}: room.textures must be \"procedural\" or a folder")
-    _check_ranges(recipe, path)
+    _unknown_key(recipe, path)
+    return plain(RECIPE.convert(recipe, f"recipe {path}"))

@@ -202,9 +202,16 @@ def _distributed() -> tuple[int, int, int]:
 
 
 def _device(cfg: TrainConfig, local_rank: int) -> torch.device:
-    device = torch.device(cfg.device) if cfg.device else (
-        torch.device(f"cuda:{local_rank}") if torch.cuda.is_available() else torch.device("cpu"))
+    try:
+        device = torch.device(cfg.device) if cfg.device else (
+            torch.device(f"cuda:{local_rank}") if torch.cuda.is_available() else torch.device("cpu"))
+    except RuntimeError:
+        raise SogtError(f"--device {cfg.device}: not a device torch knows (cpu, cuda, cuda:1, ...)") from None
     if device.type == "cuda":
+        found = torch.cuda.device_count()
+        if (device.index or 0) >= found:
+            raise SogtError(f"--device {device}: this machine has {found or 'no'} CUDA GPU{'' if found == 1 else 's'}"
+                            f"{f' (cuda:0 to cuda:{found - 1})' if found > 1 else ''}")
         # NCCL and the caching allocator use the current device, not the tensors' one.
         torch.cuda.set_device(device)
     return device
