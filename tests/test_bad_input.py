@@ -451,3 +451,16 @@ def test_a_crafted_target_pickle_is_refused_without_running(pristine, tmp_path, 
     assert exc.value.code == 2 and "Traceback" not in err, err
     assert last.startswith("error: refused pickle") and "-xyz.pkl" in last and "posix.system" in last, err
     assert not (t / PWNED).exists()
+
+
+def test_resuming_a_finished_render_says_it_is_complete(rendered, tmp_path, capsys):
+    t = tmp_path / "case"
+    t.mkdir()
+    shutil.copytree(rendered, t / "r")
+    fast_recipe(t)
+    before = tree(t)
+    with pytest.raises(SystemExit) as exc:
+        main([a.format(t=t) for a in [*RENDERED, "--resume"]])
+    out = capsys.readouterr().out.strip().splitlines()[-1]
+    assert exc.value.code == 0 and out == f"the render in {t}/r is complete (2 drops): nothing left to do", out
+    assert tree(t) == before

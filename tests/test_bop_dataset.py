@@ -72,7 +72,7 @@ def test_check_counts_the_silhouette_beyond_the_image(tmp_path):
     scene = SceneReader(list_scene_dirs(split_dir(root, "train_pbr"))[0])
     infos, cut = plain(scene.scene_gt_info), 0
     for im_id in scene.im_ids:
-        for ins, info in zip(scene.frame(im_id).instances, infos[im_id]):
+        for ins, info in zip(scene.frame(im_id).instances, infos[str(im_id)]):
             inside = int(scene.mask(im_id, ins.gt_id, "mask").sum())
             if inside < 0.9 * info["px_count_all"]:
                 cut += 1

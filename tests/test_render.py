@@ -245,10 +245,12 @@ def test_webdataset_shards_read_back(base):
     assert seen == 4
 
 
-def test_existing_output_needs_resume(base):
+def test_a_finished_output_is_not_rendered_over(base):
+    """A finished render says it is complete; the --resume hint is for unfinished ones
+    (test_bad_input: "render into an unfinished render without --resume")."""
     from sogt.errors import SogtError
 
-    with pytest.raises(SogtError, match="--resume"):
+    with pytest.raises(SogtError, match="holds this render, complete: nothing to do"):
         render(base)
 
 
