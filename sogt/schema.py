@@ -87,6 +87,8 @@ _WORDS = (("`int | null`", "a whole number"), ("`float | null`", "a number"), ("
 def _words(text: str) -> str:
     for a, b in _WORDS:
         text = text.replace(a, b)
+    for bound in (f"a number >= {-BIG}", f"a number <= {BIG}"):  # Finite's bounds: inf, NaN, 1e300
+        text = text.replace(bound, f"a finite number (at most {BIG:.0e} in size)")
     return text.replace("`", "")
 
 

@@ -12,6 +12,7 @@ import numpy as np
 
 from ..errors import SogtError
 from ..fileio import read_text, write_bytes
+from ..schema import Finite, Id, Record, Schema, numbers
 
 COLUMNS = ["scene_id", "im_id", "obj_id", "score", "R", "t", "time"]
 
@@ -38,6 +39,31 @@ def write_results(path: str | Path, estimates: list[Estimate]) -> None:
     write_bytes(path, buf.getvalue().encode())
 
 
+class ResultRow(Record):
+    """One line of a BOP results CSV, declared: ids >= 0, every number finite."""
+
+    scene_id: Id
+    im_id: Id
+    obj_id: Id
+    score: Finite
+    R: numbers(9)
+    t: numbers(3)
+    time: Finite = -1.0
+
+
+RESULT_ROW = Schema("results line", ResultRow)
+
+
+def _row_values(row: list[str]) -> dict:
+    """The fields of a CSV row, converted as bop_toolkit's load_bop_results converts them
+    (int, float, whitespace-separated floats), so sogt accepts what the official scorer does."""
+    values = {"scene_id": int(row[0]), "im_id": int(row[1]), "obj_id": int(row[2]), "score": float(row[3]),
+              "R": [float(x) for x in row[4].split()], "t": [float(x) for x in row[5].split()]}
+    if len(row) > 6:
+        values["time"] = float(row[6])
+    return values
+
+
 def read_results(path: str | Path) -> list[Estimate]:
     """Read a BOP results CSV; a malformed line raises SogtError naming it."""
     path = Path(path)
@@ -53,15 +79,9 @@ def read_results(path: str | Path) -> list[Estimate]:
         if not row:
             continue
         try:
-            R = np.array(row[4].split(), float).reshape(3, 3)
-            t = np.array(row[5].split(), float).reshape(3)
-            e = Estimate(int(row[0]), int(row[1]), int(row[2]), float(row[3]), R, t,
-                         float(row[6]) if len(row) > 6 else -1.0)
-        except (ValueError, IndexError):
+            values = _row_values(row)
+        except (ValueError, IndexError, OverflowError):
             raise SogtError(f"{path}:{n}: malformed results line") from None
-        if not (np.isfinite(R).all() and np.isfinite(t).all() and np.isfinite(e.score) and np.isfinite(e.time)):
-            raise SogtError(f"{path}:{n}: R, t, score and time must be finite numbers")
-        if min(e.scene_id, e.im_id, e.obj_id) < 0:
-            raise SogtError(f"{path}:{n}: scene_id, im_id and obj_id must be >= 0")
-        out.append(e)
+        r = RESULT_ROW.convert(values, f"{path}:{n}")
+        out.append(Estimate(r.scene_id, r.im_id, r.obj_id, r.score, np.array(r.R).reshape(3, 3), np.array(r.t), r.time))
     return out
