@@ -119,6 +119,22 @@ IMAGE_GT = Schema("gt member", list[GtInstance], ("gt",))
 IMAGE_GT_INFO = Schema("gt_info member", list[GtInfo], ("gt",))
 
 
+class Rle(OpenRecord):
+    """An uncompressed COCO run-length mask (bop_toolkit's pycoco_utils): runs alternating
+    from 0 over the column-major pixels of a size [h, w] image."""
+
+    counts: list[Count]
+    size: Annotated[list[Side], msgspec.Meta(min_length=2, max_length=2)]
+
+    def __post_init__(self):
+        if sum(self.counts) != self.size[0] * self.size[1]:
+            raise ValueError(f"counts cover {sum(self.counts)} pixels, not the {self.size[0]} x {self.size[1]} of size")
+
+
+# A shard's KEY.mask.json and KEY.mask_visib.json: {gt_id: RLE}.
+IMAGE_MASKS = Schema("mask member", dict[Id, Rle], ("gt",))
+
+
 class CocoImage(Record):
     id: Id
     file_name: str
@@ -135,7 +151,7 @@ class CocoAnnotation(Record):
     iscrowd: Annotated[int, msgspec.Meta(ge=0, le=1)]
     area: Count
     bbox: Box
-    segmentation: dict[str, Any]
+    segmentation: Rle
     width: Side
     height: Side
     ignore: bool

@@ -26,7 +26,7 @@ from ..bop.wds import check_shard, read_shard
 from ..camera import check_intrinsics, check_pose
 from ..catalog.objectset import load_models_dir
 from ..errors import SogtError
-from ..fileio import MAX_IMAGE_BYTES, parse_json, read_bytes
+from ..fileio import MAX_IMAGE_BYTES, read_bytes
 from ..gt.targets import InstanceTargets
 from .sample import SampleConfig, make_sample, region_centers
 
@@ -289,7 +289,5 @@ def _rle_masks(data: bytes | None, where: str) -> dict[str, np.ndarray]:
     """{gt_id: (H, W) bool} of a shard's KEY.mask_visib.json (COCO RLE per instance)."""
     from ..bop.rle import rle_to_binary_mask
 
-    try:
-        return {g: rle_to_binary_mask(rle) for g, rle in parse_json(data or b"{}", where).items()}
-    except (ValueError, KeyError, TypeError, AttributeError):
-        raise SogtError(f"{where}: malformed RLE masks") from None
+    return {str(g): rle_to_binary_mask({"counts": r.counts, "size": r.size})
+            for g, r in records.IMAGE_MASKS.decode(data or b"{}", where).items()}
