@@ -245,6 +245,9 @@ def _torch_or_exit():
 def train(data, out, objects, split, scenes, layout, preset, batch, lr, steps, workers, seed, no_q, no_cl,
           backbone_weights, clip_grad, checkpoint_every, device, amp, resume):
     """Train SO-Pose on sogt renders or BOP data with sogt targets (DDP under torchrun)."""
+    from .bop.scenewise import existing_dataset
+
+    existing_dataset(data)  # at once, before torch loads
     _torch_or_exit()
     from .train.loop import TrainConfig, train as run_train
 

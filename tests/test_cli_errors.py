@@ -168,3 +168,12 @@ def test_train_with_a_wrong_data_folder_says_so_at_once(capsys, tmp_path):
     code, err = run_cli(capsys, "train", "--data", str(tmp_path / "nothing"), "--out", str(tmp_path / "run"))
     assert (code, err) == (2, f"error: dataset folder not found: {tmp_path}/nothing")
     assert not (tmp_path / "run").exists()
+    # At once: before torch (seconds to import) is loaded.
+    import subprocess
+    import sys
+
+    code = ("import sys\nfrom sogt.cli import main\ntry:\n    main(['train', '--data', sys.argv[1], '--out', sys.argv[2]])\n"
+            "except SystemExit as e:\n    print(e.code, 'torch' in sys.modules)")
+    proc = subprocess.run([sys.executable, "-c", code, str(tmp_path / "nothing"), str(tmp_path / "run")],
+                          capture_output=True, text=True, cwd=Path(__file__).parents[1])
+    assert proc.stdout.split() == ["2", "False"], proc.stdout + proc.stderr

@@ -48,11 +48,19 @@ class Frame:
     instances: list[Instance]
 
 
+def existing_dataset(path: str | Path) -> Path:
+    """`path` if something is there (a dataset folder, or shards), else SogtError."""
+    path = Path(path)
+    if not path.exists():
+        raise SogtError(f"dataset folder not found: {path}")
+    return path
+
+
 def split_dir(dataset_dir: str | Path, split: str) -> Path:
     """DATASET/SPLIT, or SogtError naming the splits that do exist."""
-    dataset_dir = Path(dataset_dir)
+    dataset_dir = existing_dataset(dataset_dir)
     if not dataset_dir.is_dir():
-        raise SogtError(f"dataset folder not found: {dataset_dir}")
+        raise SogtError(f"{dataset_dir} is a file, not a dataset folder")
     path = dataset_dir / split
     if not path.is_dir():
         found = sorted(p.name for p in dataset_dir.iterdir() if p.is_dir() and list_scene_dirs(p))

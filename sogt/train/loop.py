@@ -22,7 +22,7 @@ import torch
 
 from .. import locks
 from ..bop import paths
-from ..bop.scenewise import split_dir
+from ..bop.scenewise import existing_dataset, split_dir
 from ..errors import SogtError, SogtWarning, check_at_least
 from ..fileio import atomic_path, ensure_writable_dir, keep_copy, write_bytes, write_json
 from ..progress import progress
@@ -229,9 +229,7 @@ def shard_paths(data: Path) -> list[str] | None:
 
 def make_dataset(cfg: TrainConfig, sample_cfg: SampleConfig, n_regions: int):
     """(ObjectTable, dataset) for --data: scene-wise folders, or shards beside ../models."""
-    data = Path(cfg.data)
-    if not data.exists():
-        raise SogtError(f"dataset folder not found: {data}")
+    data = existing_dataset(cfg.data)
     shards = shard_paths(data)
     if not shards:
         split_dir(data, cfg.split)  # the dataset and its split, before its models
