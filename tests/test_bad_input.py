@@ -203,6 +203,17 @@ def fragment_without(t: Path, key: str) -> None:
     (scene / "scene_gt.json").unlink()
 
 
+def target_outside_the_image(t: Path) -> None:
+    """A target EXR of instance 0 of image 0 whose crop runs past the image's corner."""
+    from sogt.bop.targets_exr import write_target_exr
+
+    h, w = 30, 70
+    (t / SCENE / "targets").mkdir(exist_ok=True)
+    write_target_exr(t / SCENE / "targets" / "000000_000000.exr", [600, 460, 600 + w - 1, 460 + h - 1], (640, 480),
+                     np.zeros((h, w, 3)), np.zeros((h, w, 6)), np.zeros((h, w, 3), bool), np.ones((h, w), bool),
+                     np.ones((h, w), bool), {"obj_id": used_obj(t), "scene_id": 0, "im_id": 0, "gt_id": 0})
+
+
 def depth_of_size(t: Path) -> None:
     import imageio.v3 as iio
 
@@ -335,6 +346,7 @@ CASES = [
     ("render into scene folders of another tool", ["render", "--out", "{t}/ds", "--split", "train_pbr"], None, r"train_pbr holds scene folders but .* has no sogt_render\.json"),
     # --- show, check ---------------------------------------------------------------------------
     ("show with a bad cam_K", ["show", DS, "--out", "{t}/sheets"], set_cam("cam_K", "x"), r"scene_camera\.json image 1 cam_K: expected a list"),
+    ("show a target whose crop lies outside the image", ["show", DS, "--out", "{t}/sheets"], target_outside_the_image, r"000000_000000\.exr: its crop \[600, 460, 669, 489\] lies outside its 640x480 image"),
     ("show a mask of the wrong size", ["show", DS, "--out", "{t}/sheets"], mask_of_size, r"mask .*000001_000001\.png is 320x240"),
     ("show --n 0", ["show", DS, "--n", "0"], None, r"--n must be at least 1"),
     ("check --iou-min nan", ["check", DS, "--iou-min", "nan"], None, r"--iou-min must be a number from 0 to 1"),

@@ -113,6 +113,7 @@ SCENE_CAMERA = Schema("scene_camera.json", dict[Id, SceneCamera], ("image",))
 SCENE_GT_INFO = Schema("scene_gt_info.json", dict[Id, list[GtInfo]], ("image", "gt"))
 MODELS_INFO = Schema("models_info.json", dict[Id, ModelInfo], ("obj",))
 CAMERA = Schema("camera.json", CameraFile)
+IMAGE_SIZE = Schema("image size", tuple[Side, Side])  # (width, height)
 # One image's share of each, as a webdataset shard's KEY.camera.json, KEY.gt.json, KEY.gt_info.json.
 IMAGE_CAMERA = Schema("camera member", SceneCamera)
 IMAGE_GT = Schema("gt member", list[GtInstance], ("gt",))

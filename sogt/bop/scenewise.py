@@ -22,7 +22,7 @@ from ..camera import check_intrinsics, check_poses
 from ..errors import SogtError
 from ..fileio import MAX_IMAGE_BYTES, read_bytes, regular_file
 from . import paths, records
-from .records import MAX_IMAGE_SIDE, GtInfo
+from .records import GtInfo
 
 SPLITS = ("train", "train_pbr", "val", "test")
 
@@ -77,14 +77,6 @@ def list_scene_dirs(split_path: str | Path) -> list[Path]:
     )
 
 
-def check_image_size(width, height, where: str) -> tuple[int, int]:
-    """(width, height) as ints, or SogtError unless both are whole numbers in 1..65536."""
-    if not all(type(x) is int and 0 < x <= MAX_IMAGE_SIDE for x in (width, height)):
-        raise SogtError(f"{where}: width and height must be whole numbers from 1 to {MAX_IMAGE_SIDE}, "
-                        f"not {width!r} and {height!r}")
-    return width, height
-
-
 def image_size(dataset_dir: str | Path, scene: "SceneReader | None" = None) -> tuple[int, int]:
     """(width, height) from DATASET/camera.json, else from the first image of `scene`."""
     cam = Path(dataset_dir) / paths.CAMERA
@@ -104,7 +96,7 @@ def image_size(dataset_dir: str | Path, scene: "SceneReader | None" = None) -> t
                     raise
                 except Exception:
                     raise SogtError(f"cannot read image {files[0]}") from None
-                return check_image_size(int(props.shape[1]), int(props.shape[0]), str(files[0]))
+                return tuple(records.IMAGE_SIZE.convert([int(props.shape[1]), int(props.shape[0])], str(files[0])))
     raise SogtError(f"cannot tell the image size: no {cam} with width/height and no images")
 
 

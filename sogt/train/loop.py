@@ -469,7 +469,7 @@ def _train(cfg: TrainConfig, resume: bool, show_progress: bool, log_every: int, 
     return {"steps": step, "seconds": time.perf_counter() - t0, "last": last, "checkpoint": str(ckpt_path)}
 
 
-CHECKPOINT_KEYS = ("model", "optimizer", "scheduler", "step", "epoch", "in_epoch", "config", "net_config", "obj_ids")
+TENSOR_KEYS = ("model", "optimizer", "scheduler")  # beside CheckpointHead's plain fields
 
 
 class CheckpointHead(OpenRecord):
@@ -497,9 +497,9 @@ def read_checkpoint(path: str | Path, device="cpu") -> dict:
     except Exception as exc:
         first = str(exc).strip().splitlines()[0][:160] if str(exc).strip() else type(exc).__name__
         raise SogtError(f"cannot read checkpoint {path} (only tensors and plain data are loaded): {first}") from None
-    if not isinstance(state, dict) or any(k not in state for k in CHECKPOINT_KEYS):
+    if not isinstance(state, dict) or any(k not in state for k in TENSOR_KEYS):
         raise SogtError(f"{path} is not a `sogt train` checkpoint")
-    head = CHECKPOINT_HEAD.convert({k: state[k] for k in CheckpointHead.__struct_fields__}, str(path))
+    head = CHECKPOINT_HEAD.convert({k: state[k] for k in CheckpointHead.__struct_fields__ if k in state}, str(path))
     return {**state, "net_config": head.net_config, "obj_ids": head.obj_ids}
 
 
