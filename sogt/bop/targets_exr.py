@@ -11,7 +11,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-import Imath
 import OpenEXR
 
 from ..errors import SogtError
@@ -75,7 +74,6 @@ def write_target_exr(
 
 PARTS = {"p0": P_CHANNELS, "q6": Q_CHANNELS, "valid": VALID_CHANNELS,
          "mask_full": ("mask.full",), "mask_visib": ("mask.visib",)}
-_FLOAT = Imath.PixelType(Imath.PixelType.FLOAT)
 
 
 def read_target_exr(path: str | Path, parts=tuple(PARTS)) -> InstanceTargets:
@@ -83,44 +81,39 @@ def read_target_exr(path: str | Path, parts=tuple(PARTS)) -> InstanceTargets:
     among "p0", "q6", "valid", "mask_full", "mask_visib" (the others are None) and the float
     arrays in the type they were written in; its header's obj_id and gt_id, and units "mm".
 
-    Reading only the parts needed (the trainer needs P0 and the masks) saves about half of
-    the time: OpenEXR then converts only those channels.
+    Read with OpenEXR's pybind11 API (`OpenEXR.File`), which raises on a corrupt file where
+    the older `InputFile` binding crashed the process (tests/test_fuzz.py found a flipped
+    byte in an attribute's name that did). It decodes every channel, as fast at these crop
+    sizes as the older binding's read of the three the trainer needs.
     """
     path = regular_file(path, "target", MAX_TARGET_BYTES)
     try:
-        exr = OpenEXR.InputFile(str(path))
-        try:
+        with OpenEXR.File(str(path), separate_channels=True) as exr:  # its header empties on closing
             header = exr.header()
-            names = [n for part in parts for n in PARTS[part]]
-            # One call for all channels (one decode), as float32; halves convert exactly.
-            raw = exr.channels(names, _FLOAT)
-        finally:
-            exr.close()
-        box = header["dataWindow"]
-        shape = (box.max.y - box.min.y + 1, box.max.x - box.min.x + 1)
-        ch = {n: np.frombuffer(b, np.float32).reshape(shape) for n, b in zip(names, raw)}
-        written = {n: np.float16 if str(header["channels"][n].type) == "HALF" else np.float32
-                   for n in (PARTS[part][0] for part in parts)}
-        display = header["displayWindow"]
-        units = header.get("sogt_units", b"").decode()
-        ids = {k: int(header[f"sogt_{k}"]) for k in ("obj_id", "gt_id")}
+            ch = {n: c.pixels for n, c in exr.channels().items()}
+            (x1, y1), (x2, y2) = (tuple(int(v) for v in corner) for corner in header["dataWindow"])
+            (d0x, d0y), (d1x, d1y) = (tuple(int(v) for v in corner) for corner in header["displayWindow"])
+            units = header.get("sogt_units", "")
+            ids = {k: int(header[f"sogt_{k}"]) for k in ("obj_id", "gt_id")}
     except Exception:
         raise SogtError(f"cannot read target EXR {path}") from None
     if units != "mm":
         raise SogtError(f"target EXR {path} is not in mm (sogt_units {units!r})")
-    if not (display.min.x == display.min.y == 0 and 0 <= box.min.x <= box.max.x <= display.max.x
-            and 0 <= box.min.y <= box.max.y <= display.max.y):
-        raise SogtError(f"target EXR {path}: its crop [{box.min.x}, {box.min.y}, {box.max.x}, {box.max.y}] "
-                        f"lies outside its {display.max.x + 1}x{display.max.y + 1} image")
+    if not (d0x == d0y == 0 and 0 <= x1 <= x2 <= d1x and 0 <= y1 <= y2 <= d1y):
+        raise SogtError(f"target EXR {path}: its crop [{x1}, {y1}, {x2}, {y2}] lies outside its {d1x + 1}x{d1y + 1} image")
+    shape = (y2 - y1 + 1, x2 - x1 + 1)
+    for name in (n for part in parts for n in PARTS[part]):
+        if name not in ch or ch[name].shape != shape or ch[name].dtype not in (np.float16, np.float32):
+            raise SogtError(f"target EXR {path} lacks the channel {name} of its crop, as float")
     out: dict = {}
     for part in parts:
         stack = [ch[n] for n in PARTS[part]]
         if part in ("p0", "q6"):
-            out[part] = np.stack(stack, axis=-1).astype(written[PARTS[part][0]], copy=False)
+            out[part] = np.stack(stack, axis=-1)
         elif part == "valid":
             out[part] = np.stack(stack, axis=-1) > 0.5
         else:
             out[part] = stack[0] > 0.5
-    return InstanceTargets(ids["gt_id"], ids["obj_id"], [box.min.x, box.min.y, box.max.x, box.max.y],
-                           out.get("p0"), out.get("mask_full"), out.get("mask_visib"), q6=out.get("q6"),
-                           valid=out.get("valid"), image_size=(display.max.x + 1, display.max.y + 1))
+    return InstanceTargets(ids["gt_id"], ids["obj_id"], [x1, y1, x2, y2], out.get("p0"), out.get("mask_full"),
+                           out.get("mask_visib"), q6=out.get("q6"), valid=out.get("valid"),
+                           image_size=(d1x + 1, d1y + 1))
