@@ -190,20 +190,23 @@ def show(dataset_dir, split, n, out, models_dir):
 
 
 def _scene_ids(text: str | None) -> list[int] | None:
-    """'0-3,7' -> [0, 1, 2, 3, 7]."""
+    """'0-3,7' -> [0, 1, 2, 3, 7]; scene ids are BOP's six digits (0 to MAX_SCENE_ID)."""
+    from .bop.paths import MAX_SCENE_ID
+
     if not text:
         return None
-    out = []
+    out = set()
     try:
         for part in text.replace(" ", "").split(","):
-            lo, _, hi = part.partition("-")
-            ids = range(int(lo), int(hi or lo) + 1)
-            if not ids:
+            lo, dash, hi = part.partition("-")
+            lo, hi = int(lo), int(hi) if dash else int(lo)
+            if not 0 <= lo <= hi <= MAX_SCENE_ID:
                 raise ValueError
-            out += list(ids)
+            out.update(range(lo, hi + 1))
     except ValueError:
-        raise SogtError(f"--scenes takes ids and ascending ranges like 0-3,7, got '{text}'") from None
-    return out
+        raise SogtError(f"--scenes takes scene ids (0 to {MAX_SCENE_ID}) and ascending ranges like 0-3,7, "
+                        f"got '{text}'") from None
+    return sorted(out)
 
 
 def _torch_or_exit():

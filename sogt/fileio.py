@@ -166,6 +166,9 @@ def read_text(path: str | os.PathLike, what: str = "file", most_bytes: int = MAX
     file raises SogtError."""
     path = Path(path)
     data = read_bytes(path, what, most_bytes)
+    if data.startswith(b"\xef\xbb\xbf"):  # Excel's "CSV UTF-8", Notepad's "UTF-8 with BOM"
+        raise SogtError(f"{path} starts with a UTF-8 byte-order mark, which JSON, TOML and bop_toolkit's "
+                        f"CSV reader do not take; save it as UTF-8 without one")
     try:
         return data.decode("utf-8")
     except UnicodeDecodeError as exc:

@@ -177,3 +177,26 @@ def test_train_with_a_wrong_data_folder_says_so_at_once(capsys, tmp_path):
     proc = subprocess.run([sys.executable, "-c", code, str(tmp_path / "nothing"), str(tmp_path / "run")],
                           capture_output=True, text=True, cwd=Path(__file__).parents[1])
     assert proc.stdout.split() == ["2", "False"], proc.stdout + proc.stderr
+
+
+def test_check_of_a_split_without_instances_passes_and_says_so(capsys, dataset):
+    scene = dataset / "train_pbr" / "000000"
+    for name in ("scene_gt.json", "scene_gt_info.json"):
+        data = json.loads((scene / name).read_text())
+        (scene / name).write_text(json.dumps({k: [] for k in data}))
+    code, _ = run_cli(capsys, "check", str(dataset))
+    out = capsys.readouterr().out
+    assert code == 0, out
+
+
+def test_estimates_of_objects_not_in_their_image_are_announced(capsys, dataset, tmp_path):
+    gt = json.loads((dataset / "train_pbr" / "000000" / "scene_gt.json").read_text())
+    g = gt["0"][0]
+    rows = [f"0,0,{g['obj_id']},1.0,{' '.join(map(str, g['cam_R_m2c']))},{' '.join(map(str, g['cam_t_m2c']))},-1",
+            "0,0,42,1.0,1 0 0 0 1 0 0 0 1,0 0 500,-1", "7,0,1,1.0,1 0 0 0 1 0 0 0 1,0 0 500,-1"]
+    csv = tmp_path / "r.csv"
+    csv.write_text("scene_id,im_id,obj_id,score,R,t,time\n" + "\n".join(rows) + "\n")
+    code, err = run_cli(capsys, "eval", "--data", str(dataset), "--split", "train_pbr", "--results", str(csv), "--no-vsd")
+    assert code == 0
+    assert err.startswith("warning: 2 of 3 estimates name an object that is not in their image") and \
+        "first: scene 0 image 0 obj_id 42" in err, err

@@ -370,3 +370,26 @@ def test_sopose_pickles_load_in_numpy_1(both_run, numpy1_python):
         a = d.get("xyz_crop", d.get("occ_crop"))
         expected = f"{path} {a.dtype.str} {a.shape} {d['xyxy']} {hashlib.sha256(a.tobytes()).hexdigest()}"
         assert line == expected
+
+
+def test_a_target_exr_with_a_corrupt_attribute_name_is_refused_not_a_crash(tmp_path):
+    """The fuzzer's find: one flipped byte in the name of the lineOrder attribute made the older
+    OpenEXR binding segfault. Read in a child process, so that a crash fails the test."""
+    from sogt.bop.targets_exr import write_target_exr
+
+    h, w = 8, 6
+    good = tmp_path / "good.exr"
+    write_target_exr(good, [10, 20, 10 + w - 1, 20 + h - 1], (64, 48), np.ones((h, w, 3)), np.ones((h, w, 6)),
+                     np.ones((h, w, 3), bool), np.ones((h, w), bool), np.ones((h, w), bool),
+                     {"obj_id": 1, "scene_id": 0, "im_id": 0, "gt_id": 0})
+    raw = bytearray(good.read_bytes())
+    at = raw.index(b"lineOrder\0") + 6
+    raw[at] ^= 0xD3
+    bad = tmp_path / "bad.exr"
+    bad.write_bytes(bytes(raw))
+    code = ("import sys\nfrom sogt.bop.targets_exr import read_target_exr\nfrom sogt.errors import SogtError\n"
+            "read_target_exr(sys.argv[1])\ntry:\n    read_target_exr(sys.argv[2])\nexcept SogtError as e:\n    print(e)")
+    proc = subprocess.run([sys.executable, "-c", code, str(good), str(bad)], capture_output=True, text=True,
+                          cwd=ROOT, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-500:]
+    assert proc.stdout.strip() == f"cannot read target EXR {bad}"

@@ -96,8 +96,11 @@ def scene_dir(split_path: str | Path, scene_id: int) -> Path:
     return Path(split_path) / scene_name(scene_id)
 
 
+MAX_SCENE_ID = 999999  # scene folders have six digits
+
+
 def is_scene_name(name: str) -> bool:
-    return len(name) == 6 and name.isdigit()
+    return len(name) == 6 and name.isdigit() and name.isascii()
 
 
 def eval_models_dir(dataset_dir: str | Path) -> Path:

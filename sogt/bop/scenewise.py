@@ -61,6 +61,8 @@ def split_dir(dataset_dir: str | Path, split: str) -> Path:
     dataset_dir = existing_dataset(dataset_dir)
     if not dataset_dir.is_dir():
         raise SogtError(f"{dataset_dir} is a file, not a dataset folder")
+    if not paths.is_split_name(split):
+        raise SogtError(f"--split '{split}' must be a plain folder name (train_pbr, test, ...), not a path")
     path = dataset_dir / split
     if not path.is_dir():
         found = sorted(p.name for p in dataset_dir.iterdir() if p.is_dir() and list_scene_dirs(p))

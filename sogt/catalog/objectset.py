@@ -117,7 +117,7 @@ def load_models_dir(
                   for k in ("vertices", "hull", "bound") if k in arrays}
         info = None if infos is None else infos[obj_id]
         if info is not None:
-            _check_units_against_info(scaled["vertices"], info, path)
+            _check_units_against_info(scaled["vertices"], info, path, scale)
         objects[obj_id] = object_from_arrays(
             scaled["vertices"], arrays["faces"], obj_id, info=info, source=str(path), symmetries=info is None,
             colors=arrays.get("colors"), uv=arrays.get("uv"), texture=arrays.get("texture"), hull=scaled.get("hull"),
@@ -128,13 +128,14 @@ def load_models_dir(
     )
 
 
-def _check_units_against_info(vertices: np.ndarray, info: dict, path: Path) -> None:
-    """A mesh whose extent disagrees with models_info by 10x or more is in the wrong units."""
+def _check_units_against_info(vertices: np.ndarray, info: dict, path: Path, scale: float = 1.0) -> None:
+    """A mesh (its vertices times `scale`) whose extent disagrees with models_info by 2x or
+    more is in the wrong units; the message gives the --scale that would fit."""
     size = np.ptp(np.asarray(vertices), axis=0).max()
     expected = max(info["size_x"], info["size_y"], info["size_z"])
     if expected > 0 and not (0.5 < size / expected < 2.0):
-        ratio = expected / size if size > 0 else float("inf")
-        raise SogtError(
-            f"mesh {path} is {size:.4g} across but models_info says {expected:.4g} mm; "
-            f"wrong units? pass --scale {ratio:.4g}"
-        )
+        fits = scale * expected / size if size > 0 else float("inf")
+        fits = float(f"{fits:.4g}")
+        hint = "pass --scale 1 (the default)" if fits == 1 else f"pass --scale {fits:.4g}"
+        raise SogtError(f"mesh {path} is {size:.4g} across at --scale {scale:g} but models_info says "
+                        f"{expected:.4g} mm; wrong units? {hint}")

@@ -13,6 +13,7 @@ published ones); "opencv" samples at (u, v), the convention of the images themse
 
 from __future__ import annotations
 
+import warnings
 from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,7 +23,7 @@ import numpy as np
 from ..bop import paths
 from ..bop.scenewise import SceneReader, image_size, list_scene_dirs, split_dir
 from ..catalog.objectset import load_models_dir
-from ..errors import SogtError
+from ..errors import SogtError, SogtWarning
 from ..camera import project, transform
 from ..linalg import matvec
 from . import metrics as M
@@ -200,6 +201,7 @@ def score_results(estimates: list[Estimate], data_dir, split: str, obj_ids=None,
     for e in estimates:
         by_image[(e.scene_id, e.im_id, e.obj_id)].append(e)
     gts_by_image = defaultdict(list)
+    present = set()  # (scene_id, im_id, obj_id) of every GT instance, however little seen
     cameras = {}  # (scene_id, im_id) -> K
     wanted_scenes, scenes = scenes, {}
     for scene_dir in list_scene_dirs(split_path):
@@ -213,11 +215,19 @@ def score_results(estimates: list[Estimate], data_dir, split: str, obj_ids=None,
             frame = scene.frame(im_id)
             cameras[(scene.scene_id, im_id)] = frame.K
             for ins, info in zip(frame.instances, scene.gt_info(im_id)):
+                present.add((scene.scene_id, im_id, ins.obj_id))
                 if (obj_ids is None or ins.obj_id in obj_ids) and info.visib_fract >= visib_min:
                     gts_by_image[(scene.scene_id, im_id, ins.obj_id)].append(
                         GroundTruth(scene.scene_id, im_id, ins.gt_id, ins.obj_id, ins.R, ins.t))
     if not gts_by_image:
         raise SogtError(f"no GT instance with visib_fract >= {visib_min} in {split_path} (scenes {wanted_scenes or 'all'})")
+    unmatched = [e for e in estimates if (e.scene_id, e.im_id, e.obj_id) not in present
+                 and (obj_ids is None or e.obj_id in obj_ids) and (wanted_scenes is None or e.scene_id in wanted_scenes)]
+    if unmatched:  # BOP ignores them; so many at once is a wrong split or id mapping
+        e = unmatched[0]
+        warnings.warn(f"{len(unmatched)} of {len(estimates)} estimates name an object that is not in their image "
+                      f"of {split_path} (first: scene {e.scene_id} image {e.im_id} obj_id {e.obj_id}); "
+                      f"wrong split, ids or scenes?", SogtWarning, stacklevel=2)
     used = sorted({k[2] for k in gts_by_image})
     models_dir = Path(models_dir) if models_dir else paths.eval_models_dir(data_dir)
     scorer = Scorer(load_models_dir(models_dir, used), use_vsd,

@@ -116,6 +116,10 @@ def run_check(
     used = set().union(*(s.obj_ids for s in scenes))
     if used - available:
         report.errors.append(f"scene_gt uses obj_id {sorted(used - available)} with no model")
+    if not used & available:
+        report.warnings.append(f"{split_path} holds no GT instance of a model in {models_dir}: "
+                               f"only its JSON files were checked")
+        return report
     objset = load_models_dir(models_dir, sorted(used & available), scale)
     caster = RayCaster(objset.objects, variant)
     W, H = image_size(dataset_dir, scenes[0])

@@ -354,7 +354,7 @@ def prepare_render(
     if rgb_format not in paths.RGB_FORMATS:
         raise SogtError(f"--image-format is {' or '.join(paths.RGB_FORMATS)}, not '{rgb_format}'")
     if not paths.is_split_name(split):
-        raise SogtError(f"--split '{split}' must be a plain folder name")
+        raise SogtError(f"--split '{split}' must be a plain folder name (train_pbr, test, ...), not a path")
     variant_name = choose_variant(variant)
     overrides = dict(recipe_overrides or {})
     if spp is not None:

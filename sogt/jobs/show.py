@@ -119,6 +119,8 @@ def run_show(dataset_dir: str | Path, split: str = "train_pbr", n: int = 4, out:
     dataset_dir = Path(dataset_dir)
     split_path = split_dir(dataset_dir, split)
     out = Path(out) if out else dataset_dir / "sheets"
+    if out.exists() and not out.is_dir():
+        raise SogtError(f"{out} is a file, not a folder")
     objset = load_models_dir(models_dir or dataset_dir / paths.MODELS)
     sheets = []
     for scene_dir in list_scene_dirs(split_path):

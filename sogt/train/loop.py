@@ -39,6 +39,8 @@ COSINE_FROM = 0.72  # SO-Pose/GDR-Net: flat lr, then cosine annealing over the l
 CLIP_GRAD = 10.0  # SO-Pose's global gradient-norm clip (its float32 path)
 WARMUP, WARMUP_FACTOR = 1000, 0.001  # GDR-Net's linear warm-up: 1,000 iterations from 0.1% of the lr
 CHECKPOINT, PREVIOUS = "last.pt", "previous.pt"  # PREVIOUS: the checkpoint CHECKPOINT replaced
+CONFIG, LOG = "config.json", "log.csv"
+RUN_FILES = (CHECKPOINT, PREVIOUS, CONFIG, LOG)  # all a run folder holds
 RUN_LOCK = ".sogt-train.lock"  # held by the process that writes the run folder
 
 
@@ -342,6 +344,11 @@ def _train(cfg: TrainConfig, resume: bool, show_progress: bool, log_every: int, 
     if ckpt_path.exists() and not resume:
         raise SogtError(f"{out} already holds a run; pass --resume to continue it or choose a new --out")
     state = read_checkpoint(ckpt_path, device) if ckpt_path.exists() else None
+    if state is None and out.is_dir():  # a dataset, or another tool's folder, is not a run folder
+        others = sorted(p.name for p in out.iterdir() if not p.name.startswith(".") and p.name not in RUN_FILES)
+        if others:
+            raise SogtError(f"{out} is not empty ({', '.join(others[:3])}{', ...' if len(others) > 3 else ''}) and "
+                            f"holds no sogt run: train into a new or empty --out")
     if rank == 0:
         ensure_writable_dir(out)
         held.enter_context(locks.hold(out / RUN_LOCK, f"another `sogt train` (pid {{pid}}) is running in {out}; "
@@ -381,8 +388,8 @@ def _train(cfg: TrainConfig, resume: bool, show_progress: bool, log_every: int, 
         ddp = torch.nn.parallel.DistributedDataParallel(net, device_ids=[local_rank] if device.type == "cuda" else None)
 
     if rank == 0:
-        write_json(out / "config.json", {**asdict(cfg), "net_config": asdict(net.cfg), "obj_ids": table.obj_ids})
-    log_path = out / "log.csv"
+        write_json(out / CONFIG, {**asdict(cfg), "net_config": asdict(net.cfg), "obj_ids": table.obj_ids})
+    log_path = out / LOG
     if rank == 0 and state is not None:
         trim_log(log_path, step)
     log_file = open(log_path, "a", newline="") if rank == 0 else None
