@@ -32,7 +32,11 @@ def write_results(path: str | Path, estimates: list[Estimate]) -> None:
     """Write a BOP results CSV atomically."""
     buf = io.StringIO()
     buf.write(",".join(COLUMNS) + "\n")
-    for e in estimates:
+    for n, e in enumerate(estimates, start=2):
+        RESULT_ROW.convert({"scene_id": int(e.scene_id), "im_id": int(e.im_id), "obj_id": int(e.obj_id),
+                            "score": float(e.score), "R": np.asarray(e.R, float).ravel().tolist(),
+                            "t": np.asarray(e.t, float).ravel().tolist(), "time": float(e.time)},
+                           f"line {n} of {path} to write")
         R = " ".join(f"{x:.8f}" for x in np.asarray(e.R, float).ravel())
         t = " ".join(f"{x:.6f}" for x in np.asarray(e.t, float).ravel())
         buf.write(f"{e.scene_id},{e.im_id},{e.obj_id},{e.score:.6f},{R},{t},{e.time:.6f}\n")

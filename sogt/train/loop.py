@@ -340,6 +340,9 @@ def _train(cfg: TrainConfig, resume: bool, show_progress: bool, log_every: int, 
     # The data and the weights are checked before the run folder is made.
     table, dataset = make_dataset(cfg, sample_cfg, proto.n_regions)
     net = SOPoseNet(net_config(cfg, len(table.obj_ids)), cfg.backbone_weights).to(device)
+    # The checkpoints' plain fields as read_checkpoint will check them, before the first step.
+    CHECKPOINT_HEAD.convert({"step": 0, "epoch": 0, "in_epoch": 0, "config": asdict(cfg),
+                             "net_config": asdict(net.cfg), "obj_ids": table.obj_ids}, f"the checkpoints of {out}")
     ckpt_path = out / CHECKPOINT
     if ckpt_path.exists() and not resume:
         raise SogtError(f"{out} already holds a run; pass --resume to continue it or choose a new --out")
