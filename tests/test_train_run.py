@@ -372,7 +372,7 @@ def test_cli_errors_exit_2(tmp_path, rendered):
     bad = tmp_path / "bad.csv"
     bad.write_text("scene_id,im_id,obj_id,score,R,t,time\n0,0,1,1.0,1 0 0,0 0 0,-1\n")
     r = run_cli("eval", "--results", bad, "--data", rendered, "--split", "train_pbr")
-    assert r.returncode == 2 and "malformed" in r.stderr
+    assert r.returncode == 2 and "bad.csv:2 R: expected a list of length >= 9" in r.stderr
     r = run_cli("train", "--data", tmp_path / "nothing", "--out", tmp_path / "run")
     assert r.returncode == 2 and r.stderr.startswith("error:")
 
