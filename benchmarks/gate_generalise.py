@@ -6,7 +6,7 @@ distractors), the last `--test-scenes` scene folders held out. `sogt train --pre
 with augmentation on the others; every held-out instance with visib_fract >= 0.1 is
 predicted in its exact visible box (sogt.testing.gt_box_pose_errors) and scored: ADD 0.1d
 and 0.05d, median rotation and translation errors, against the chance level (a random
-rotation: 126.5 deg median).
+rotation: 132.3 deg median).
 
 Run: python3 benchmarks/gate_generalise.py [--images 600] [--images-per-scene 100] [--steps 2000]
      [--data DIR (reuse a render of this script)] [--run DIR (keep the run; a stopped one resumes)]

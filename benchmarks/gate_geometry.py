@@ -12,7 +12,7 @@ rotation in its place, which shows the half that limits ADD.
 
 The RGB is no input of this chain, so the scenes are sogt.testing's ray-cast ones (random
 poses of demo objects 1-3, exact masks and depth) with `sogt targets`' targets. The chance
-level, a random rotation, is 126.5 deg median.
+level, a random rotation, is 132.3 deg median.
 
 Run: python3 benchmarks/gate_geometry.py [--train-images 6000] [--crops 3] [--steps 30000]
      [--preset cpu-mini] [--coords crop|image] [--threads N] [--keep DIR]
@@ -176,7 +176,7 @@ def main():
     seen, held = (evaluate(net, data, table, n_regions, models, args.coords) for data in (train, test))
     ok = held["median_rot_deg"] <= 10.0 and held["add_0.1d"] >= 0.5
     print(f"[gate 1] training: median rotation {seen['median_rot_deg']:.2f} deg, ADD(-S) 0.1d {100 * seen['add_0.1d']:.1f}%")
-    print(f"[gate 1] held-out: median rotation {held['median_rot_deg']:.2f} deg (chance 126.5), "
+    print(f"[gate 1] held-out: median rotation {held['median_rot_deg']:.2f} deg (chance 132.3), "
           f"ADD(-S) 0.1d {100 * held['add_0.1d']:.1f}% over {held['instances']} instances -> "
           f"{'PASS' if ok else 'FAIL'} (<= 10 deg and >= 50%)")
     print(f"[gate 1] held-out ADD 0.1d with the GT translation {100 * held['add_0.1d_gt_t']:.1f}%, with the GT "

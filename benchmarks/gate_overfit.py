@@ -5,7 +5,7 @@ The images are `sogt render` PBR scenes with ONE target object each (demo object
 duck, among the recipe's distractors), so 50 images hold about 50 instances. The network
 sees them without augmentation, as an overfit should; each pose is predicted in the
 instance's exact visible box (sogt.testing.gt_box_pose_errors) and matched to its own
-instance. Chance level: a random rotation, 126.5 deg median.
+instance. Chance level: a random rotation, 132.3 deg median.
 
 Run: python3 benchmarks/gate_overfit.py [--images 50] [--steps 1500] [--data DIR (reuse a render)]
 """

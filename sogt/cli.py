@@ -303,7 +303,8 @@ def evaluate(data, split, checkpoint, detections, results, csv_out, objects, sce
         estimates = predict(checkpoint, data, split, detections, seed, scenes=_scene_ids(scenes))
         csv_out = csv_out or str(Path(checkpoint).with_name(f"results_{split}.csv"))
         write_results(csv_out, estimates)
-        click.echo(f"wrote {len(estimates)} estimates to {csv_out}")
+        click.echo(f"wrote {len(estimates)} estimates to {csv_out}, one per box; the table scores those of the "
+                   f"instances BOP scores (n)")
     else:
         estimates = read_results(results)
     scores = score_results(estimates, data, split, _ids(objects), use_vsd=not no_vsd, scenes=_scene_ids(scenes),

@@ -12,6 +12,7 @@ from .bop import paths, records
 from .bop.writer import write_models
 from .camera import pixel_rays
 from .catalog.objectset import ObjectSet
+from .eval.metrics import RANDOM_ROTATION_MEDIAN_DEG
 from .fileio import write_json
 from .gt import first_hit, gt_infos, instance_masks
 
@@ -179,12 +180,11 @@ def make_material_folder(root: str | Path, materials: dict[str, tuple[str, ...]]
     return root
 
 
-CHANCE_ROTATION_DEG = 126.5  # the median rotation error of a uniformly random rotation
 
 
 def pose_summary(errors: dict) -> str:
     """One line of gt_box_pose_errors' figures: median rotation and translation errors and
     ADD(-S) recalls at 0.1 and 0.05 diameters."""
-    return (f"median rotation {np.median(errors['rot_deg']):6.2f} deg (chance {CHANCE_ROTATION_DEG}), translation "
+    return (f"median rotation {np.median(errors['rot_deg']):6.2f} deg (chance {RANDOM_ROTATION_MEDIAN_DEG:.1f}), translation "
             f"{np.median(errors['t_mm']):6.1f} mm, ADD(-S) 0.1d {100 * np.mean(errors['add_d'] < 0.1):5.1f}%, "
             f"0.05d {100 * np.mean(errors['add_d'] < 0.05):5.1f}% over {len(errors['add_d'])} instances")

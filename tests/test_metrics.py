@@ -170,9 +170,12 @@ def test_scoring_gt_as_estimates_gives_full_recall(rendered, tmp_path):
     back = read_results(tmp_path / "r.csv")
     assert len(back) == len(ests) and np.allclose(back[3].R, ests[3].R, atol=1e-8)
     scores = score_results(back, rendered, "train_pbr")
-    for key, value in scores["overall"].items():
-        if key != "instances":
+    overall = scores["overall"]
+    for key, value in overall.items():
+        if key not in ("instances", "estimated", "median_re_deg", "median_te_mm"):
             assert value == pytest.approx(1.0, abs=2e-3), key
+    assert overall["estimated"] == overall["instances"] and overall["median_re_deg"] < 1e-3
+    assert overall["median_te_mm"] < 1e-3
     # Move every estimate by 6% of its object's diameter along x: ADD(-S) 0.05d fails, 0.1d holds.
     from sogt.catalog.objectset import load_models_dir
 
@@ -186,3 +189,21 @@ def test_scoring_gt_as_estimates_gives_full_recall(rendered, tmp_path):
         else:
             assert v["ADD(-S)_0.05d"] == 0.0 and v["ADD(-S)_0.1d"] == 1.0, obj_id
     assert np.isnan(s2["overall"]["AR_VSD"]) and 0.0 < s2["overall"]["AR_MSSD"] < 1.0
+    shifts = [0.06 * objs[e.obj_id].diameter for e in moved]
+    assert s2["overall"]["median_te_mm"] == pytest.approx(np.median(shifts), rel=1e-6)
+    # Turn every estimate by 10 degrees about the camera's z axis: the median rotation error is 10.
+    turn = Rotation.from_euler("z", 10, degrees=True).as_matrix()
+    turned = [Estimate(e.scene_id, e.im_id, e.obj_id, e.score, turn @ e.R, e.t) for e in back]
+    s3 = score_results(turned, rendered, "train_pbr", use_vsd=False)
+    assert s3["overall"]["median_re_deg"] == pytest.approx(10.0, abs=1e-4)
+    # Half of them without an estimate: more than half missing makes the median infinite.
+    s4 = score_results(back[: len(back) // 3], rendered, "train_pbr", use_vsd=False)
+    assert s4["overall"]["estimated"] < s4["overall"]["instances"] / 2 and s4["overall"]["median_re_deg"] == np.inf
+
+
+def test_the_chance_rotation_error_is_the_median_angle_of_a_random_rotation():
+    """The angle of a uniform random rotation has CDF (θ - sin θ)/π; 200,000 samples agree."""
+    theta = np.radians(M.RANDOM_ROTATION_MEDIAN_DEG)
+    assert (theta - np.sin(theta)) / np.pi == pytest.approx(0.5, abs=1e-5)
+    angles = Rotation.random(200_000, random_state=0).magnitude()
+    assert np.degrees(np.median(angles)) == pytest.approx(M.RANDOM_ROTATION_MEDIAN_DEG, abs=0.3)

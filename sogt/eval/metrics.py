@@ -19,6 +19,9 @@ BOP_FRACTIONS = np.arange(0.05, 0.51, 0.05)  # VSD τ and θ, MSSD × diameter
 MSPD_PX = np.arange(5, 51, 5)  # at an image width of 640
 VSD_DELTA_MM = 15.0
 AUC_MAX_MM = 100.0  # PoseCNN's curve, 0 to 10 cm
+# The median angle of a uniformly random rotation, the chance level of a rotation error: the
+# angle's CDF is (θ - sin θ) / π, which is 1/2 at θ = 2.30988 rad.
+RANDOM_ROTATION_MEDIAN_DEG = 132.346
 
 
 def add(R_e, t_e, R_g, t_g, pts) -> float:

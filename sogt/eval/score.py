@@ -58,14 +58,24 @@ def greedy_match(errors: np.ndarray, correct: np.ndarray) -> np.ndarray:
     return matched
 
 
-def matched_errors(errors: np.ndarray) -> np.ndarray:
-    """(E, G) -> (G,) the error of the estimate each GT instance is matched to (inf if none)."""
-    out = np.full(errors.shape[1], np.inf)
-    free = np.ones(errors.shape[1], bool)
+def matched_estimates(errors: np.ndarray) -> np.ndarray:
+    """(E, G) errors of score-sorted estimates -> (G,) the estimate each GT instance is matched
+    to, greedily by the least error (-1 if none)."""
+    out = np.full(errors.shape[1], -1)
     for e in range(errors.shape[0]):
+        free = out < 0
         if free.any():
-            g = np.flatnonzero(free)[np.argmin(errors[e, free])]
-            out[g], free[g] = errors[e, g], False
+            out[np.flatnonzero(free)[np.argmin(errors[e, free])]] = e
+    return out
+
+
+def matched_errors(errors: np.ndarray, by: np.ndarray | None = None) -> np.ndarray:
+    """(E, G) -> (G,) the error of the estimate each GT instance is matched to (by the errors
+    `by`, default these; inf if none)."""
+    match = matched_estimates(errors if by is None else by)
+    out = np.full(errors.shape[1], np.inf)
+    hit = match >= 0
+    out[hit] = errors[match[hit], np.flatnonzero(hit)]
     return out
 
 
@@ -172,8 +182,10 @@ def criteria(err: dict, diameter: float, symmetric: bool):
             yield f"vsd@{tau:.2f}@{th:.2f}", err["vsd"][..., a], err["vsd"][..., a] < th
 
 
-def summarise(flags: dict, add_s: list, add_ms: list, has_vsd: bool) -> dict:
-    """Recalls in [0, 1] from per-instance correctness flags {criterion: [bool]}."""
+def summarise(flags: dict, add_s: list, add_ms: list, has_vsd: bool, re_deg: list, te_mm: list) -> dict:
+    """Recalls in [0, 1] from per-instance correctness flags {criterion: [bool]}; the median
+    rotation (degrees) and translation (mm) errors of the estimates matched to the GT
+    instances by ADD(-S) (an instance without one counts as infinite)."""
     def mean(prefix):
         vals = [np.mean(v) for k, v in flags.items() if k.startswith(prefix)]
         return float(np.mean(vals)) if vals else float("nan")
@@ -187,6 +199,9 @@ def summarise(flags: dict, add_s: list, add_ms: list, has_vsd: bool) -> dict:
     parts = [out["AR_MSSD"], out["AR_MSPD"]] + ([out["AR_VSD"]] if has_vsd else [])
     out["AR"] = float(np.mean(parts))
     out["instances"] = len(add_s)
+    out["estimated"] = int(np.isfinite(add_ms).sum())
+    out["median_re_deg"] = float(np.median(re_deg)) if re_deg else float("nan")
+    out["median_te_mm"] = float(np.median(te_mm)) if te_mm else float("nan")
     return out
 
 
@@ -236,7 +251,7 @@ def score_results(estimates: list[Estimate], data_dir, split: str, obj_ids=None,
     width = image_wh[0]
 
     flags = defaultdict(lambda: defaultdict(list))
-    aucs = defaultdict(lambda: ([], []))
+    aucs = defaultdict(lambda: ([], [], [], []))  # ADD-S, ADD(-S), rotation and translation errors
     has_vsd = use_vsd and all((s.path / "depth").is_dir() for s in scenes.values())
     depth_of = {}  # the test depth of the current image, read once for all its objects
     for (scene_id, im_id, obj_id), gts in sorted(gts_by_image.items()):
@@ -251,15 +266,19 @@ def score_results(estimates: list[Estimate], data_dir, split: str, obj_ids=None,
         diameter = scorer.objset[obj_id].diameter
         for name, e, ok in criteria(err, diameter, scorer.symmetric[obj_id]):
             flags[obj_id][name] += greedy_match(e, ok).tolist()
+        adds = add_s(err, scorer.symmetric[obj_id])
         aucs[obj_id][0].extend(matched_errors(err["adi"]).tolist())
-        aucs[obj_id][1].extend(matched_errors(add_s(err, scorer.symmetric[obj_id])).tolist())
+        aucs[obj_id][1].extend(matched_errors(adds).tolist())
+        aucs[obj_id][2].extend(matched_errors(err["re"], by=adds).tolist())
+        aucs[obj_id][3].extend(matched_errors(err["te"], by=adds).tolist())
 
-    per_object = {str(o): summarise(flags[o], *aucs[o], has_vsd) for o in sorted(flags)}
+    per_object = {str(o): summarise(flags[o], *aucs[o][:2], has_vsd, *aucs[o][2:]) for o in sorted(flags)}
     merged = defaultdict(list)
     for o in flags:
         for k, v in flags[o].items():
             merged[k] += v
-    overall = summarise(merged, sum((aucs[o][0] for o in aucs), []), sum((aucs[o][1] for o in aucs), []), has_vsd)
+    overall = summarise(merged, *(sum((aucs[o][k] for o in aucs), []) for k in (0, 1)), has_vsd,
+                        *(sum((aucs[o][k] for o in aucs), []) for k in (2, 3)))
     return {"overall": overall, "per_object": per_object}
 
 
@@ -268,18 +287,35 @@ def json_scores(scores: dict) -> dict:
     strict JSON has no NaN."""
     if isinstance(scores, dict):
         return {k: json_scores(v) for k, v in scores.items()}
-    if isinstance(scores, float) and scores != scores:
+    if isinstance(scores, float) and not np.isfinite(scores):  # inf: a median with most instances unmatched
         return None
     return scores
 
 
+TABLE_LEGEND = f"""\
+n: the GT instances scored (visib_fract >= 0.1, as BOP scores them); est: how many of them an
+  estimate was matched to (an object's estimates beyond its n in an image are not scored).
+ADD(-S) 0.02d 0.05d 0.1d: % of instances within that fraction of the object's diameter (ADD-S
+  for objects with symmetries); 2°2cm, 5°5cm: % within both the angle and the distance.
+AUC-S, AUC: area under the accuracy curve of ADD-S and ADD(-S) from 0 to 10 cm, in %.
+VSD, MSSD, MSPD: the BOP challenge's average recalls of each error, in % (VSD - when skipped);
+  AR: their mean.
+rot °, trans mm: median rotation and translation errors of the matched estimates (inf when
+  most instances have none); chance is {M.RANDOM_ROTATION_MEDIAN_DEG:.0f}°, the median angle of a random rotation."""
+
+
 def format_table(scores: dict) -> str:
-    """A text table like the paper's: one row per object and the overall row, in percent."""
+    """A text table like the paper's: one row per object and the overall row, recalls in
+    percent, median errors in degrees and mm; then TABLE_LEGEND."""
     cols = ["ADD(-S)_0.02d", "ADD(-S)_0.05d", "ADD(-S)_0.1d", "2deg2cm", "5deg5cm", "AUC_ADD-S", "AUC_ADD(-S)",
             "AR_VSD", "AR_MSSD", "AR_MSPD", "AR"]
     heads = ["0.02d", "0.05d", "0.1d", "2°2cm", "5°5cm", "AUC-S", "AUC", "VSD", "MSSD", "MSPD", "AR"]
-    lines = ["obj_id    n " + " ".join(f"{h:>6}" for h in heads)]
+    groups = [("ADD(-S) %", 3), ("n°n cm %", 2), ("AUC %", 2), ("BOP recall %", 4)]
+    top = " " * 16 + "".join(f" {name:^{7 * n - 1}}" for name, n in groups) + f" {'median error':^16}"
+    lines = [top.rstrip(), "obj_id    n  est " + " ".join(f"{h:>6}" for h in heads) + "  rot °  trans mm"]
     rows = [(k, v) for k, v in scores["per_object"].items()] + [("all", scores["overall"])]
+    cell = lambda x, w: f"{x:{w}.1f}" if x == x else f"{'-':>{w}}"  # noqa: E731 (NaN: not scored)
     for name, v in rows:
-        lines.append(f"{name:>6} {v['instances']:>4} " + " ".join(f"{100 * v[c]:6.1f}" for c in cols))
-    return "\n".join(lines)
+        lines.append(f"{name:>6} {v['instances']:>4} {v['estimated']:>4} " + " ".join(cell(100 * v[c], 6) for c in cols)
+                     + f" {cell(v['median_re_deg'], 6)} {cell(v['median_te_mm'], 9)}")
+    return "\n".join(lines + ["", TABLE_LEGEND])
