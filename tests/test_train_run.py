@@ -392,3 +392,25 @@ def test_ddp_under_torchrun_on_cpu(rendered, tmp_path):
     assert len(rows) == 1  # step 3 (every 10, and the last)
     # log.csv's loss is the mean over the ranks, the value the divergence guard watched
     assert float(rows[0]["loss"]) == pytest.approx(state["guard"]["recent"][-1], rel=1e-6)
+
+
+def test_tensorboard_reads_the_runs_events(rendered, tmp_path):
+    """The event files beside log.csv open in TensorBoard's own reader and hold log.csv's rows;
+    a resume from step 2 drops what the first run logged after it."""
+    pytest.importorskip("tensorboard")
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    run = tmp_path / "run"
+    cfg = TrainConfig(data=str(rendered), out=str(run), scenes=[0], steps=3, **{**MINI, "checkpoint_every": 2})
+    train(cfg, show_progress=False, log_every=1)
+    (run / "previous.pt").replace(run / "last.pt")  # as if killed after logging step 3, before its checkpoint
+    train(TrainConfig(**{**cfg.__dict__, "steps": 4}), resume=True, show_progress=False, log_every=1)
+    rows = list(csv.DictReader(open(run / "log.csv")))
+    events = EventAccumulator(str(run))
+    events.Reload()
+    tags = events.Tags()["scalars"]
+    assert {"loss/loss", "optim/lr", "optim/grad_norm"} <= set(tags)
+    assert {f"loss/{k}" for k in rows[0] if k not in ("step", "epoch", "seconds", "lr", "grad_norm") and rows[0][k]} <= set(tags)
+    loss = events.Scalars("loss/loss")
+    assert [e.step for e in loss] == [int(r["step"]) for r in rows] == [1, 2, 3, 4]
+    assert [e.value for e in loss] == pytest.approx([float(r["loss"]) for r in rows], rel=1e-6)

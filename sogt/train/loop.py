@@ -30,6 +30,7 @@ from ..schema import Count, Id, OpenRecord, Schema
 from .augment import augment_batch
 from .dataset import ObjectTable, SceneDataset, ShardDataset
 from .divergence import DivergenceGuard
+from .events import EVENTS_PREFIX, EventLog
 from .model import PRESETS, NetConfig, SOPoseNet
 from .objective import LossWeights, crop_coords, total_loss
 from .ranger import ranger
@@ -348,7 +349,8 @@ def _train(cfg: TrainConfig, resume: bool, show_progress: bool, log_every: int, 
         raise SogtError(f"{out} already holds a run; pass --resume to continue it or choose a new --out")
     state = read_checkpoint(ckpt_path, device) if ckpt_path.exists() else None
     if state is None and out.is_dir():  # a dataset, or another tool's folder, is not a run folder
-        others = sorted(p.name for p in out.iterdir() if not p.name.startswith(".") and p.name not in RUN_FILES)
+        others = sorted(p.name for p in out.iterdir() if not p.name.startswith((".", EVENTS_PREFIX))
+                        and p.name not in RUN_FILES)
         if others:
             raise SogtError(f"{out} is not empty ({', '.join(others[:3])}{', ...' if len(others) > 3 else ''}) and "
                             f"holds no sogt run: train into a new or empty --out")
@@ -396,6 +398,7 @@ def _train(cfg: TrainConfig, resume: bool, show_progress: bool, log_every: int, 
     if rank == 0 and state is not None:
         trim_log(log_path, step)
     log_file = open(log_path, "a", newline="") if rank == 0 else None
+    events = EventLog(out, step + 1 if state is not None else None) if rank == 0 else None
     writer = None
     bar = progress(cfg.steps, "train", show_progress and rank == 0, unit="step")
     bar.update(step)
@@ -458,6 +461,7 @@ def _train(cfg: TrainConfig, resume: bool, show_progress: bool, log_every: int, 
                             writer.writeheader()
                     writer.writerow(row)
                     log_file.flush()
+                    events.add(row)
                 bar.update(1)
                 bar.set_postfix(loss=f"{last['loss']:.3f}", samples_s=f"{(step - step0) * cfg.batch / (time.perf_counter() - t0):.1f}", refresh=False)
                 if rank == 0 and (step % cfg.checkpoint_every == 0 or step == cfg.steps):
@@ -476,6 +480,8 @@ def _train(cfg: TrainConfig, resume: bool, show_progress: bool, log_every: int, 
         bar.close()
         if log_file is not None:
             log_file.close()
+        if events is not None:
+            events.close()
     return {"steps": step, "seconds": time.perf_counter() - t0, "last": last, "checkpoint": str(ckpt_path)}
 
 
