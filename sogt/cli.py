@@ -6,6 +6,7 @@ import contextlib
 import os
 import sys
 import warnings
+from pathlib import Path
 
 import click
 
@@ -189,7 +190,7 @@ def show(dataset_dir, split, n, out, models_dir):
         click.echo(str(path))
 
 
-def _scene_ids(text: str | None) -> list[int] | None:
+def _scene_ids(text: str | None, option: str = "--scenes") -> list[int] | None:
     """'0-3,7' -> [0, 1, 2, 3, 7]; scene ids are BOP's six digits (0 to MAX_SCENE_ID)."""
     from .bop.paths import MAX_SCENE_ID
 
@@ -204,7 +205,7 @@ def _scene_ids(text: str | None) -> list[int] | None:
                 raise ValueError
             out.update(range(lo, hi + 1))
     except ValueError:
-        raise SogtError(f"--scenes takes scene ids (0 to {MAX_SCENE_ID}) and ascending ranges like 0-3,7, "
+        raise SogtError(f"{option} takes scene ids (0 to {MAX_SCENE_ID}) and ascending ranges like 0-3,7, "
                         f"got '{text}'") from None
     return sorted(out)
 
@@ -223,6 +224,9 @@ def _torch_or_exit():
 @click.option("--objects", default=None, help="Comma-separated obj_ids (default: all of models/).")
 @click.option("--split", default="train_pbr", show_default=True, help="train, train_pbr, val or test.")
 @click.option("--scenes", default=None, help="Scene ids to train on, e.g. 0-3,7 (default: all).")
+@click.option("--val-scenes", default=None,
+              help="Scene ids held out: never trained on, scored at each checkpoint (ADD(-S), median errors; "
+                   "in TensorBoard under val/), the best kept as best.pt.")
 @click.option("--layout", type=click.Choice(["sogt", "sopose"]), default="sogt", show_default=True,
               help="Where the P/Q targets are: sogt EXRs or SO-Pose pickles.")
 @click.option("--preset", type=click.Choice(["full", "cpu-mini"]), default="full", show_default=True,
@@ -245,7 +249,7 @@ def _torch_or_exit():
               "where float16 is an order of magnitude slower).")
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its last checkpoint. A run whose loss "
               "runs away (its 100-step median 3x its lowest) stops, and keeps a checkpoint from before.")
-def train(data, out, objects, split, scenes, layout, preset, batch, lr, steps, workers, seed, no_q, no_cl,
+def train(data, out, objects, split, scenes, val_scenes, layout, preset, batch, lr, steps, workers, seed, no_q, no_cl,
           backbone_weights, clip_grad, checkpoint_every, device, amp, resume):
     """Train SO-Pose on sogt renders or BOP data with sogt targets (DDP under torchrun)."""
     from .bop.scenewise import existing_dataset
@@ -255,12 +259,21 @@ def train(data, out, objects, split, scenes, layout, preset, batch, lr, steps, w
     from .train.loop import TrainConfig, train as run_train
 
     cfg = TrainConfig(data=data, out=out, objects=_ids(objects), split=split, scenes=_scene_ids(scenes),
-                      layout=layout, preset=preset, batch=batch, lr=lr, steps=steps, workers=workers, seed=seed,
+                      val_scenes=_scene_ids(val_scenes, "--val-scenes"), layout=layout, preset=preset, batch=batch, lr=lr, steps=steps, workers=workers, seed=seed,
                       use_q=not no_q, use_cl=not no_cl, backbone_weights=backbone_weights, clip_grad=clip_grad,
                       checkpoint_every=checkpoint_every, device=device, amp=amp)
-    report = run_train(cfg, resume=resume)
+    held_out = None
+    if cfg.val_scenes:
+        from .eval.predict import held_out_scores
+
+        held_out = held_out_scores(data, split, cfg.val_scenes, seed)
+    report = run_train(cfg, resume=resume, held_out=held_out)
     click.echo(f"{report['steps']} steps in {report['seconds']:.1f} s; last loss {report['last'].get('loss', float('nan')):.4f}; "
                f"checkpoint {report['checkpoint']}")
+    if report["best"]:
+        b = report["best"]
+        click.echo(f"best held-out ADD(-S) 0.1d {100 * b['ADD(-S)_0.1d']:.1f}% (median rotation error "
+                   f"{b['median_re_deg']:.1f}°) at step {b['step']}: {Path(out) / 'best.pt'}")
 
 
 @cli.command(name="eval")
@@ -283,7 +296,6 @@ def train(data, out, objects, split, scenes, layout, preset, batch, lr, steps, w
 def evaluate(data, split, checkpoint, detections, results, csv_out, objects, scenes, out, no_vsd, pixel_centres,
              seed):
     """Estimate poses with a checkpoint (BOP CSV), or score a BOP CSV: ADD(-S), n°n cm, AUC, AR."""
-    from pathlib import Path
 
     from .eval.results import read_results, write_results
     from .eval.score import format_table, json_scores, score_results

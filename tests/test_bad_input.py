@@ -405,6 +405,8 @@ CASES = [
     ("show --out names a file", ["show", DS, "--out", "{t}/afile"], write("afile", "x"), r"afile is a file, not a folder"),
     ("check a model at --scale 1000", ["check", DS, "--scale", "1000"], None, r"wrong units\? pass --scale 1 \(the default\)"),
     ("train --out a dataset folder", ["train", "--data", DS, "--out", DS, "--preset", "cpu-mini"], None, r"ds is not empty \(camera\.json, models, train_pbr\) and holds no sogt run"),
+    ("train --val-scenes of a missing scene", ["train", "--data", DS, "--out", "{t}/run", "--preset", "cpu-mini", "--val-scenes", "7"], None, r"--val-scenes 7: no such scene in"),
+    ("train --val-scenes holding out every scene", ["train", "--data", DS, "--out", "{t}/run", "--preset", "cpu-mini", "--val-scenes", "0"], None, r"--val-scenes holds out every scene"),
     ("train --device cuda:99", ["train", "--data", DS, "--out", "{t}/run", "--device", "cuda:99"], None, r"--device cuda:99: this machine has"),
     ("train --device nonsense", ["train", "--data", DS, "--out", "{t}/run", "--device", "gpu0"], None, r"--device gpu0: not a device"),
     ("train a shard with two members of one name", ["train", "--data", "{t}/wds", "--out", "{t}/run", "--preset", "cpu-mini"], shard([("000000_000000.rgb.png", tarfile.REGTYPE, b"a"), ("000000_000000.rgb.png", tarfile.REGTYPE, b"b")]), r"two members are named '000000_000000\.rgb\.png'"),

@@ -414,3 +414,41 @@ def test_tensorboard_reads_the_runs_events(rendered, tmp_path):
     loss = events.Scalars("loss/loss")
     assert [e.step for e in loss] == [int(r["step"]) for r in rows] == [1, 2, 3, 4]
     assert [e.value for e in loss] == pytest.approx([float(r["loss"]) for r in rows], rel=1e-6)
+
+
+def test_val_scenes_are_held_out_scored_and_the_best_kept(rendered, tmp_path, capsys):
+    """--val-scenes 1: scene 1 is never trained on, is scored at each checkpoint (TensorBoard's
+    val/ tags, the same numbers as `sogt eval` of that checkpoint), and best.pt is the best."""
+    pytest.importorskip("tensorboard")
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from sogt.cli import main
+    from sogt.train.loop import training_scenes
+
+    assert training_scenes(TrainConfig(data=str(rendered), out="x", val_scenes=[1])) == [0]
+    with pytest.raises(SogtError, match="share scene 1"):
+        training_scenes(TrainConfig(data=str(rendered), out="x", scenes=[0, 1], val_scenes=[1]))
+    run = tmp_path / "run"
+    args = ["train", "--data", str(rendered), "--out", str(run), "--preset", "cpu-mini", "--steps", "4",
+            "--batch", "4", "--workers", "0", "--checkpoint-every", "2", "--val-scenes", "1", "--lr", "1e-2"]
+    with pytest.raises(SystemExit) as exc:
+        main(args)
+    assert exc.value.code == 0
+    out = capsys.readouterr().out
+    assert "best held-out ADD(-S) 0.1d" in out and str(run / "best.pt") in out
+    events = EventAccumulator(str(run))
+    events.Reload()
+    rot = {e.step: e.value for e in events.Scalars("val/median_re_deg")}
+    add = {e.step: e.value for e in events.Scalars("val/ADD(-S)_0.1d")}
+    assert sorted(rot) == sorted(add) == [2, 4]
+    state = torch.load(run / "last.pt", weights_only=True)
+    best = state["best"]
+    assert best["step"] == max(add, key=lambda s: (add[s], -rot[s]))
+    assert torch.load(run / "best.pt", weights_only=True)["step"] == best["step"]
+    # The logged score is what `sogt eval` gives the checkpoint of that step.
+    from sogt.eval.predict import predict
+    from sogt.eval.score import score_results
+
+    scores = score_results(predict(run / "last.pt", rendered, "train_pbr", scenes=[1], show_progress=False),
+                           rendered, "train_pbr", use_vsd=False, scenes=[1])["overall"]
+    assert scores["median_re_deg"] == pytest.approx(rot[4], rel=1e-5)

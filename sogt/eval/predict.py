@@ -77,14 +77,36 @@ def detection_boxes(scenes: dict, obj_ids: list[int], detections, seed: int):
     return boxes
 
 
-@torch.no_grad()
 def predict(checkpoint, data_dir, split: str, detections=None, seed: int = 0, device=None,
             scenes: list[int] | None = None, show_progress: bool = True) -> list[Estimate]:
-    """Estimates for every box of the split (one per box); scenes: only these scene ids."""
+    """Estimates of a checkpoint's network for every box of the split (one per box); scenes:
+    only these scene ids."""
     device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
     listed = read_detections(detections) if detections is not None else None
     net, state = load_network(checkpoint, device)
-    obj_ids = [int(i) for i in state["obj_ids"]]
+    return predict_net(net, [int(i) for i in state["obj_ids"]], data_dir, split, listed, seed, scenes, show_progress)
+
+
+def held_out_scores(data_dir, split: str, scenes: list[int], seed: int = 0):
+    """A function (net, obj_ids) -> the overall scores (`score_results`, without VSD) of the
+    network on the held-out scenes' GT boxes with noise, as `sogt eval --checkpoint` scores a
+    checkpoint: what `sogt train --val-scenes` logs at each checkpoint."""
+    from .score import score_results
+
+    def scores(net, obj_ids) -> dict:
+        estimates = predict_net(net, obj_ids, data_dir, split, None, seed, scenes, show_progress=False)
+        return score_results(estimates, data_dir, split, use_vsd=False, scenes=scenes)["overall"]
+    return scores
+
+
+@torch.no_grad()
+def predict_net(net, obj_ids: list[int], data_dir, split: str, listed=None, seed: int = 0,
+                scenes: list[int] | None = None, show_progress: bool = True) -> list[Estimate]:
+    """Estimates of `net` (obj_ids: its objects, in its order) for every box of the split:
+    those of read_detections' `listed`, else the GT boxes with noise."""
+    device = next(net.parameters()).device
+    training = net.training
+    net.eval()
     split_path = split_dir(data_dir, split)
     scenes = {int(p.name): SceneReader(p) for p in list_scene_dirs(split_path)
               if scenes is None or int(p.name) in scenes}
@@ -122,4 +144,5 @@ def predict(checkpoint, data_dir, split: str, detections=None, seed: int = 0, de
                                 t[k].double().cpu().numpy() * 1000.0, elapsed))
         bar.update(1)
     bar.close()
+    net.train(training)
     return out

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import math
 import warnings
 from pathlib import Path
 
@@ -30,7 +31,10 @@ class EventLog:
 
     @staticmethod
     def tag(name: str) -> str:
-        """loss/TERM for the loss and its terms, optim/lr and optim/grad_norm."""
+        """loss/TERM for the loss and its terms, optim/lr and optim/grad_norm, val/KEY for the
+        held-out scores (row keys val_KEY)."""
+        if name.startswith("val_"):
+            return f"val/{name[4:]}"
         return f"optim/{name}" if name in ("lr", "grad_norm") else f"loss/{name}"
 
     def add(self, row: dict) -> None:
@@ -38,7 +42,7 @@ class EventLog:
         if self.writer is None:
             return
         for name, value in row.items():
-            if name not in NOT_SCALARS and isinstance(value, (int, float)):
+            if name not in NOT_SCALARS and isinstance(value, (int, float)) and math.isfinite(value):
                 self.writer.add_scalar(self.tag(name), value, row["step"])
         self.writer.flush()
 

@@ -22,7 +22,7 @@ import torch
 
 from .. import locks
 from ..bop import paths
-from ..bop.scenewise import existing_dataset, split_dir
+from ..bop.scenewise import existing_dataset, list_scene_dirs, split_dir
 from ..errors import SogtError, SogtWarning, check_at_least
 from ..fileio import atomic_path, ensure_writable_dir, keep_copy, write_bytes, write_json
 from ..progress import progress
@@ -41,7 +41,16 @@ CLIP_GRAD = 10.0  # SO-Pose's global gradient-norm clip (its float32 path)
 WARMUP, WARMUP_FACTOR = 1000, 0.001  # GDR-Net's linear warm-up: 1,000 iterations from 0.1% of the lr
 CHECKPOINT, PREVIOUS = "last.pt", "previous.pt"  # PREVIOUS: the checkpoint CHECKPOINT replaced
 CONFIG, LOG = "config.json", "log.csv"
-RUN_FILES = (CHECKPOINT, PREVIOUS, CONFIG, LOG)  # all a run folder holds
+BEST = "best.pt"  # with --val-scenes: the checkpoint of the best held-out score so far
+RUN_FILES = (CHECKPOINT, PREVIOUS, BEST, CONFIG, LOG)  # all a run folder holds
+BEST_KEY = "ADD(-S)_0.1d"  # what --val-scenes ranks checkpoints by; ties: the lower median rotation error
+
+
+def better(scores: dict, best: dict | None) -> bool:
+    """Whether held-out `scores` beat the best so far (BEST_KEY, then median_re_deg)."""
+    if best is None:
+        return True
+    return (scores[BEST_KEY], -scores["median_re_deg"]) > (best[BEST_KEY], -best["median_re_deg"])
 RUN_LOCK = ".sogt-train.lock"  # held by the process that writes the run folder
 
 
@@ -52,6 +61,7 @@ class TrainConfig:
     objects: list[int] | None = None
     split: str = "train_pbr"
     scenes: list[int] | None = None
+    val_scenes: list[int] | None = None  # held out: scored at each checkpoint, never trained on
     layout: str = "sogt"
     preset: str = "full"
     batch: int = 24
@@ -239,8 +249,28 @@ def make_dataset(cfg: TrainConfig, sample_cfg: SampleConfig, n_regions: int):
     models_dir = (data.parent if data.is_file() or shards else data) / paths.MODELS
     table = ObjectTable.from_models(models_dir, cfg.objects, n_regions=n_regions)
     if shards:
+        if cfg.val_scenes:
+            raise SogtError("--val-scenes needs a scene-wise dataset (shards hold no scene to hold out)")
         return table, ShardDataset(shards, table, sample_cfg, seed=cfg.seed)
-    return table, SceneDataset(data, cfg.split, table, sample_cfg, cfg.layout, seed=cfg.seed, scenes=cfg.scenes)
+    return table, SceneDataset(data, cfg.split, table, sample_cfg, cfg.layout, seed=cfg.seed,
+                               scenes=training_scenes(cfg))
+
+
+def training_scenes(cfg: TrainConfig) -> list[int] | None:
+    """The scene ids to train on: --scenes (default all) without the held-out --val-scenes."""
+    if not cfg.val_scenes:
+        return cfg.scenes
+    found = [int(p.name) for p in list_scene_dirs(split_dir(cfg.data, cfg.split))]
+    missing = sorted(set(cfg.val_scenes) - set(found))
+    if missing:
+        raise SogtError(f"--val-scenes {missing[0]}: no such scene in {split_dir(cfg.data, cfg.split)}")
+    shared = sorted(set(cfg.val_scenes) & set(cfg.scenes or ()))
+    if shared:
+        raise SogtError(f"--scenes and --val-scenes share scene {shared[0]}: a held-out scene is not trained on")
+    kept = [s for s in (cfg.scenes or found) if s not in cfg.val_scenes]
+    if not kept:
+        raise SogtError("--val-scenes holds out every scene: nothing is left to train on")
+    return kept
 
 
 def save_checkpoint(path: Path, **state) -> None:
@@ -314,14 +344,15 @@ def trim_log(log_path: Path, step: int) -> None:
         write_bytes(log_path, text.getvalue().encode())
 
 
-def train(cfg: TrainConfig, resume: bool = False, show_progress: bool = True, log_every: int = 10) -> dict:
+def train(cfg: TrainConfig, resume: bool = False, show_progress: bool = True, log_every: int = 10,
+          held_out=None) -> dict:
     """Train; returns {"steps", "seconds", "last": {term: value}, "checkpoint"}. A run folder
     that holds a checkpoint is continued only with resume=True, and by one process at a time."""
     out = Path(cfg.out)
     fresh = not out.exists()
     try:
         with contextlib.ExitStack() as held:  # the run folder's lock, taken once the folder exists
-            return _train(cfg, resume, show_progress, log_every, held)
+            return _train(cfg, resume, show_progress, log_every, held, held_out)
     except BaseException:
         # A run that fails before its first checkpoint (bad data met in the first batches)
         # leaves nothing: not a folder that looks like a run.
@@ -330,7 +361,8 @@ def train(cfg: TrainConfig, resume: bool = False, show_progress: bool = True, lo
         raise
 
 
-def _train(cfg: TrainConfig, resume: bool, show_progress: bool, log_every: int, held: contextlib.ExitStack) -> dict:
+def _train(cfg: TrainConfig, resume: bool, show_progress: bool, log_every: int, held: contextlib.ExitStack,
+           held_out=None) -> dict:
     cfg.check()
     rank, world, local_rank = _distributed()
     device = _device(cfg, local_rank)
@@ -385,6 +417,7 @@ def _train(cfg: TrainConfig, resume: bool, show_progress: bool, log_every: int, 
         set_lr(opt, sched, cfg.lr, cfg.steps)
     guard = DivergenceGuard.from_state(state["guard"]) if state is not None and "guard" in state else DivergenceGuard()
     saved_step = state["step"] if state else None
+    best = state.get("best") if state else None  # {"step", BEST_KEY, "median_re_deg"} of the best held-out score
     # Training seconds summed over the sittings up to the checkpoint resumed from (the work a
     # stopped sitting did after its last checkpoint is redone, and counted once).
     seconds_before = float(state.get("seconds", 0.0)) if state else 0.0  # absent before 2026-12-17
@@ -465,11 +498,22 @@ def _train(cfg: TrainConfig, resume: bool, show_progress: bool, log_every: int, 
                 bar.update(1)
                 bar.set_postfix(loss=f"{last['loss']:.3f}", samples_s=f"{(step - step0) * cfg.batch / (time.perf_counter() - t0):.1f}", refresh=False)
                 if rank == 0 and (step % cfg.checkpoint_every == 0 or step == cfg.steps):
+                    scores = held_out(net, table.obj_ids) if held_out is not None else None
+                    improved = scores is not None and better(scores, best)
+                    if scores is not None:
+                        events.add({"step": step, **{f"val_{k}": v for k, v in scores.items()}})
+                        bar.set_postfix(loss=f"{last['loss']:.3f}", val_add=f"{100 * scores[BEST_KEY]:.1f}%",
+                                        val_rot=f"{scores['median_re_deg']:.1f}°", refresh=False)
+                    if improved:
+                        best = {"step": step, BEST_KEY: scores[BEST_KEY], "median_re_deg": scores["median_re_deg"]}
                     save_checkpoint(ckpt_path, model=net.state_dict(), optimizer=opt.state_dict(),
                                     scheduler=sched.state_dict(), scaler=scaler.state_dict(), shuffle=buffer.state(),
                                     guard=guard.state(), seconds=seconds_before + time.perf_counter() - t0,
                                     step=step, epoch=epoch, in_epoch=consumed[0],
-                                    config=asdict(cfg), net_config=asdict(net.cfg), obj_ids=table.obj_ids)
+                                    config=asdict(cfg), net_config=asdict(net.cfg), obj_ids=table.obj_ids,
+                                    best=best)
+                    if improved:
+                        keep_copy(ckpt_path, out / BEST)
                     saved_step = step
                 if step >= cfg.steps:
                     break
@@ -482,7 +526,8 @@ def _train(cfg: TrainConfig, resume: bool, show_progress: bool, log_every: int, 
             log_file.close()
         if events is not None:
             events.close()
-    return {"steps": step, "seconds": time.perf_counter() - t0, "last": last, "checkpoint": str(ckpt_path)}
+    return {"steps": step, "seconds": time.perf_counter() - t0, "last": last, "checkpoint": str(ckpt_path),
+            "best": best}
 
 
 TENSOR_KEYS = ("model", "optimizer", "scheduler")  # beside CheckpointHead's plain fields
