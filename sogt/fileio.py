@@ -111,12 +111,21 @@ def _kind(mode: int) -> str:
     return next((name for test, name in _KINDS if test(mode)), "not a regular file")
 
 
-def _read_error(path: Path, what: str, exc: OSError) -> SogtError:
+def _read_error(path: Path, what: str, exc: OSError | ValueError) -> SogtError:
+    """One line for a failed open or stat; ValueError: a NUL byte in the path."""
     if isinstance(exc, FileNotFoundError):
         return SogtError(f"missing {what}: {path}")
-    if exc.errno == errno.ENAMETOOLONG:
+    if getattr(exc, "errno", None) == errno.ENAMETOOLONG:
         return SogtError(f"cannot read {what} {path}: a name in the path is too long")
-    return SogtError(f"cannot read {what} {path}: {exc.strerror or exc}")
+    return SogtError(f"cannot read {what} {path}: {getattr(exc, 'strerror', None) or exc}")
+
+
+def _check_stat(path: Path, st: os.stat_result, what: str, most_bytes: int | None) -> None:
+    """SogtError unless `st` is that of a regular file of at most most_bytes."""
+    if not stat.S_ISREG(st.st_mode):
+        raise SogtError(f"{path} is {_kind(st.st_mode)}, not a {what}")
+    if most_bytes is not None and st.st_size > most_bytes:
+        raise SogtError(f"{path} holds {st.st_size} bytes, more than a {what} may ({most_bytes})")
 
 
 def regular_file(path: str | os.PathLike, what: str = "file", most_bytes: int | None = None) -> Path:
@@ -126,12 +135,9 @@ def regular_file(path: str | os.PathLike, what: str = "file", most_bytes: int | 
     path = Path(path)
     try:
         st = os.stat(path)
-    except (OSError, ValueError) as exc:  # ValueError: a NUL byte in the path
-        raise _read_error(path, what, exc if isinstance(exc, OSError) else OSError(str(exc))) from None
-    if not stat.S_ISREG(st.st_mode):
-        raise SogtError(f"{path} is {_kind(st.st_mode)}, not a {what}")
-    if most_bytes is not None and st.st_size > most_bytes:
-        raise SogtError(f"{path} holds {st.st_size} bytes, more than a {what} may ({most_bytes})")
+    except (OSError, ValueError) as exc:
+        raise _read_error(path, what, exc) from None
+    _check_stat(path, st, what, most_bytes)
     return path
 
 
@@ -147,13 +153,12 @@ def read_bytes(path: str | os.PathLike, what: str = "file", most_bytes: int = MA
     try:
         fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
     except (OSError, ValueError) as exc:
-        raise _read_error(path, what, exc if isinstance(exc, OSError) else OSError(str(exc))) from None
-    st = os.fstat(fd)
-    if not stat.S_ISREG(st.st_mode) or st.st_size > most_bytes:
+        raise _read_error(path, what, exc) from None
+    try:
+        _check_stat(path, os.fstat(fd), what, most_bytes)  # before fdopen, which refuses a folder itself
+    except SogtError:
         os.close(fd)
-        if not stat.S_ISREG(st.st_mode):
-            raise SogtError(f"{path} is {_kind(st.st_mode)}, not a {what}")
-        raise SogtError(f"{path} holds {st.st_size} bytes, more than a {what} may ({most_bytes})")
+        raise
     with os.fdopen(fd, "rb") as f:
         try:
             return f.read(most_bytes + 1 if head is None else head)
@@ -175,12 +180,30 @@ def read_text(path: str | os.PathLike, what: str = "file", most_bytes: int = MAX
         raise SogtError(f"{path} is not UTF-8 text (byte {exc.start})") from None
 
 
-def parse_json(text: str | bytes, where: str) -> Any:
-    """Strict JSON (no NaN or Infinity, no duplicate keys) from text or UTF-8 bytes; SogtError
-    naming `where`."""
-    from .schema import strict_json
+def _unique_keys(pairs: list) -> dict:
+    out = dict(pairs)
+    if len(out) != len(pairs):
+        seen = set()
+        key = next(k for k, _ in pairs if k in seen or seen.add(k))
+        raise ValueError(f"the key {key!r} appears twice")
+    return out
 
-    return strict_json(text, where)
+
+def _refuse_constant(name: str):
+    raise ValueError(f"{name} is not JSON")
+
+
+def parse_json(text: str | bytes, where: str) -> Any:
+    """Strict JSON from text or UTF-8 bytes: NaN, Infinity and duplicate keys (which Python's
+    json would keep the last of) are refused; SogtError naming `where`."""
+    try:
+        return json.loads(text, parse_constant=_refuse_constant, object_pairs_hook=_unique_keys)
+    except json.JSONDecodeError as exc:
+        raise SogtError(f"malformed JSON in {where} (line {exc.lineno}: {exc.msg}); is it truncated?") from None
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise SogtError(f"malformed JSON in {where}: {exc}") from None
+    except RecursionError:
+        raise SogtError(f"malformed JSON in {where}: nested too deeply") from None
 
 
 def read_json(path: str | os.PathLike) -> Any:

@@ -18,7 +18,7 @@ from typing import Annotated, Any, Generic, TypeVar
 import msgspec
 
 from .errors import SogtError
-from .fileio import MAX_JSON_BYTES, json_bytes, read_text, write_bytes
+from .fileio import MAX_JSON_BYTES, json_bytes, parse_json, read_text, write_bytes
 
 T = TypeVar("T")
 
@@ -46,32 +46,6 @@ class Record(msgspec.Struct, forbid_unknown_fields=True):
 
 class OpenRecord(msgspec.Struct):
     """Base of records of open formats (BOP's): keys sogt does not use are allowed and ignored."""
-
-
-def _unique_keys(pairs: list) -> dict:
-    out = dict(pairs)
-    if len(out) != len(pairs):
-        seen = set()
-        key = next(k for k, _ in pairs if k in seen or seen.add(k))
-        raise ValueError(f"the key {key!r} appears twice")
-    return out
-
-
-def _refuse_constant(name: str):
-    raise ValueError(f"{name} is not JSON")
-
-
-def strict_json(data: str | bytes, where: str) -> Any:
-    """Parse JSON text or UTF-8 bytes, refusing NaN, Infinity and duplicate keys; SogtError
-    naming `where`."""
-    try:
-        return json.loads(data, parse_constant=_refuse_constant, object_pairs_hook=_unique_keys)
-    except json.JSONDecodeError as exc:
-        raise SogtError(f"malformed JSON in {where} (line {exc.lineno}: {exc.msg}); is it truncated?") from None
-    except (ValueError, UnicodeDecodeError) as exc:
-        raise SogtError(f"malformed JSON in {where}: {exc}") from None
-    except RecursionError:
-        raise SogtError(f"malformed JSON in {where}: nested too deeply") from None
 
 
 _LOCATION = re.compile(r" - at `(.*)`$")
@@ -144,7 +118,7 @@ class Schema(Generic[T]):
     def decode(self, data: bytes | str, where: str, plain: bool = False) -> T:
         """The typed record of JSON text (with plain, the same content checked but as parsed:
         dicts and lists); SogtError naming `where` and the offending field."""
-        builtins = strict_json(data, where)  # duplicates, NaN; then the declared types
+        builtins = parse_json(data, where)  # duplicates, NaN; then the declared types
         try:
             record = self._decoder.decode(data)
         except msgspec.ValidationError as exc:

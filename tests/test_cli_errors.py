@@ -184,9 +184,10 @@ def test_check_of_a_split_without_instances_passes_and_says_so(capsys, dataset):
     for name in ("scene_gt.json", "scene_gt_info.json"):
         data = json.loads((scene / name).read_text())
         (scene / name).write_text(json.dumps({k: [] for k in data}))
-    code, _ = run_cli(capsys, "check", str(dataset))
+    with pytest.raises(SystemExit) as exc:
+        main(["check", str(dataset)])
     out = capsys.readouterr().out
-    assert code == 0, out
+    assert exc.value.code == 0 and "holds no GT instance of a model" in out, out
 
 
 def test_estimates_of_objects_not_in_their_image_are_announced(capsys, dataset, tmp_path):

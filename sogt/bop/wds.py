@@ -110,8 +110,7 @@ def _check_member(shard: Path, member: tarfile.TarInfo, seen: set) -> tuple[str,
 
 
 def _tar_error(path: Path, exc: Exception) -> SogtError:
-    if isinstance(exc, FileNotFoundError):
-        return SogtError(f"shard not found: {path}")
+    # A missing or special file was refused by regular_file before tarfile opened it.
     return SogtError(f"{path} is truncated or not a tar file ({exc})")
 
 
@@ -141,8 +140,8 @@ def read_shard(path: str | Path) -> Iterator[tuple[str, dict[str, bytes]]]:
     """
     path = Path(path)
     key, record, seen = None, {}, set()
+    regular_file(path, "shard")
     try:
-        regular_file(path, "shard")
         with tarfile.open(path, "r|") as tar:
             for member in tar:
                 member_key, suffix = _check_member(path, member, seen)

@@ -69,10 +69,10 @@ def matched_estimates(errors: np.ndarray) -> np.ndarray:
     return out
 
 
-def matched_errors(errors: np.ndarray, by: np.ndarray | None = None) -> np.ndarray:
-    """(E, G) -> (G,) the error of the estimate each GT instance is matched to (by the errors
-    `by`, default these; inf if none)."""
-    match = matched_estimates(errors if by is None else by)
+def matched_errors(errors: np.ndarray, match: np.ndarray | None = None) -> np.ndarray:
+    """(E, G) -> (G,) the error of the estimate each GT instance is matched to (`match`, from
+    matched_estimates; default: matched by these errors), inf if none."""
+    match = matched_estimates(errors) if match is None else match
     out = np.full(errors.shape[1], np.inf)
     hit = match >= 0
     out[hit] = errors[match[hit], np.flatnonzero(hit)]
@@ -267,10 +267,10 @@ def score_results(estimates: list[Estimate], data_dir, split: str, obj_ids=None,
         for name, e, ok in criteria(err, diameter, scorer.symmetric[obj_id]):
             flags[obj_id][name] += greedy_match(e, ok).tolist()
         adds = add_s(err, scorer.symmetric[obj_id])
+        match = matched_estimates(adds)  # the rotation and translation medians are of these pairs
         aucs[obj_id][0].extend(matched_errors(err["adi"]).tolist())
-        aucs[obj_id][1].extend(matched_errors(adds).tolist())
-        aucs[obj_id][2].extend(matched_errors(err["re"], by=adds).tolist())
-        aucs[obj_id][3].extend(matched_errors(err["te"], by=adds).tolist())
+        for k, errors in ((1, adds), (2, err["re"]), (3, err["te"])):
+            aucs[obj_id][k].extend(matched_errors(errors, match).tolist())
 
     per_object = {str(o): summarise(flags[o], *aucs[o][:2], has_vsd, *aucs[o][2:]) for o in sorted(flags)}
     merged = defaultdict(list)

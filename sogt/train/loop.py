@@ -260,10 +260,11 @@ def training_scenes(cfg: TrainConfig) -> list[int] | None:
     """The scene ids to train on: --scenes (default all) without the held-out --val-scenes."""
     if not cfg.val_scenes:
         return cfg.scenes
-    found = [int(p.name) for p in list_scene_dirs(split_dir(cfg.data, cfg.split))]
+    split_path = split_dir(cfg.data, cfg.split)
+    found = [int(p.name) for p in list_scene_dirs(split_path)]
     missing = sorted(set(cfg.val_scenes) - set(found))
     if missing:
-        raise SogtError(f"--val-scenes {missing[0]}: no such scene in {split_dir(cfg.data, cfg.split)}")
+        raise SogtError(f"--val-scenes {missing[0]}: no such scene in {split_path}")
     shared = sorted(set(cfg.val_scenes) & set(cfg.scenes or ()))
     if shared:
         raise SogtError(f"--scenes and --val-scenes share scene {shared[0]}: a held-out scene is not trained on")
@@ -346,8 +347,10 @@ def trim_log(log_path: Path, step: int) -> None:
 
 def train(cfg: TrainConfig, resume: bool = False, show_progress: bool = True, log_every: int = 10,
           held_out=None) -> dict:
-    """Train; returns {"steps", "seconds", "last": {term: value}, "checkpoint"}. A run folder
-    that holds a checkpoint is continued only with resume=True, and by one process at a time."""
+    """Train; returns {"steps", "seconds", "last": {term: value}, "checkpoint", "best"}. A run
+    folder that holds a checkpoint is continued only with resume=True, and by one process at a
+    time. held_out: a function (net, obj_ids) -> overall scores of the cfg.val_scenes
+    (`eval.predict.held_out_scores`), called at each checkpoint; best.pt keeps the best."""
     out = Path(cfg.out)
     fresh = not out.exists()
     try:
