@@ -69,8 +69,9 @@ def targets(dataset_dir, split, objects, layout, workers, resume, models_dir, sc
     with targets_pool(workers, variant) if workers > 1 else contextlib.nullcontext() as pool:
         from .jobs.targets import run_targets
 
-        report = run_targets(dataset_dir, split, _ids(objects), layout, workers, resume, models_dir, scale,
-                             variant, dtype, max_images=max_images, silhouette_every=silhouette_every, pool=pool)
+        report = run_targets(dataset_dir, split, workers, pool=pool, obj_ids=_ids(objects), layout=layout, resume=resume,
+                             models_dir=models_dir, scale=scale, variant=variant, dtype=dtype, max_images=max_images,
+                             silhouette_every=silhouette_every)
     click.echo(f"{report.images} images ({report.skipped} already done), {report.instances} instances, "
                f"{report.steady_images_per_s:.1f} images/s ({report.seconds:.1f} s in all); "
                f"visibility from {report.visibility}")
@@ -155,7 +156,8 @@ def render(objects, n, out, seed, recipe, spp, crop_spp, fmt, layout, workers, s
            variant, image_format, images_per_scene, split, executor, address, distractor_gt, denoise, denoise_quality,
            guide_spp, crop_region, textures):
     """Render physically-based BOP training images with exact GT (masks, depth, P, Q)."""
-    from .jobs.render import parse_shard, run_render
+    from .jobs.plan import parse_shard
+    from .jobs.render import run_render
 
     report = run_render(out, workers=workers, resume=resume, executor=executor, address=address, objects=objects,
                         n=n, seed=seed, recipe=recipe, spp=spp, fmt=fmt, layout=layout, shard=parse_shard(shard),

@@ -54,8 +54,7 @@ def make_bop_dataset(
     write_models(root / paths.MODELS, objset.objects)
     K = objset.K
     W, H = objset.width, objset.height
-    records.CAMERA.write(root / paths.CAMERA, {"cx": K[0, 2], "cy": K[1, 2], "fx": K[0, 0], "fy": K[1, 1],
-                                      "width": W, "height": H, "depth_scale": depth_scale})
+    records.CAMERA.write(root / paths.CAMERA, records.camera_file(K, W, H, depth_scale))
     caster = RayCaster(objset.objects)
     rng = np.random.default_rng(seed)
     ids = objset.obj_ids
@@ -72,11 +71,8 @@ def make_bop_dataset(
             iio.imwrite(_mk(paths.depth_path(sdir, im_id)), depth)
             gray = (40 + 30 * (inst_ids + 1) % 200).astype(np.uint8)
             iio.imwrite(_mk(paths.rgb_path(sdir, im_id, "png")), np.repeat(gray[..., None], 3, axis=2))
-            scene_gt[str(im_id)] = [
-                {"cam_R_m2c": R.ravel().tolist(), "cam_t_m2c": t.tolist(), "obj_id": o}
-                for (R, t), o in zip(poses, obj_ids)
-            ]
-            scene_cam[str(im_id)] = {"cam_K": K.ravel().tolist(), "depth_scale": depth_scale}
+            scene_gt[str(im_id)] = [records.gt_entry(R, t, o) for (R, t), o in zip(poses, obj_ids)]
+            scene_cam[str(im_id)] = records.camera_entry(K, depth_scale)
             full, visib, full_px, visib_px = instance_masks(hits.inst, hits.u, hits.v, inst_ids, list(range(n)), W, H,
                                                             hits.margin)
             if with_masks:

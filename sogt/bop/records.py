@@ -225,3 +225,32 @@ class TargetsReport(Record):
 TARGETS_REPORT = Schema(paths.TARGETS_REPORT, TargetsReport)
 RENDER_MANIFEST = Schema(paths.RENDER_MANIFEST, dict[str, Any])
 
+
+
+# The builders of the entries above, for every writer (the renderer, the test-data builder).
+
+def gt_entry(R: np.ndarray, t: np.ndarray, obj_id: int) -> dict:
+    """A scene_gt.json instance: R (3, 3) and t (3,) mm model-to-camera."""
+    return {"cam_R_m2c": np.asarray(R, float).ravel().tolist(), "cam_t_m2c": np.asarray(t, float).tolist(),
+            "obj_id": int(obj_id)}
+
+
+def camera_entry(K: np.ndarray, depth_scale: float, R_w2c: np.ndarray | None = None,
+                 t_w2c: np.ndarray | None = None) -> dict:
+    """A scene_camera.json image: K (3, 3) pixels, mm per depth unit, and the world-to-camera
+    pose (R, t mm) where there is a world."""
+    entry = {"cam_K": np.asarray(K, float).ravel().tolist(), "depth_scale": float(depth_scale)}
+    if R_w2c is not None:
+        entry.update(cam_R_w2c=np.asarray(R_w2c, float).ravel().tolist(), cam_t_w2c=np.asarray(t_w2c, float).tolist())
+    return entry
+
+
+def camera_file(K: np.ndarray, width: int, height: int, depth_scale: float) -> dict:
+    """DATASET/camera.json from K (3, 3) and the image size."""
+    return {"cx": float(K[0, 2]), "cy": float(K[1, 2]), "fx": float(K[0, 0]), "fy": float(K[1, 1]),
+            "width": int(width), "height": int(height), "depth_scale": float(depth_scale)}
+
+
+def empty_fragment() -> dict:
+    """A drop's fragment (`Fragment`) before its images are added."""
+    return {name: ([] if name.startswith("coco_") else {}) for name in Fragment.__struct_fields__}

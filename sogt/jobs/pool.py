@@ -12,7 +12,7 @@ from typing import Callable, Iterable, Iterator
 
 # What the fork server imports once for all the workers it forks (never drjit or Mitsuba:
 # they start threads, which a fork does not carry). A process's first pool sets it.
-RENDER_PRELOAD = ("numpy", "scipy.spatial", "trimesh", "sogt.jobs.render", "sogt.jobs.targets")
+RENDER_PRELOAD = ("numpy", "scipy.spatial", "trimesh", "sogt.jobs.drop", "sogt.jobs.targets")
 TARGETS_PRELOAD = ("numpy", "sogt.jobs.targets", "sogt.render.raycast", "sogt.bop.targets_out")
 
 

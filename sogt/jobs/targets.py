@@ -266,48 +266,49 @@ def _previous_report(path: Path, settings: dict) -> tuple[dict, set]:
     return entries, {(s, i) for s, ims in recorded.done.items() for i in ims}
 
 
-def run_targets(
-    dataset_dir: str | Path,
-    split: str = "train_pbr",
-    obj_ids: list[int] | None = None,
-    layout: str = "sogt",
-    workers: int = 1,
-    resume: bool = False,
-    models_dir: str | Path | None = None,
-    scale: float = 1.0,
-    variant: str | None = None,
-    dtype: str = "float32",
-    show_progress: bool = True,
-    max_images: int | None = None,
-    silhouette_every: int = SILHOUETTE_EVERY,
-    pool: EarlyPool | None = None,
-) -> TargetsReport:
-    """Compute and write P0/Q0 targets for a split; returns a TargetsReport.
+@dataclass(frozen=True)
+class TargetsSettings:
+    """What a `sogt targets` run makes. layout: 'sogt' (EXR per instance in SCENE/targets/),
+    'sopose' (xyz_crop/ and Q0/ pickles) or 'both'; resume: skip images whose outputs all
+    exist (or that an earlier run found to have none), keeping the earlier report's entries
+    for them; models_dir: default DATASET/models; silhouette_every: compare the cast
+    silhouettes with the dataset's `mask` files on every N-th image of each scene (1: every
+    image, 0: never)."""
 
-    layout: 'sogt' (EXR per instance in SCENE/targets/), 'sopose' (xyz_crop/ and Q0/
-    pickles) or 'both'. resume: skip images whose outputs all exist (or that an earlier run
-    found to have none), keeping the earlier report's entries for them. silhouette_every:
-    compare the cast silhouettes with the dataset's `mask` files on every N-th image of each
-    scene (1: every image, 0: never). pool: `jobs.pool.targets_pool(workers, variant)` started
+    obj_ids: list[int] | None = None
+    layout: str = "sogt"
+    resume: bool = False
+    models_dir: str | Path | None = None
+    scale: float = 1.0
+    variant: str | None = None
+    dtype: str = "float32"
+    max_images: int | None = None
+    silhouette_every: int = SILHOUETTE_EVERY
+
+
+def run_targets(dataset_dir: str | Path, split: str = "train_pbr", workers: int = 1, show_progress: bool = True,
+                pool: EarlyPool | None = None, **settings) -> TargetsReport:
+    """Compute and write P0/Q0 targets for a split; returns a TargetsReport. settings:
+    `TargetsSettings` fields. pool: `jobs.pool.targets_pool(workers, variant)` started
     earlier (the CLI starts it before it imports this module), else one is started here.
     """
     from ..render.variant import choose_variant
     from ..bop.targets_exr import FLOAT_TYPES
 
-    if silhouette_every < 0:
-        raise SogtError(f"--silhouette-every must be at least 0, not {silhouette_every}")
-    check_at_least(workers=(workers, 1), max_images=(max_images, 1))
-    if layout not in paths.LAYOUTS:
-        raise SogtError(f"unknown layout '{layout}' (choose from {', '.join(paths.LAYOUTS)})")
-    if dtype not in FLOAT_TYPES:
-        raise SogtError(f"unknown --dtype '{dtype}' (choose from {', '.join(FLOAT_TYPES)})")
-    choose_variant(variant)
+    cfg = TargetsSettings(**settings)
+    if cfg.silhouette_every < 0:
+        raise SogtError(f"--silhouette-every must be at least 0, not {cfg.silhouette_every}")
+    check_at_least(workers=(workers, 1), max_images=(cfg.max_images, 1))
+    if cfg.layout not in paths.LAYOUTS:
+        raise SogtError(f"unknown layout '{cfg.layout}' (choose from {', '.join(paths.LAYOUTS)})")
+    if cfg.dtype not in FLOAT_TYPES:
+        raise SogtError(f"unknown --dtype '{cfg.dtype}' (choose from {', '.join(FLOAT_TYPES)})")
+    choose_variant(cfg.variant)
     # The workers start now (or started with the CLI) and boot while the split is read and
     # checked here; they get the models as soon as those are checked.
-    with pool or targets_pool(workers, variant) as pool:
-        plan = _plan(Path(dataset_dir), split, obj_ids, layout, resume, models_dir, scale, dtype, max_images,
-                     silhouette_every, workers, show_progress,
-                     lambda objects: pool.start(_init_worker, (objects, variant)))
+    with pool or targets_pool(workers, cfg.variant) as pool:
+        plan = _plan(Path(dataset_dir), split, cfg, workers, show_progress,
+                     lambda objects: pool.start(_init_worker, (objects, cfg.variant)))
         return _run(plan, split, show_progress, pool)
 
 
@@ -323,8 +324,8 @@ class TargetsPlan:
     report: TargetsReport
 
 
-def _plan(dataset_dir: Path, split, obj_ids, layout, resume, models_dir, scale, dtype, max_images,
-          silhouette_every, workers, show_progress, models_checked) -> TargetsPlan:
+def _plan(dataset_dir: Path, split: str, cfg: TargetsSettings, workers: int, show_progress: bool,
+          models_checked) -> TargetsPlan:
     """Read and check everything the run will use (scenes' JSON, models, masks, an earlier
     report): bad input fails here, before anything is written. models_checked(objects) runs
     as soon as the models are (the workers can build their casters meanwhile)."""
@@ -332,8 +333,9 @@ def _plan(dataset_dir: Path, split, obj_ids, layout, resume, models_dir, scale, 
     scene_dirs = list_scene_dirs(split_path)
     if not scene_dirs:
         raise SogtError(f"split {split_path} holds no scene folders with {paths.SCENE_GT}")
-    models_dir = Path(models_dir) if models_dir else dataset_dir / paths.MODELS
-    wanted = None if obj_ids is None else frozenset(int(i) for i in obj_ids)
+    models_dir = Path(cfg.models_dir) if cfg.models_dir else dataset_dir / paths.MODELS
+    wanted = None if cfg.obj_ids is None else frozenset(int(i) for i in cfg.obj_ids)
+    layout, scale, dtype, max_images, silhouette_every = cfg.layout, cfg.scale, cfg.dtype, cfg.max_images, cfg.silhouette_every
     scenes = {str(p): SceneReader(p) for p in scene_dirs}
     used = set().union(*(s.obj_ids for s in scenes.values()))
     available = set(available_obj_ids(models_dir))
@@ -362,7 +364,7 @@ def _plan(dataset_dir: Path, split, obj_ids, layout, resume, models_dir, scale, 
     })
     report_path = split_path / paths.TARGETS_REPORT
     earlier, earlier_done = ({}, set())
-    if resume and report_path.exists():
+    if cfg.resume and report_path.exists():
         earlier, earlier_done = _previous_report(report_path, settings)
 
     report = TargetsReport(settings=settings, visibility=visibility)
