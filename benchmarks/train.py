@@ -28,7 +28,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from sogt.train.dataset import ObjectTable, SceneDataset, rgb_path, read_rgb  # noqa: E402
+from sogt.bop.scenewise import read_rgb, rgb_file  # noqa: E402
+from sogt.train.dataset import ObjectTable, SceneDataset  # noqa: E402
 from sogt.train.augment import augment_batch  # noqa: E402
 from sogt.train.loop import collate  # noqa: E402
 from sogt.train.model import PRESETS, NetConfig, SOPoseNet  # noqa: E402
@@ -70,7 +71,7 @@ def bench_pipeline(data: Path, n_images: int, preset: str, repeats: int = 3):
             scene_dir, im_id, chosen = ds.images[i]
             frame = ds._scene(scene_dir).frame(im_id)
             for gt_id, obj_id, bbox in chosen:
-                rgb = read_rgb(rgb_path(Path(scene_dir), im_id))
+                rgb = read_rgb(rgb_file(scene_dir, im_id))
                 ins = frame.instances[gt_id]
                 table.sample(rgb, frame.K, ins.R, ins.t, bbox, ds.target(scene_dir, im_id, gt_id, obj_id),
                              (frame.scene_id, im_id, gt_id, obj_id), 0, 0, cfg)

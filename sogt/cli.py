@@ -11,6 +11,7 @@ from pathlib import Path
 import click
 
 from . import __version__
+from .bop import paths
 from .errors import SogtError, SogtWarning
 from .scene.recipe import CROP_REGIONS, DENOISE_QUALITIES
 
@@ -45,7 +46,7 @@ def info(bop_root):
 @click.argument("dataset_dir", type=click.Path())
 @click.option("--split", default="train_pbr", show_default=True, help="train, train_pbr, val or test.")
 @click.option("--objects", default=None, help="Comma-separated obj_ids (default: all).")
-@click.option("--layout", type=click.Choice(["sogt", "sopose", "both"]), default="sogt", show_default=True,
+@click.option("--layout", type=click.Choice(paths.LAYOUTS), default="sogt", show_default=True,
               help="sogt: one EXR per instance; sopose: SO-Pose/GDR-Net pickles; both.")
 @click.option("--workers", type=int, default=1, show_default=True, help="Local worker processes.")
 @click.option("--resume", is_flag=True, help="Skip images whose targets all exist.")
@@ -117,9 +118,9 @@ def check(dataset_dir, split, models_dir, scale, max_images, iou_min, variant):
 @click.option("--spp", type=int, default=None, help="Samples per pixel everywhere (default: the recipe's).")
 @click.option("--crop-spp", type=int, default=None,
               help="At least this many samples per pixel in --crop-region (default: the recipe's).")
-@click.option("--format", "fmt", type=click.Choice(["bop", "wds", "both"]), default="bop", show_default=True,
+@click.option("--format", "fmt", type=click.Choice(paths.OUTPUT_FORMATS), default="bop", show_default=True,
               help="BOP scene-wise folders, webdataset shards too (wds, both).")
-@click.option("--layout", type=click.Choice(["sogt", "sopose", "both"]), default="sogt", show_default=True,
+@click.option("--layout", type=click.Choice(paths.LAYOUTS), default="sogt", show_default=True,
               help="Layout of the P/Q targets, as in `sogt targets`.")
 @click.option("--workers", type=int, default=1, show_default=True, help="Local worker processes.")
 @click.option("--shard", default=None, help="k/N: render the scene folders f with f % N == k (this machine is k of N).")
@@ -128,7 +129,7 @@ def check(dataset_dir, split, models_dir, scale, max_images, iou_min, variant):
 @click.option("--obj-ids", default=None, help="Comma-separated obj_ids of the set to use (default: all).")
 @click.option("--scale", type=float, default=1.0, show_default=True, help="Mesh scale (1000 for metres).")
 @click.option("--variant", default=None, help="Force a Mitsuba variant (llvm_ad_rgb, cuda_ad_rgb, scalar_rgb).")
-@click.option("--image-format", type=click.Choice(["jpg", "png"]), default="jpg", show_default=True,
+@click.option("--image-format", type=click.Choice(paths.RGB_FORMATS), default="jpg", show_default=True,
               help="Format of the colour images.")
 @click.option("--images-per-scene", type=int, default=1000, show_default=True,
               help="Images per scene folder, rounded down to whole physics drops of the recipe's "
@@ -229,7 +230,7 @@ def _torch_or_exit():
 @click.option("--val-scenes", default=None,
               help="Scene ids held out: never trained on, scored at each checkpoint (ADD(-S), median errors; "
                    "in TensorBoard under val/), the best kept as best.pt.")
-@click.option("--layout", type=click.Choice(["sogt", "sopose"]), default="sogt", show_default=True,
+@click.option("--layout", type=click.Choice(paths.TRAIN_LAYOUTS), default="sogt", show_default=True,
               help="Where the P/Q targets are: sogt EXRs or SO-Pose pickles.")
 @click.option("--preset", type=click.Choice(["full", "cpu-mini"]), default="full", show_default=True,
               help="full: ResNet-34 at 256x256; cpu-mini: ResNet-18 at 96x96 for CPU runs.")

@@ -77,8 +77,8 @@ def make_bop_dataset(
                                                             hits.margin)
             if with_masks:
                 for k in range(n):
-                    iio.imwrite(_mk(paths.mask_path(sdir, im_id, k, "mask")), full[k].astype(np.uint8) * 255)
-                    iio.imwrite(_mk(paths.mask_path(sdir, im_id, k, "mask_visib")), visib[k].astype(np.uint8) * 255)
+                    iio.imwrite(_mk(paths.mask_path(sdir, im_id, k, paths.MASK_FULL)), full[k].astype(np.uint8) * 255)
+                    iio.imwrite(_mk(paths.mask_path(sdir, im_id, k, paths.MASK_VISIB)), visib[k].astype(np.uint8) * 255)
             infos = gt_infos(full_px, visib_px, n, W, H, depth > 0)
             scene_info[str(im_id)] = infos
         records.SCENE_CAMERA.write(sdir / paths.SCENE_CAMERA, scene_cam)

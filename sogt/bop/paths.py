@@ -53,8 +53,16 @@ _RENDER_LOCK = ".sogt-render-{k}-of-{n}.lock"
 SHARED_LOCK = ".sogt-render-shared.lock"
 TARGETS_LOCK = ".sogt-targets.lock"
 
-# Target layouts: sogt's EXRs, SO-Pose's/GDR-Net's pickles, or both.
-LAYOUTS = ("sogt", "sopose", "both")
+# Target layouts: sogt's EXRs, SO-Pose's/GDR-Net's pickles, or both (a trainer reads one).
+TRAIN_LAYOUTS = ("sogt", "sopose")
+# What a render writes: BOP scene folders, webdataset shards, or both.
+OUTPUT_FORMATS = ("bop", "wds", "both")
+LAYOUTS = (*TRAIN_LAYOUTS, "both")
+
+
+def has_shards(fmt: str) -> bool:
+    """Whether a render of OUTPUT_FORMATS `fmt` writes webdataset shards."""
+    return fmt in OUTPUT_FORMATS[1:]
 
 
 def has_exr(layout: str) -> bool:

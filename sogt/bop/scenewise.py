@@ -181,13 +181,13 @@ class SceneReader:
         instances = [Instance(k - lo, self._obj_ids[k], self._R[k], self._t[k]) for k in range(lo, hi)]
         return Frame(self.scene_id, im_id, self._K[im_id], self._depth_scale[im_id], instances)
 
-    def mask_path(self, im_id: int, gt_id: int, kind: str = "mask_visib") -> Path:
+    def mask_path(self, im_id: int, gt_id: int, kind: str = paths.MASK_VISIB) -> Path:
         return paths.mask_path(self.path, im_id, gt_id, kind)
 
-    def has_masks(self, kind: str = "mask_visib") -> bool:
+    def has_masks(self, kind: str = paths.MASK_VISIB) -> bool:
         return (self.path / kind).is_dir()
 
-    def mask(self, im_id: int, gt_id: int, kind: str = "mask_visib", size: tuple[int, int] | None = None) -> np.ndarray:
+    def mask(self, im_id: int, gt_id: int, kind: str = paths.MASK_VISIB, size: tuple[int, int] | None = None) -> np.ndarray:
         """(H, W) bool mask of one instance; SogtError if it is missing, unreadable or (with
         size = (width, height)) of another size."""
         return read_mask(self.mask_path(im_id, gt_id, kind), size)
@@ -252,3 +252,24 @@ def mask_size(path: Path) -> tuple[int, int]:
             return im.size
     except Exception:
         raise SogtError(f"cannot read mask {path}") from None
+
+
+def rgb_file(scene_dir: str | Path, im_id: int) -> Path:
+    """Image im_id's file in the scene's rgb/ or gray/ (jpg or png); SogtError if none."""
+    path = paths.find_rgb(scene_dir, im_id)
+    if path is None:
+        raise SogtError(f"no RGB image for image {im_id} in {Path(scene_dir) / paths.RGB_DIRS[0]}")
+    return path
+
+
+def read_rgb(path_or_bytes: str | Path | bytes, name: str = "") -> np.ndarray:
+    """(H, W, 3) uint8 RGB from a JPEG/PNG path or its bytes (named `name` in errors): grey
+    images repeated, alpha dropped, 16-bit ones scaled to 8."""
+    data = path_or_bytes if isinstance(path_or_bytes, bytes) else read_bytes(path_or_bytes, "image", MAX_IMAGE_BYTES)
+    try:
+        rgb = np.atleast_3d(iio.imread(data))[..., :3]
+    except Exception:
+        raise SogtError(f"cannot read image {name or path_or_bytes}") from None
+    if rgb.dtype != np.uint8:
+        rgb = (rgb.astype(np.float64) * (255.0 / np.iinfo(rgb.dtype).max)).astype(np.uint8)
+    return np.repeat(rgb, 3, axis=2) if rgb.shape[2] == 1 else np.ascontiguousarray(rgb)

@@ -22,6 +22,9 @@ import numpy as np
 
 from ..errors import SogtError
 from ..fileio import MAX_TARGET_BYTES, read_bytes, write_bytes
+from ..gt.targets import InstanceTargets
+from . import paths
+from .scenewise import SceneReader
 
 MM_TO_M = 1e-3
 PROTOCOL = 3  # Python >= 3.0; its GLOBAL opcodes name modules as text, rewritten below
@@ -126,3 +129,26 @@ def read_crop(source: Path | bytes, kind: str, image_size: tuple[int, int] | Non
     if crop.shape[:2] != (y2 - y1 + 1, x2 - x1 + 1) or not np.isfinite(crop).all():
         raise SogtError(f"{name}: its crop does not fill its xyxy box or holds NaN/inf")
     return [x1, y1, x2, y2], crop
+
+
+def pickle_targets(xyz, q0, visible: np.ndarray, gt_id: int, obj_id: int, names=("", "")) -> InstanceTargets:
+    """Targets from an instance's SO-Pose/GDR-Net pickles (paths, or their bytes called
+    `names`) and its whole-image visible mask (H, W) bool."""
+    height, width = visible.shape
+    xyxy, xyz = read_crop(xyz, "xyz", (width, height), names[0])
+    q0_xyxy, occ = read_crop(q0, "q0", (width, height), names[1])
+    if q0_xyxy != xyxy:
+        raise SogtError(f"{names[1] or q0}: its box {q0_xyxy} is not the xyz crop's {xyxy}")
+    x1, y1, x2, y2 = xyxy
+    p0 = np.asarray(xyz, np.float64) / MM_TO_M
+    full = np.any(p0 != 0, axis=-1)
+    q6 = np.asarray(occ, np.float64) / MM_TO_M
+    return InstanceTargets(gt_id, obj_id, xyxy, p0, full, visible[y1:y2 + 1, x1:x2 + 1] & full, q6=q6,
+                           valid=(q6 != 0).reshape(q6.shape[:2] + (3, 2)).any(-1), image_size=(width, height))
+
+
+def sopose_target(split_path: Path, scene: SceneReader, im_id: int, gt_id: int, obj_id: int) -> InstanceTargets:
+    """Targets from the split's SO-Pose/GDR-Net pickles; the visible mask from mask_visib."""
+    return pickle_targets(paths.xyz_pkl_path(split_path, scene.scene_id, im_id, gt_id),
+                          paths.q0_pkl_path(split_path, scene.scene_id, im_id, gt_id),
+                          scene.mask(im_id, gt_id, paths.MASK_VISIB), gt_id, obj_id)

@@ -14,12 +14,11 @@ import time
 import numpy as np
 import torch
 
-from ..bop.scenewise import SceneReader, list_scene_dirs, split_dir
+from ..bop.scenewise import SceneReader, list_scene_dirs, read_rgb, rgb_file, split_dir
 from ..errors import SogtError
 from ..schema import Finite, Id, OpenRecord, Schema, numbers
 from ..gt.dzi import zoom_box
 from ..progress import progress
-from ..train.dataset import rgb_path, read_rgb
 from ..train.loop import load_network
 from ..train.objective import crop_coords, decode_pose
 from ..train.zoom import crop_image, nearest_pixels
@@ -116,7 +115,7 @@ def predict_net(net, obj_ids: list[int], data_dir, split: str, listed=None, seed
     bar = progress(len(boxes), f"predict {split}", show_progress)
     for (scene_id, im_id), items in sorted(boxes.items()):
         scene = scenes[scene_id]
-        rgb = read_rgb(rgb_path(scene.path, im_id))
+        rgb = read_rgb(rgb_file(scene.path, im_id))
         K = scene.frame(im_id).K
         height, width = rgb.shape[:2]
         start = time.perf_counter()

@@ -252,7 +252,7 @@ def score_results(estimates: list[Estimate], data_dir, split: str, obj_ids=None,
 
     flags = defaultdict(lambda: defaultdict(list))
     aucs = defaultdict(lambda: ([], [], [], []))  # ADD-S, ADD(-S), rotation and translation errors
-    has_vsd = use_vsd and all((s.path / "depth").is_dir() for s in scenes.values())
+    has_vsd = use_vsd and all((s.path / paths.DEPTH_DIR).is_dir() for s in scenes.values())
     depth_of = {}  # the test depth of the current image, read once for all its objects
     for (scene_id, im_id, obj_id), gts in sorted(gts_by_image.items()):
         scene = scenes[scene_id]

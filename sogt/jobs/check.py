@@ -161,10 +161,10 @@ def _check_image(report, scene, im_id, caster, objset, W, H, iou_min):
         cast = np.zeros((H, W), bool)
         cast[v, u] = True
         visib = None
-        if scene.has_masks("mask"):
+        if scene.has_masks(paths.MASK_FULL):
             try:
-                mask = scene.mask(im_id, ins.gt_id, "mask", (W, H))
-                visib = scene.mask(im_id, ins.gt_id, "mask_visib", (W, H)) if scene.has_masks("mask_visib") else None
+                mask = scene.mask(im_id, ins.gt_id, paths.MASK_FULL, (W, H))
+                visib = scene.mask(im_id, ins.gt_id, paths.MASK_VISIB, (W, H)) if scene.has_masks(paths.MASK_VISIB) else None
             except SogtError as exc:  # a missing or broken mask is a finding, not a stop
                 report.errors.append(f"{here}: {exc}")
                 continue

@@ -32,7 +32,6 @@ from .drop import STAGES, DropConfig, DropResult, ObjectSource, RunCamera, curre
 from .plan import RenderPlan
 from .pool import SharedCount, ordered_map, ray_map
 
-FORMATS = ("bop", "wds", "both")
 # Each drop renders in a fresh process, as BlenderProc starts a fresh Blender per scene:
 # a long-lived one kept 1-2 MB a drop, and now and then 30-50 MB more, that no flush or trim
 # returned. Start-up costs about 0.4 s a drop (25 images).
@@ -124,8 +123,8 @@ def prepare_render(out: str | Path, settings: RenderSettings = RenderSettings())
 
     cfg = settings
     check_at_least(n=(cfg.n, 1), spp=(cfg.spp, 1), seed=(cfg.seed, 0), images_per_scene=(cfg.images_per_scene, 1))
-    if cfg.fmt not in FORMATS:
-        raise SogtError(f"unknown format '{cfg.fmt}' (choose from {', '.join(FORMATS)})")
+    if cfg.fmt not in paths.OUTPUT_FORMATS:
+        raise SogtError(f"unknown format '{cfg.fmt}' (choose from {', '.join(paths.OUTPUT_FORMATS)})")
     if cfg.layout not in paths.LAYOUTS:
         raise SogtError(f"unknown layout '{cfg.layout}' (choose from {', '.join(paths.LAYOUTS)})")
     if cfg.rgb_format not in paths.RGB_FORMATS:
@@ -259,7 +258,7 @@ def _write_shared(job: RenderJob) -> None:
     write_models(out / paths.MODELS, job.models)
     K = job.objset.K
     records.CAMERA.write(out / paths.CAMERA, records.camera_file(K, job.objset.width, job.objset.height, 0.1))
-    if job.fmt in ("wds", "both"):
+    if paths.has_shards(job.fmt):
         wds = out / paths.WDS_DIR
         if wds.is_dir():
             remove_stale_temporaries(wds, paths.KEY_TO_SHARD)
@@ -351,6 +350,6 @@ def _finish_scene(job: RenderJob, scene: int, names: dict) -> None:
     mark it complete; any kill before that leaves it to be finished again by --resume."""
     sdir = paths.scene_dir(job.split_path, scene)
     merge_scene(sdir, len(job.plan.drops(scene)), names)
-    if job.fmt in ("wds", "both"):
+    if paths.has_shards(job.fmt):
         write_scene_shard(job.split_path, sdir, job.out / paths.WDS_DIR / paths.shard_name(scene), job.layout)
     retire_fragments(sdir)

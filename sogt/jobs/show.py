@@ -9,17 +9,16 @@ from __future__ import annotations
 import io
 from pathlib import Path
 
-import imageio.v3 as iio
 import numpy as np
 from PIL import Image, ImageDraw
 
 from ..bop import paths
-from ..bop.scenewise import SceneReader, list_scene_dirs, split_dir
+from ..bop.scenewise import SceneReader, list_scene_dirs, read_rgb, rgb_file, split_dir
 from ..bop.targets_exr import read_target_exr
 from ..camera import project, transform
 from ..catalog.objectset import load_models_dir
 from ..errors import SogtError, check_at_least
-from ..fileio import MAX_IMAGE_BYTES, read_bytes, write_bytes
+from ..fileio import write_bytes
 
 _EDGES = [(0, 1), (0, 2), (0, 4), (1, 3), (1, 5), (2, 3), (2, 6), (3, 7), (4, 5), (4, 6), (5, 7), (6, 7)]
 _PALETTE = np.array([[230, 25, 75], [60, 180, 75], [255, 225, 25], [0, 130, 200], [245, 130, 48],
@@ -47,19 +46,7 @@ def cuboid_corners(box_min: np.ndarray, box_max: np.ndarray) -> np.ndarray:
 
 def sheet(scene: SceneReader, im_id: int, objset) -> Image.Image:
     """The contact sheet of one image: 3 x 2 panels at the image's size."""
-    rgb_path = paths.find_rgb(scene.path, im_id)
-    if rgb_path is None:
-        raise SogtError(f"no rgb image {im_id} in {scene.path}")
-    try:
-        rgb = np.atleast_3d(iio.imread(read_bytes(rgb_path, "image", MAX_IMAGE_BYTES)))[..., :3]
-    except SogtError:
-        raise
-    except Exception:
-        raise SogtError(f"cannot read image {rgb_path}") from None
-    if rgb.dtype != np.uint8:
-        rgb = (rgb.astype(np.float64) * (255.0 / np.iinfo(rgb.dtype).max)).astype(np.uint8)
-    if rgb.shape[2] == 1:
-        rgb = np.repeat(rgb, 3, axis=2)
+    rgb = read_rgb(rgb_file(scene.path, im_id))
     H, W = rgb.shape[:2]
     frame = scene.frame(im_id)
     overlay = rgb.astype(np.float32)
@@ -69,8 +56,8 @@ def sheet(scene: SceneReader, im_id: int, objset) -> Image.Image:
     boxes = []
     for ins in frame.instances:
         color = _PALETTE[ins.gt_id % len(_PALETTE)]
-        if scene.has_masks("mask_visib"):
-            visib = scene.mask(im_id, ins.gt_id, "mask_visib", (W, H))
+        if scene.has_masks(paths.MASK_VISIB):
+            visib = scene.mask(im_id, ins.gt_id, paths.MASK_VISIB, (W, H))
             overlay[visib] = 0.45 * overlay[visib] + 0.55 * color
         if ins.obj_id in objset.objects:
             obj = objset[ins.obj_id]

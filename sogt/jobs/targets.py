@@ -347,7 +347,7 @@ def _plan(dataset_dir: Path, split: str, cfg: TargetsSettings, workers: int, sho
     missing = sorted((used if wanted is None else used & wanted) - available)
     if missing:
         raise SogtError(f"scene_gt references obj_id {', '.join(map(str, missing))} with no model in {models_dir}")
-    use_masks = all(s.has_masks("mask_visib") for s in scenes.values())
+    use_masks = all(s.has_masks(paths.MASK_VISIB) for s in scenes.values())
     # Without masks all GT objects occlude, so all their models are needed.
     model_ids = sorted(used & available) if not use_masks or wanted is None else sorted(used & wanted)
     if not model_ids:
@@ -358,7 +358,7 @@ def _plan(dataset_dir: Path, split: str, cfg: TargetsSettings, workers: int, sho
     image_wh = image_size(dataset_dir, next(iter(scenes.values())))
     visibility = "mask_visib files" if use_masks else "first hit among the GT instances (the split has no mask_visib)"
     settings = manifest.normalised({
-        "scale": float(scale), "visibility": "mask_visib" if use_masks else "first_hit",
+        "scale": float(scale), "visibility": paths.MASK_VISIB if use_masks else "first_hit",
         "models": {str(i): objects[i].digest() for i in model_ids},
         **({"exr_dtype": dtype} if paths.has_exr(layout) else {}),
     })

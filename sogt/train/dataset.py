@@ -8,7 +8,6 @@ however many workers there are.
 
 from __future__ import annotations
 
-import io
 import os
 import tempfile
 from dataclasses import dataclass
@@ -16,17 +15,15 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from PIL import Image
 
 from ..bop import paths, records
-from ..bop.scenewise import SceneReader, list_scene_dirs, split_dir
-from ..bop.sopose import MM_TO_M, read_crop
+from ..bop.scenewise import SceneReader, list_scene_dirs, read_rgb, rgb_file, split_dir
+from ..bop.sopose import pickle_targets, sopose_target
 from ..bop.targets_exr import read_target_exr
 from ..bop.wds import check_shard, read_shard
 from ..camera import check_intrinsics, check_pose
 from ..catalog.objectset import load_models_dir
 from ..errors import SogtError
-from ..fileio import MAX_IMAGE_BYTES, read_bytes
 from ..gt.targets import InstanceTargets
 from .sample import SampleConfig, make_sample, region_centers
 
@@ -91,50 +88,10 @@ class ObjectTable:
         return out
 
 
-def rgb_path(scene_dir: Path, im_id: int) -> Path:
-    path = paths.find_rgb(scene_dir, im_id)
-    if path is None:
-        raise SogtError(f"no RGB image for image {im_id} in {Path(scene_dir) / 'rgb'}")
-    return path
-
-
-def read_rgb(path_or_bytes, name: str = "") -> np.ndarray:
-    """(H, W, 3) uint8 RGB image from a JPEG/PNG path or its bytes (named `name` in errors)."""
-    data = path_or_bytes if isinstance(path_or_bytes, bytes) else read_bytes(path_or_bytes, "image", MAX_IMAGE_BYTES)
-    try:
-        with Image.open(io.BytesIO(data)) as im:
-            return np.array(im if im.mode == "RGB" else im.convert("RGB"))
-    except Exception:
-        raise SogtError(f"cannot read image {name or path_or_bytes}") from None
-
-
 def exr_target(path: Path, with_q: bool = False) -> InstanceTargets:
     """Targets from a sogt EXR; Q0 and its validity only when with_q (they are otherwise
     recomputed from P0, and not reading them saves a fifth of the read)."""
     return read_target_exr(path, ("p0", "mask_full", "mask_visib") + (("q6", "valid") if with_q else ()))
-
-
-def pickle_targets(xyz, q0, visible: np.ndarray, gt_id: int, obj_id: int, names=("", "")) -> InstanceTargets:
-    """Targets from an instance's SO-Pose/GDR-Net pickles (paths, or their bytes called
-    `names`) and its whole-image visible mask (H, W) bool."""
-    height, width = visible.shape
-    xyxy, xyz = read_crop(xyz, "xyz", (width, height), names[0])
-    q0_xyxy, occ = read_crop(q0, "q0", (width, height), names[1])
-    if q0_xyxy != xyxy:
-        raise SogtError(f"{names[1] or q0}: its box {q0_xyxy} is not the xyz crop's {xyxy}")
-    x1, y1, x2, y2 = xyxy
-    p0 = np.asarray(xyz, np.float64) / MM_TO_M
-    full = np.any(p0 != 0, axis=-1)
-    q6 = np.asarray(occ, np.float64) / MM_TO_M
-    return InstanceTargets(gt_id, obj_id, xyxy, p0, full, visible[y1:y2 + 1, x1:x2 + 1] & full, q6=q6,
-                           valid=(q6 != 0).reshape(q6.shape[:2] + (3, 2)).any(-1), image_size=(width, height))
-
-
-def sopose_target(split_path: Path, scene: SceneReader, im_id: int, gt_id: int, obj_id: int) -> InstanceTargets:
-    """Targets from the split's SO-Pose/GDR-Net pickles; the visible mask from mask_visib."""
-    return pickle_targets(paths.xyz_pkl_path(split_path, scene.scene_id, im_id, gt_id),
-                          paths.q0_pkl_path(split_path, scene.scene_id, im_id, gt_id),
-                          scene.mask(im_id, gt_id, "mask_visib"), gt_id, obj_id)
 
 
 class SceneDataset(torch.utils.data.Dataset):
@@ -195,7 +152,7 @@ class SceneDataset(torch.utils.data.Dataset):
     def __getitem__(self, index: int) -> list[dict]:
         scene_dir, im_id, chosen = self.images[index]
         frame = self._scene(scene_dir).frame(im_id)
-        rgb = read_rgb(rgb_path(Path(scene_dir), im_id))
+        rgb = read_rgb(rgb_file(scene_dir, im_id))
         return [self.table.sample(rgb, frame.K, frame.instances[gt_id].R, frame.instances[gt_id].t, bbox,
                                   self.target(scene_dir, im_id, gt_id, obj_id), (frame.scene_id, im_id, gt_id, obj_id),
                                   self.seed, self.epoch, self.cfg)
@@ -272,7 +229,7 @@ class ShardDataset(torch.utils.data.IterableDataset):
                 target = exr_target(path, self.cfg.stored_q)
             elif xyz in record and q0 in record:  # a shard of --layout sopose
                 if visible is None:
-                    visible = _rle_masks(record.get(paths.MASK_MEMBERS["mask_visib"]), f"{where} mask_visib")
+                    visible = _rle_masks(record.get(paths.MASK_MEMBERS[paths.MASK_VISIB]), f"{where} {paths.MASK_VISIB}")
                 if str(gt_id) not in visible:
                     raise SogtError(f"{where}: mask_visib has no mask of gt {gt_id}")
                 target = pickle_targets(record[xyz], record[q0], visible[str(gt_id)], gt_id, obj_id,
