@@ -157,7 +157,7 @@ def _cpu() -> str:
 # The full arm's three records (AMD EPYC, 2026-12-16/17) predate the GT digest and carry only
 # the digest of every file. Their render's GT is taken to be the one the Xeon's render of the
 # same command has: the code that renders did not change between, and on the Xeon the GT did
-# not change with the instruction set (tests/test_render.py). An AVX-512 EPYC's render
+# not change with the instruction set (tests/jobs/test_render.py). An AVX-512 EPYC's render
 # (2026-12-21) has the Xeon's bytes, RGB included, so it does not test this: only `check` on a
 # render with this whole digest confirms or refutes it.
 GT_OF_WHOLE = {"171aae3084637e3fdcb6cf8b70eb466750425979b6e02d69b142cc5f3ada4991":

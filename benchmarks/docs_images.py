@@ -125,6 +125,7 @@ def swatches(per_family: int = 4, res: int = 160) -> Image.Image:
     from sogt.render.rgb import plane_bsdf
     from sogt.render.variant import set_variant
     from sogt.scene.procedural import FAMILIES, procedural_material
+    from sogt.camera import Camera
     from sogt.testing import render_shapes
 
     set_variant(None)
@@ -140,7 +141,7 @@ def swatches(per_family: int = 4, res: int = 160) -> Image.Image:
             material = procedural_material(np.random.default_rng([k, FAMILIES.index(family)]), family=family)
             plane = {"type": "rectangle", "to_world": mi.ScalarTransform4f().scale([0.6, 0.6, 1.0]),
                      "bsdf": plane_bsdf(material, (1200.0 / material.tile_mm,) * 2)}
-            linear = render_shapes({"plane": plane}, lights, R_w2c, -R_w2c @ centre, K, res, res, seed=k)
+            linear = render_shapes({"plane": plane}, lights, (R_w2c, -R_w2c @ centre), Camera(K, res, res), seed=k)
             srgb = mi.Bitmap(linear.astype(np.float32)).convert(mi.Bitmap.PixelFormat.RGB, mi.Struct.Type.UInt8, True)
             row.append(np.array(srgb))
         rows.append(np.concatenate(row, axis=1))

@@ -105,7 +105,7 @@ def prepare() -> None:
         recipe = load_recipe("bop", overrides)
         rng = np.random.default_rng(seed)
         layout = compose_scene(recipe, objset, rng)
-        cams = sample_cameras(layout, objset, recipe, (350.0, 1500.0), objset.K, 640, 480, 20, rng)
+        cams = sample_cameras(layout, objset, recipe, (350.0, 1500.0), objset.camera, 20, rng)
         layout.materials = []  # remade there from MATERIAL_SEED: maps of noise do not compress
         scenes[name] = (recipe, layout, cams)
     (DEVICE / "scenes.pkl.xz").write_bytes(lzma.compress(pickle.dumps(scenes)))
@@ -159,7 +159,7 @@ def run(variant: str) -> None:
     recipe, layout, cams = scenes["bop"]
     layout.materials = room_materials(recipe["room"], np.random.default_rng(MATERIAL_SEED))
     start = time.perf_counter()
-    scene = build_scene(layout, objset, cams[:3], objset.K, 640, 480, recipe, variant)
+    scene = build_scene(layout, objset, cams[:3], objset.camera, recipe, variant)
     print(f"[image] scene built in {time.perf_counter() - start:.2f} s")
     caster = RayCaster({**objset.objects, **layout.distractors}, variant)
     gts = [frame_gt(caster, layout, R, t, objset.K, 640, 480) for R, t in cams[:3]]

@@ -52,7 +52,7 @@ def baseline_bsdf(material: RoomMaterial, repeat) -> dict:
 def seconds_per_image(layout, objset, cams, recipe, spp: int, old: bool) -> float:
     rgb.plane_bsdf = baseline_bsdf if old else PLANE_BSDF
     try:
-        scene = rgb.build_scene(layout, objset, cams, objset.K, 640, 480, recipe)
+        scene = rgb.build_scene(layout, objset, cams, objset.camera, recipe)
     finally:
         rgb.plane_bsdf = PLANE_BSDF
     render_view(scene, 0, Sampling(1), 0)  # compile
@@ -77,7 +77,7 @@ def wall_fractions(n_scenes: int) -> np.ndarray:
     for g in range(n_scenes):
         rng = np.random.default_rng([0, g])
         layout = compose_scene(recipe, objset, rng)
-        for R, t in sample_cameras(layout, objset, recipe, (350.0, 1500.0), objset.K, 640, 480, 25, rng):
+        for R, t in sample_cameras(layout, objset, recipe, (350.0, 1500.0), objset.camera, 25, rng):
             o, d = camera_center_in_model(R, t), rays @ R  # world directions: R^T d
             with np.errstate(divide="ignore", invalid="ignore"):
                 floor_ceiling = np.where(d[:, 2] < 0, -o[2] / d[:, 2], (height - o[2]) / d[:, 2])
@@ -102,7 +102,7 @@ def main():
     recipe = load_recipe("bop")
     rng = np.random.default_rng([21, 0])
     layout = compose_scene(recipe, objset, rng)
-    cams = sample_cameras(layout, objset, recipe, (350.0, 1500.0), objset.K, 640, 480, args.views, rng)
+    cams = sample_cameras(layout, objset, recipe, (350.0, 1500.0), objset.camera, args.views, rng)
     with tempfile.TemporaryDirectory() as tmp:
         folder = make_material_folder(Path(tmp), {"Big01": ("Color", "Roughness", "NormalGL")}, size=1024)
         cc = load_material(material_library(folder).materials[0], 1000.0)

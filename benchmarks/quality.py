@@ -40,6 +40,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from sogt.camera import Camera  # noqa: E402
 from sogt.render.sampling import Sampling  # noqa: E402
 
 CACHE = Path(os.environ.get("SOGT_QUALITY_CACHE", Path.home() / ".cache" / "sogt" / "quality"))
@@ -162,14 +163,14 @@ def make_views(n_views: int, tmp: Path):
         else:
             material = procedural_material(look, family=family)
         layout.materials = [material] * 5
-        (R, t), = sample_cameras(layout, objset, recipe, (350.0, 1500.0), objset.K, WIDTH, HEIGHT, 1, rng)
+        (R, t), = sample_cameras(layout, objset, recipe, (350.0, 1500.0), Camera(objset.K, WIDTH, HEIGHT), 1, rng)
         caster = RayCaster({**objset.objects, **layout.distractors})
         gt = frame_gt(caster, layout, R, t, objset.K, WIDTH, HEIGHT)
         del caster
         gc.collect()
         masks = np.any(np.stack(gt.masks_visib), axis=0) if gt.masks_visib else np.zeros((HEIGHT, WIDTH), bool)
         regions = {r: Sampling(1, crop_region=r).region(gt.infos, gt.masks_visib, (WIDTH, HEIGHT)) for r in CROP_REGIONS}
-        scene = build_scene(layout, objset, [(R, t)], objset.K, WIDTH, HEIGHT, recipe, atlas=atlas)
+        scene = build_scene(layout, objset, [(R, t)], Camera(objset.K, WIDTH, HEIGHT), recipe, atlas=atlas)
         label = f"{k:2d} {'cc_textures ' + material.name.split('/')[-1] if folder else family}"
         yield View(label, scene, masks, regions, f"{k}-{fingerprint(scene, recipe['render']['max_depth'])}")
         del scene

@@ -51,7 +51,7 @@ def gt_pass_ms(n_objects: int = 20, frames: int = 20, passes: int = 3) -> list[f
     recipe = load_recipe("bop", {"objects.targets": [n_objects, n_objects], "objects.distractors": [0, 0]})
     rng = np.random.default_rng([7, 0])
     layout = compose_scene(recipe, objset, rng)
-    cams = sample_cameras(layout, objset, recipe, (350.0, 1500.0), objset.K, 640, 480, frames, rng)
+    cams = sample_cameras(layout, objset, recipe, (350.0, 1500.0), objset.camera, frames, rng)
     caster = RayCaster(objset.objects)
     frame_gt(caster, layout, *cams[0], objset.K, 640, 480)
     times = []
@@ -80,8 +80,8 @@ objset = load_object_set("demo")
 recipe = load_recipe("bop", {{"objects.targets": [10, 10], "objects.distractors": [0, 0]}})
 rng = np.random.default_rng([3, 0])
 layout = compose_scene(recipe, objset, rng)
-cams = sample_cameras(layout, objset, recipe, (350.0, 1500.0), objset.K, 640, 480, 2, rng)
-scene = build_scene(layout, objset, cams, objset.K, 640, 480, recipe, {variant!r})
+cams = sample_cameras(layout, objset, recipe, (350.0, 1500.0), objset.camera, 2, rng)
+scene = build_scene(layout, objset, cams, objset.camera, recipe, {variant!r})
 render_view(scene, 0, Sampling(8), 0)  # compile
 t = time.perf_counter(); render_view(scene, 1, Sampling(8), 0); rgb = time.perf_counter() - t
 caster = RayCaster(objset.objects, {variant!r})

@@ -73,8 +73,8 @@ def bench_pipeline(data: Path, n_images: int, preset: str, repeats: int = 3):
             for gt_id, obj_id, bbox in chosen:
                 rgb = read_rgb(rgb_file(scene_dir, im_id))
                 ins = frame.instances[gt_id]
-                table.sample(rgb, frame.K, ins.R, ins.t, bbox, ds.target(scene_dir, im_id, gt_id, obj_id),
-                             (frame.scene_id, im_id, gt_id, obj_id), 0, 0, cfg)
+                table.sample(rgb, frame.K, (ins.R, ins.t), bbox, ds.target(scene_dir, im_id, gt_id, obj_id),
+                             (frame.scene_id, im_id, gt_id, obj_id), (0, 0), cfg)
                 m += 1
         return m
 

@@ -5,10 +5,21 @@ The centre of pixel (u, v) lies at integer coordinates (u, v), so its ray is Kâ
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from .errors import SogtError
 from .linalg import matmul, matvec
+
+
+@dataclass(frozen=True)
+class Camera:
+    """A pinhole camera: intrinsics K (3, 3) in pixels and the image's width and height."""
+
+    K: np.ndarray
+    width: int
+    height: int
 
 
 def check_intrinsics(K) -> np.ndarray:

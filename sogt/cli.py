@@ -14,6 +14,7 @@ from . import __version__
 from .bop import paths
 from .errors import SogtError, SogtWarning
 from .scene.recipe import CROP_REGIONS, DENOISE_QUALITIES
+from .train.defaults import DEFAULT_LOSS_MASK, LOSS_MASKS, TRAIN_DEFAULTS
 
 
 def _ids(text: str | None, option: str = "--objects") -> list[int] | None:
@@ -220,6 +221,17 @@ def _torch_or_exit():
         raise SogtError("the trainer needs torch: pip install 'sogt[train]'")
 
 
+def _per_preset(field: str) -> str:
+    """A train option's default for each preset, for its help."""
+    def shown(d):
+        if field == "lr" and d.lr_long is not None:
+            return f"{d.lr:g}, {d.lr_long:g} beyond {d.long_run:,} steps"
+        if field != "augment_full_at":
+            return f"{getattr(d, field):g}"
+        return "1" if d.augment_full_at <= 0 else f"steps/{d.augment_full_at:,}, at most 1"
+    return "; ".join(f"{name} {shown(d)}" for name, d in TRAIN_DEFAULTS.items())
+
+
 @cli.command()
 @click.option("--data", "data", type=click.Path(), required=True,
               help="A BOP dataset folder (scene-wise, with models/ and targets) or a folder of shard-*.tar.")
@@ -234,9 +246,13 @@ def _torch_or_exit():
               help="Where the P/Q targets are: sogt EXRs or SO-Pose pickles.")
 @click.option("--preset", type=click.Choice(["full", "cpu-mini"]), default="full", show_default=True,
               help="full: ResNet-34 at 256x256; cpu-mini: ResNet-18 at 96x96 for CPU runs.")
-@click.option("--batch", type=int, default=24, show_default=True, help="Instances per optimiser step.")
-@click.option("--lr", type=float, default=1e-4, show_default=True, help="Learning rate (flat, then cosine from 72% of the steps); "
-              "--resume follows the new --lr and --steps from the step reached.")
+@click.option("--batch", type=int, default=None, help=f"Instances per optimiser step [default: {_per_preset('batch')}].")
+@click.option("--lr", type=float, default=None, help="Learning rate (flat, then cosine from 72% of the steps); "
+              f"--resume follows the new --lr and --steps from the step reached [default: {_per_preset('lr')}].")
+@click.option("--augment", type=float, default=None, help="Augmentation strength from 0 (none) to 1 (GDR-Net's DZI jitter, "
+              f"backgrounds, colour, inversion, dropout) [default: {_per_preset('augment_full_at')}].")
+@click.option("--loss-mask", type=click.Choice(LOSS_MASKS), default=DEFAULT_LOSS_MASK, show_default=True,
+              help="The mask the xyz and region losses weigh: full (SO-Pose's, also behind occluders) or visible.")
 @click.option("--steps", type=int, default=10000, show_default=True, help="Optimiser steps in all.")
 @click.option("--workers", type=int, default=2, show_default=True, help="DataLoader worker processes.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the weights, the order and the augmentation.")
@@ -252,7 +268,8 @@ def _torch_or_exit():
               "where float16 is an order of magnitude slower).")
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its last checkpoint. A run whose loss "
               "runs away (its 100-step median 3x its lowest) stops, and keeps a checkpoint from before.")
-def train(data, out, objects, split, scenes, val_scenes, layout, preset, batch, lr, steps, workers, seed, no_q, no_cl,
+def train(data, out, objects, split, scenes, val_scenes, layout, preset, batch, lr, augment, loss_mask, steps, workers, seed,
+          no_q, no_cl,
           backbone_weights, clip_grad, checkpoint_every, device, amp, resume):
     """Train SO-Pose on sogt renders or BOP data with sogt targets (DDP under torchrun)."""
     from .bop.scenewise import existing_dataset
@@ -262,7 +279,8 @@ def train(data, out, objects, split, scenes, val_scenes, layout, preset, batch, 
     from .train.loop import TrainConfig, train as run_train
 
     cfg = TrainConfig(data=data, out=out, objects=_ids(objects), split=split, scenes=_scene_ids(scenes),
-                      val_scenes=_scene_ids(val_scenes, "--val-scenes"), layout=layout, preset=preset, batch=batch, lr=lr, steps=steps, workers=workers, seed=seed,
+                      val_scenes=_scene_ids(val_scenes, "--val-scenes"), layout=layout, preset=preset, batch=batch,
+                      lr=lr, augment=augment, loss_mask=loss_mask, steps=steps, workers=workers, seed=seed,
                       use_q=not no_q, use_cl=not no_cl, backbone_weights=backbone_weights, clip_grad=clip_grad,
                       checkpoint_every=checkpoint_every, device=device, amp=amp)
     held_out = None
@@ -322,7 +340,7 @@ def evaluate(data, split, checkpoint, detections, results, csv_out, objects, sce
                    f"instances BOP scores (n)")
     else:
         estimates = read_results(results)
-    scores = score_results(estimates, data, split, _ids(objects), use_vsd=not no_vsd, scenes=_scene_ids(scenes),
+    scores = score_results(estimates, data, split, obj_ids=_ids(objects), use_vsd=not no_vsd, scenes=_scene_ids(scenes),
                            pixel_centres=pixel_centres)
     click.echo(format_table(scores))
     if out:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import imageio.v3 as iio
@@ -10,7 +11,7 @@ from scipy.spatial.transform import Rotation
 
 from .bop import paths, records
 from .bop.writer import write_models
-from .camera import pixel_rays
+from .camera import Camera, pixel_rays
 from .catalog.objectset import ObjectSet
 from .eval.metrics import RANDOM_ROTATION_MEDIAN_DEG
 from .fileio import write_json
@@ -31,24 +32,31 @@ def random_poses(rng, n: int, K: np.ndarray, width: int, height: int, z_range=(5
     return poses
 
 
-def make_bop_dataset(
-    root: str | Path,
-    objset: ObjectSet,
-    split: str = "train_pbr",
-    n_scenes: int = 1,
-    n_images: int = 3,
-    per_image: int | tuple[int, int] = 4,
-    seed: int = 0,
-    with_masks: bool = True,
-    depth_scale: float = 0.1,
-    z_range=(500.0, 1000.0),
-    centres=(0.15, 0.85),
-) -> Path:
+@dataclass(frozen=True)
+class RandomScenes:
+    """What `make_bop_dataset` draws: n_scenes of n_images each, per_image instances per
+    image (or an inclusive (low, high) range), from `seed`; z_range, centres: as for
+    `random_poses`; with_masks: write mask/ and mask_visib/; depth_scale: mm per depth unit."""
+
+    n_scenes: int = 1
+    n_images: int = 3
+    per_image: int | tuple[int, int] = 4
+    seed: int = 0
+    with_masks: bool = True
+    depth_scale: float = 0.1
+    z_range: tuple[float, float] = (500.0, 1000.0)
+    centres: tuple[float, float] = (0.15, 0.85)
+
+
+def make_bop_dataset(root: str | Path, objset: ObjectSet, split: str = "train_pbr", **scenes) -> Path:
     """Write a BOP scene-wise dataset of random poses of `objset`'s objects, with exact
-    masks, depth and gt_info from sogt's own ray caster. per_image: instances per image, or
-    an inclusive (low, high) range; z_range, centres: as for `random_poses`. Returns the
-    dataset folder."""
+    masks, depth and gt_info from sogt's own ray caster; scenes: `RandomScenes` fields.
+    Returns the dataset folder."""
     from .render.raycast import RayCaster
+
+    spec = RandomScenes(**scenes)
+    n_scenes, n_images, per_image, seed = spec.n_scenes, spec.n_images, spec.per_image, spec.seed
+    with_masks, depth_scale, z_range, centres = spec.with_masks, spec.depth_scale, spec.z_range, spec.centres
 
     root = Path(root)
     write_models(root / paths.MODELS, objset.objects)
@@ -135,10 +143,11 @@ def dome_height(size: int) -> np.ndarray:
     return np.clip(1.0 - 4.0 * ((xx - 0.5) ** 2 + (yy - 0.5) ** 2), 0.0, None)
 
 
-def render_shapes(shapes: dict, emitters: dict, R_w2c: np.ndarray, t_w2c: np.ndarray, K: np.ndarray,
-                  width: int, height: int, spp: int = 64, seed: int = 0) -> np.ndarray:
+def render_shapes(shapes: dict, emitters: dict, pose_w2c: tuple[np.ndarray, np.ndarray], camera: Camera,
+                  spp: int = 64, seed: int = 0) -> np.ndarray:
     """(height, width, 3) float64 linear RGB of Mitsuba shape and emitter dicts (metres) seen
-    by the OpenCV camera (R_w2c, t_w2c mm, K), path traced with 3 bounces."""
+    by the OpenCV camera (its K and size) at pose_w2c (R, t mm), path traced with 3 bounces."""
+    R_w2c, t_w2c = pose_w2c
     from .render.rgb import sensor_dict
     from .render.variant import set_variant
 
@@ -146,7 +155,8 @@ def render_shapes(shapes: dict, emitters: dict, R_w2c: np.ndarray, t_w2c: np.nda
     import mitsuba as mi
 
     scene = mi.load_dict({"type": "scene", "integrator": {"type": "path", "max_depth": 3},
-                          "sensor": sensor_dict(R_w2c, t_w2c, K, width, height, spp), **shapes, **emitters})
+                          "sensor": sensor_dict(R_w2c, t_w2c, camera.K, camera.width, camera.height, spp),
+                          **shapes, **emitters})
     return np.asarray(mi.render(scene, spp=spp, seed=seed), np.float64)
 
 

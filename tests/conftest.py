@@ -4,6 +4,7 @@ depends on: the tests need nothing outside the repository), small BOP datasets."
 from __future__ import annotations
 
 import platform
+import hashlib
 from pathlib import Path
 
 import numpy as np
@@ -15,7 +16,14 @@ from sogt.catalog.objectset import ObjectSet
 from sogt.catalog.presets import PRESETS
 
 ROOT = Path(__file__).resolve().parents[1]
+TESTS = ROOT / "tests"  # on sys.path (pytest's pythonpath): conftest, reference, killpoints
 LM_K = PRESETS["lm"].K_array
+
+
+def digest(root: Path) -> dict:
+    """{relative path: sha256} of every file under root."""
+    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*")) if p.is_file()}
 
 
 def cube_object(obj_id=1, side=100.0):

@@ -24,25 +24,13 @@ MASK_CHANNELS = ("mask.full", "mask.visib")
 FLOAT_TYPES = {"float32": np.float32, "float16": np.float16}
 
 
-def write_target_exr(
-    path: str | Path,
-    xyxy: list[int],
-    image_size: tuple[int, int],
-    p0: np.ndarray,
-    q6: np.ndarray,
-    valid: np.ndarray,
-    mask_full: np.ndarray,
-    mask_visib: np.ndarray,
-    ids: dict,
-    dtype: str = "float32",
-) -> None:
-    """Write one instance's targets atomically.
-
-    xyxy: inclusive crop in image pixels; image_size: (width, height); p0 (h, w, 3) mm;
-    q6 (h, w, 6) mm in SO-Pose order; valid (h, w, 3) bool; masks (h, w) bool, where
-    h = y2 - y1 + 1 and w = x2 - x1 + 1. ids: obj_id, scene_id, im_id, gt_id.
-    """
+def write_target_exr(path: str | Path, target: InstanceTargets, image_size: tuple[int, int], scene_id: int,
+                     im_id: int, dtype: str = "float32") -> None:
+    """Write one instance's targets atomically: its crop (xyxy, inclusive image pixels), P0,
+    Q0 (SO-Pose's order) and its validity, both masks, and its ids in the header.
+    image_size: (width, height) of the image the crop lies in."""
     ftype = FLOAT_TYPES[dtype]
+    p0, q6, valid, mask_full, mask_visib = target.p0, target.q6, target.valid, target.mask_full, target.mask_visib
     channels = {}
     for c, name in enumerate(P_CHANNELS):
         channels[name] = np.ascontiguousarray(p0[..., c], dtype=ftype)
@@ -52,7 +40,7 @@ def write_target_exr(
         channels[name] = np.ascontiguousarray(valid[..., c], dtype=np.float16)
     channels["mask.full"] = np.ascontiguousarray(mask_full, dtype=np.float16)
     channels["mask.visib"] = np.ascontiguousarray(mask_visib, dtype=np.float16)
-    x1, y1, x2, y2 = (int(a) for a in xyxy)
+    x1, y1, x2, y2 = (int(a) for a in target.xyxy)
     width, height = image_size
     header = {
         "compression": OpenEXR.RLE_COMPRESSION,  # 4% larger than ZIP, 1.6x faster to write
@@ -62,8 +50,9 @@ def write_target_exr(
         "sogt_units": "mm",
         "sogt_frame": "model",
     }
-    for key in ("obj_id", "scene_id", "im_id", "gt_id"):
-        header[f"sogt_{key}"] = int(ids[key])
+    ids = {"obj_id": target.obj_id, "scene_id": scene_id, "im_id": im_id, "gt_id": target.gt_id}
+    for key, value in ids.items():
+        header[f"sogt_{key}"] = int(value)
     with atomic_path(path) as tmp:
         try:
             with OpenEXR.File(header, channels) as exr:
@@ -82,7 +71,7 @@ def read_target_exr(path: str | Path, parts=tuple(PARTS)) -> InstanceTargets:
     arrays in the type they were written in; its header's obj_id and gt_id, and units "mm".
 
     Read with OpenEXR's pybind11 API (`OpenEXR.File`), which raises on a corrupt file where
-    the older `InputFile` binding crashed the process (tests/test_fuzz.py found a flipped
+    the older `InputFile` binding crashed the process (tests/e2e/test_fuzz.py found a flipped
     byte in an attribute's name that did). It decodes every channel, as fast at these crop
     sizes as the older binding's read of the three the trainer needs.
     """

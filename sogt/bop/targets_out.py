@@ -18,12 +18,8 @@ def write_targets(split_path, scene_id, im_id, targets, layout, image_wh, dtype=
         if tg is None:
             continue
         if paths.has_exr(layout):
-            write_target_exr(
-                paths.target_exr_path(paths.scene_dir(split_path, scene_id), im_id, tg.gt_id), tg.xyxy, image_wh,
-                tg.p0, tg.q6, tg.valid, tg.mask_full, tg.mask_visib,
-                {"obj_id": tg.obj_id, "scene_id": scene_id, "im_id": im_id, "gt_id": tg.gt_id},
-                dtype=dtype,
-            )
+            write_target_exr(paths.target_exr_path(paths.scene_dir(split_path, scene_id), im_id, tg.gt_id), tg,
+                             image_wh, scene_id, im_id, dtype)
         if paths.has_pickles(layout):
             # SO-Pose keeps Q0 only where the pixel is visible and the plane valid.
             keep = np.repeat(tg.valid & tg.mask_visib[..., None], 2, axis=-1)

@@ -157,15 +157,16 @@ def object_from_mesh(
     symmetries when `symmetries`.
     """
     colors, uv, texture = _colors_and_texture(mesh)
-    return object_from_arrays(np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64),
-                              obj_id, name, info, source, scale_hint, symmetries, colors, uv, texture)
+    arrays = {"vertices": np.asarray(mesh.vertices, dtype=np.float64), "faces": np.asarray(mesh.faces, dtype=np.int64),
+              "colors": colors, "uv": uv, "texture": texture}
+    return object_from_arrays(arrays, obj_id, name, info, source, scale_hint, symmetries)
 
 
-def object_from_arrays(vertices: np.ndarray, faces: np.ndarray, obj_id: int, name: str = "", info: dict | None = None,
-                       source: str = "", scale_hint: bool = True, symmetries: bool = False, colors=None, uv=None,
-                       texture=None, hull=None, bound=None) -> ObjectModel:
-    """`object_from_mesh` of a mesh's arrays: (V, 3) float64 vertices (mm), (F, 3) int64
-    faces, and optionally colours, uv and texture, the hull and bound if known."""
+def object_from_arrays(arrays: dict, obj_id: int, name: str = "", info: dict | None = None, source: str = "",
+                       scale_hint: bool = True, symmetries: bool = False) -> ObjectModel:
+    """`object_from_mesh` of a mesh's arrays (`mesh_arrays`' keys): (V, 3) float64 vertices
+    (mm), (F, 3) int64 faces, and where known colors, uv, texture, hull and bound."""
+    vertices, faces = arrays["vertices"], arrays["faces"]
     computed = info is None
     if computed:
         info = compute_models_info(vertices, faces if symmetries else None)
@@ -180,7 +181,8 @@ def object_from_arrays(vertices: np.ndarray, faces: np.ndarray, obj_id: int, nam
         )
     return ObjectModel(
         obj_id=int(obj_id), name=name or f"obj_{obj_id:06d}", vertices=vertices, faces=faces,
-        info=dict(info), vertex_colors=colors, uv=uv, texture=texture, source=source, _hull=hull, _bound=bound,
+        info=dict(info), vertex_colors=arrays.get("colors"), uv=arrays.get("uv"), texture=arrays.get("texture"),
+        source=source, _hull=arrays.get("hull"), _bound=arrays.get("bound"),
     )
 
 

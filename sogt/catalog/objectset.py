@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from ..bop import paths
+from ..camera import Camera
 from ..errors import SogtError
 from .mesh import ObjectModel, mesh_arrays, object_from_arrays
 from .models_info import read_models_info
@@ -35,6 +36,11 @@ class ObjectSet:
     @property
     def obj_ids(self) -> list[int]:
         return sorted(self.objects)
+
+    @property
+    def camera(self) -> Camera:
+        """The set's default camera (K must be set)."""
+        return Camera(self.K, self.width, self.height)
 
     def __getitem__(self, obj_id: int) -> ObjectModel:
         try:
@@ -118,10 +124,8 @@ def load_models_dir(
         info = None if infos is None else infos[obj_id]
         if info is not None:
             _check_units_against_info(scaled["vertices"], info, path, scale)
-        objects[obj_id] = object_from_arrays(
-            scaled["vertices"], arrays["faces"], obj_id, info=info, source=str(path), symmetries=info is None,
-            colors=arrays.get("colors"), uv=arrays.get("uv"), texture=arrays.get("texture"), hull=scaled.get("hull"),
-            bound=scaled.get("bound"))
+        objects[obj_id] = object_from_arrays({**arrays, **scaled}, obj_id, info=info, source=str(path),
+                                             symmetries=info is None)
     return ObjectSet(
         name=name or models_dir.name, objects=objects, models_dir=models_dir,
         info_computed=infos is None,

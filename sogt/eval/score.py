@@ -205,11 +205,25 @@ def summarise(flags: dict, add_s: list, add_ms: list, has_vsd: bool, re_deg: lis
     return out
 
 
-def score_results(estimates: list[Estimate], data_dir, split: str, obj_ids=None, models_dir=None,
-                  visib_min: float = 0.1, use_vsd: bool = True, scenes: list[int] | None = None,
-                  pixel_centres: str = "bop") -> dict:
-    """{"overall": {key: recall}, "per_object": {"OBJ_ID": {...}}} for a split's GT
-    (scenes: only these scene ids); pixel_centres: of VSD's depth renders (module docstring)."""
+@dataclass(frozen=True)
+class ScoreOptions:
+    """What `score_results` scores: obj_ids and scenes (None: all); models_dir (default: the
+    dataset's eval models); the GT instances visible by at least visib_min; VSD or not, with
+    its depth renders' pixel_centres (module docstring)."""
+
+    obj_ids: list[int] | None = None
+    models_dir: str | Path | None = None
+    visib_min: float = 0.1
+    use_vsd: bool = True
+    scenes: list[int] | None = None
+    pixel_centres: str = "bop"
+
+
+def score_results(estimates: list[Estimate], data_dir, split: str, **options) -> dict:
+    """{"overall": {key: recall}, "per_object": {"OBJ_ID": {...}}} for a split's GT;
+    options: `ScoreOptions` fields."""
+    opts = ScoreOptions(**options)
+    obj_ids, models_dir, visib_min, scenes = opts.obj_ids, opts.models_dir, opts.visib_min, opts.scenes
     data_dir = Path(data_dir)
     split_path = split_dir(data_dir, split)
     by_image = defaultdict(list)
@@ -245,14 +259,13 @@ def score_results(estimates: list[Estimate], data_dir, split: str, obj_ids=None,
                       f"wrong split, ids or scenes?", SogtWarning, stacklevel=2)
     used = sorted({k[2] for k in gts_by_image})
     models_dir = Path(models_dir) if models_dir else paths.eval_models_dir(data_dir)
-    scorer = Scorer(load_models_dir(models_dir, used), use_vsd,
-                    pixel_centres)
+    scorer = Scorer(load_models_dir(models_dir, used), opts.use_vsd, opts.pixel_centres)
     image_wh = image_size(data_dir, next(iter(scenes.values())))
     width = image_wh[0]
 
     flags = defaultdict(lambda: defaultdict(list))
     aucs = defaultdict(lambda: ([], [], [], []))  # ADD-S, ADD(-S), rotation and translation errors
-    has_vsd = use_vsd and all((s.path / paths.DEPTH_DIR).is_dir() for s in scenes.values())
+    has_vsd = opts.use_vsd and all((s.path / paths.DEPTH_DIR).is_dir() for s in scenes.values())
     depth_of = {}  # the test depth of the current image, read once for all its objects
     for (scene_id, im_id, obj_id), gts in sorted(gts_by_image.items()):
         scene = scenes[scene_id]

@@ -41,16 +41,15 @@ def instance_targets(
     q6: np.ndarray,
     valid: np.ndarray,
     visible: np.ndarray,
-    width: int,
-    height: int,
 ) -> InstanceTargets | None:
     """Targets from an instance's amodal hits.
 
     u, v (N,) pixels, p0 (N, 3) mm, q6 (N, 6) mm and valid (N, 3) bool of the object cast
     alone (`q0_from_p0`'s Q0 as channels; pixels outside the image are dropped); visible
-    (H, W) bool, the pixels where this instance is the first hit. The crop is the full
-    mask's box; None if it is empty.
+    (H, W) bool, the pixels where this instance is the first hit (its shape is the image's).
+    The crop is the full mask's box; None if it is empty.
     """
+    height, width = visible.shape
     u, v, p0, q6, valid = rows_where(in_image(u, v, width, height), u, v, p0, q6, valid)
     xyxy = crop_xyxy(u, v)
     if xyxy is None:

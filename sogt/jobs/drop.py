@@ -19,6 +19,7 @@ import numpy as np
 from ..bop import paths, records
 from ..bop.targets_out import write_targets
 from ..bop.writer import coco_entries, depth_scale_for, write_fragment, write_gt_images, write_rgb
+from ..camera import Camera
 from ..catalog.lookup import load_object_set
 from .plan import RenderPlan
 from .pool import SharedCount
@@ -38,15 +39,6 @@ class ObjectSource:
 
 
 @dataclass(frozen=True)
-class RunCamera:
-    """The render's intrinsics (3, 3 nested lists, pixels) and image size."""
-
-    K: list
-    width: int
-    height: int
-
-
-@dataclass(frozen=True)
 class DropConfig:
     """Everything a drop worker needs besides the drop's number; the same for every drop of
     a run. recipe: the loaded recipe dict; radius: the cameras' (min, max) mm; variant: the
@@ -63,7 +55,7 @@ class DropConfig:
     variant: str | None
     variant_name: str
     source: ObjectSource
-    camera: RunCamera
+    camera: Camera
     pool: object = None
     library: object = None
 
@@ -110,7 +102,7 @@ def init_worker(config: DropConfig, threads: int | None = None, ticks: SharedCou
     if objset is None:  # a started interpreter (spawn, Ray) loads its own, with the run's camera
         src = config.source
         objset = load_object_set(src.objects, src.bop_root, src.obj_ids, src.scale)
-        objset.K, objset.width, objset.height = np.array(config.camera.K), config.camera.width, config.camera.height
+        objset.K, objset.width, objset.height = config.camera.K, config.camera.width, config.camera.height
     _worker = DropWorker(config, objset, texture_atlas(list(objset.objects.values())), ticks)
 
 
@@ -152,7 +144,7 @@ def _render_drop(g: int) -> DropResult:
     rng = np.random.default_rng([cfg.seed, g])
     start = time.perf_counter()
     layout = compose_scene(cfg.recipe, objset, rng, cfg.pool, cfg.library)
-    cameras = sample_cameras(layout, objset, cfg.recipe, cfg.radius, K, W, H, plan.views(g), rng)
+    cameras = sample_cameras(layout, objset, cfg.recipe, cfg.radius, objset.camera, plan.views(g), rng)
     stages["physics"] = time.perf_counter() - start
     frag = records.empty_fragment()
     sampling = Sampling.of_recipe(cfg.recipe["render"])
@@ -180,7 +172,7 @@ def _render_drop(g: int) -> DropResult:
         stages["write"] += time.perf_counter() - t1
     del caster, gt
     gc.collect()
-    scene = build_scene(layout, objset, cameras, K, W, H, cfg.recipe, cfg.variant, _worker.atlas)
+    scene = build_scene(layout, objset, cameras, objset.camera, cfg.recipe, cfg.variant, _worker.atlas)
     for view, window in enumerate(windows):
         t0 = time.perf_counter()
         rgb = render_view(scene, view, sampling, int(np.random.default_rng([cfg.seed, g, view]).integers(2**31)),

@@ -28,7 +28,7 @@ from ..catalog.presets import PRESETS
 from ..errors import SogtError, SogtWarning, check_at_least
 from ..fileio import create_json, ensure_writable_dir, remove_stale_temporaries
 from ..progress import follow, progress
-from .drop import STAGES, DropConfig, DropResult, ObjectSource, RunCamera, current_rss_mb, init_worker, render_drop
+from .drop import STAGES, DropConfig, DropResult, ObjectSource, current_rss_mb, init_worker, render_drop
 from .plan import RenderPlan
 from .pool import SharedCount, ordered_map, ray_map
 
@@ -169,7 +169,7 @@ def prepare_render(out: str | Path, settings: RenderSettings = RenderSettings())
     out = Path(out)
     drop = DropConfig(plan, int(cfg.seed), rec, tuple(radius), str(out / cfg.split), cfg.layout, cfg.rgb_format,
                       cfg.variant, variant_name, ObjectSource(cfg.objects, cfg.bop_root, cfg.obj_ids, cfg.scale),
-                      RunCamera(objset.K.tolist(), objset.width, objset.height), pool, library)
+                      objset.camera, pool, library)
     recorded = {
         "sogt_version": __version__, "n": plan.n, "seed": int(cfg.seed), "images_per_scene": plan.images_per_scene,
         "split": cfg.split, "format": cfg.fmt, "layout": cfg.layout, "image_format": cfg.rgb_format, "variant": variant_name,

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..camera import camera_center_in_model, transform
+from ..camera import Camera, camera_center_in_model, transform
 from ..catalog.mesh import ObjectModel
 from ..scene.material import RoomMaterial
 from .variant import device_array
@@ -74,7 +74,7 @@ def sensor_dict(R_w2c, t_w2c, K, width, height, spp):
         "fov": float(fov),
         "fov_axis": "x",
         # BOP's pixel (u, v) is centred at integer coordinates, Mitsuba's at +0.5; Mitsuba's
-        # offsets move the image the other way (tests/test_render.py checks the alignment).
+        # offsets move the image the other way (tests/jobs/test_render.py checks the alignment).
         "principal_point_offset_x": float(-(K[0, 2] + 0.5 - width / 2) / width),
         "principal_point_offset_y": float(-(K[1, 2] + 0.5 - height / 2) / height),
         "near_clip": 0.01,
@@ -155,7 +155,7 @@ def _object_bsdf(base_color) -> dict:
     """The BSDF every object shares: a principled BSDF whose base colour, roughness and
     specular come per vertex. Mitsuba's principled takes specular as one number, so the
     per-object specular s is a blend of the BSDF at 0 and at 1 with weight s: exact for the
-    dielectric's Schlick F0 = 0.08 s, which is linear in s (tests/test_render.py)."""
+    dielectric's Schlick F0 = 0.08 s, which is linear in s (tests/jobs/test_render.py)."""
     import mitsuba as mi
 
     roughness = mi.load_dict({"type": "mesh_attribute", "name": "vertex_roughness"})
@@ -297,9 +297,10 @@ def room_shapes(half: float, height: float, materials: list[RoomMaterial], ceili
     return shapes
 
 
-def build_scene(layout, objset, cameras, K, width, height, recipe: dict, variant: str | None = None,
+def build_scene(layout, objset, cameras, camera: Camera, recipe: dict, variant: str | None = None,
                 atlas: TextureAtlas | None = None):
-    """The Mitsuba scene of a composed layout, with one sensor per camera (R_w2c, t_w2c).
+    """The Mitsuba scene of a composed layout, with one sensor per camera (R_w2c, t_w2c) of
+    `camera`'s intrinsics and image size.
     atlas: `texture_atlas` of the whole object set (built here from the set when None)."""
     set_variant(variant)
     import mitsuba as mi
@@ -309,7 +310,7 @@ def build_scene(layout, objset, cameras, K, width, height, recipe: dict, variant
     spp = int(recipe["render"]["spp"])
     scene = {"type": "scene", "integrator": {"type": "path", "max_depth": int(recipe["render"]["max_depth"])}}
     for i, (R_w2c, t_w2c) in enumerate(cameras):
-        scene[f"sensor_{i:03d}"] = sensor_dict(R_w2c, t_w2c, K, width, height, spp)
+        scene[f"sensor_{i:03d}"] = sensor_dict(R_w2c, t_w2c, camera.K, camera.width, camera.height, spp)
     scene.update(room_shapes(layout.room_half, layout.room_height, layout.materials, layout.ceiling_radiance))
     scene["point_light"] = {"type": "point", "position": [float(x) for x in layout.light_position * M],
                             "intensity": {"type": "rgb", "value": [float(x) for x in layout.light_intensity]}}

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..camera import project, transform
+from ..camera import Camera, project, transform
 from ..gt.info import in_image
 from ..linalg import matvec, norm
 from .layout import SceneLayout
@@ -30,9 +30,7 @@ def sample_cameras(
     objset,
     recipe: dict,
     radius_range: tuple[float, float],
-    K: np.ndarray,
-    width: int,
-    height: int,
+    camera: Camera,
     n: int,
     rng: np.random.Generator,
     max_tries: int = 5000,
@@ -70,8 +68,8 @@ def sample_cameras(
         t_w2c = -matvec(R_w2c, position)
         cam = transform(R_w2c, t_w2c, target_centres)
         front = cam[:, 2] > 0
-        uv = project(K, cam[front]) if front.any() else np.zeros((0, 2))
-        seen = np.count_nonzero(in_image(uv[:, 0], uv[:, 1], width, height))
+        uv = project(camera.K, cam[front]) if front.any() else np.zeros((0, 2))
+        seen = np.count_nonzero(in_image(uv[:, 0], uv[:, 1], camera.width, camera.height))
         if seen < need:
             continue
         poses.append((R_w2c, t_w2c))

@@ -34,17 +34,18 @@ DROPOUT_PROB, DROPOUT_FRACTION, DROPOUT_CELLS = 0.5, 0.2, 0.05
 BACKGROUND_PROB, BACKGROUNDS = 0.5, 32
 
 
-def draw_color(rng: np.random.Generator, prob: float = COLOR_PROB) -> tuple[np.ndarray, np.int64]:
-    """One crop's colour parameters: ((10,) float32 as in IDENTITY, noise seed). With
-    probability 1 - prob the crop is left as it is."""
-    if rng.random() >= prob:
+def draw_color(rng: np.random.Generator, strength: float = 1.0) -> tuple[np.ndarray, np.int64]:
+    """One crop's colour parameters: ((10,) float32 as in IDENTITY, noise seed). strength
+    (0..1) scales the probability of each change: with 1 - COLOR_PROB x strength the crop is
+    left as it is."""
+    if rng.random() >= COLOR_PROB * strength:
         return IDENTITY.copy(), np.int64(0)
     params = [rng.uniform(0.6, 1.4), rng.uniform(0.6, 1.4), rng.uniform(0.5, 1.5), rng.uniform(-0.05, 0.05)]
     params.append(rng.uniform(0.3, 1.0) if rng.random() < 0.2 else 0.0)
     params.append(float(rng.integers(2, 9)) if rng.random() < 0.3 else 0.0)
     seed = np.int64(rng.integers(1, 2**62))
-    params.append(float(rng.random() < DROPOUT_PROB))
-    inverted = rng.random(3) < INVERT_CHANNEL_PROB if rng.random() < INVERT_PROB else np.zeros(3, bool)
+    params.append(float(rng.random() < DROPOUT_PROB * strength))
+    inverted = rng.random(3) < INVERT_CHANNEL_PROB if rng.random() < INVERT_PROB * strength else np.zeros(3, bool)
     params += [float(x) for x in inverted]
     return np.array(params, np.float32), seed
 
@@ -62,9 +63,10 @@ def draw_dropout(rng: np.random.Generator | None, params: np.ndarray, in_res: in
     return rng.random((cells, cells)) < DROPOUT_FRACTION
 
 
-def draw_background(rng: np.random.Generator | None, in_res: int) -> np.ndarray:
-    """(3,) int64: a background's index (-1: keep the crop's) and its roll (rows, columns)."""
-    if rng is None or rng.random() >= BACKGROUND_PROB:
+def draw_background(rng: np.random.Generator | None, in_res: int, strength: float = 1.0) -> np.ndarray:
+    """(3,) int64: a background's index (-1: keep the crop's) and its roll (rows, columns);
+    a new one with probability BACKGROUND_PROB x strength."""
+    if rng is None or rng.random() >= BACKGROUND_PROB * strength:
         return np.array([-1, 0, 0], np.int64)
     return np.array([rng.integers(BACKGROUNDS), *rng.integers(0, in_res, 2)], np.int64)
 

@@ -25,7 +25,7 @@ from ..camera import check_intrinsics, check_pose
 from ..catalog.objectset import load_models_dir
 from ..errors import SogtError
 from ..gt.targets import InstanceTargets
-from .sample import SampleConfig, make_sample, region_centers
+from .sample import SampleConfig, SampleObject, make_sample, region_centers
 
 VISIB_FRACT_MIN = 0.1  # BOP's threshold for a GT instance to count
 N_REGIONS = 64
@@ -72,15 +72,15 @@ class ObjectTable:
             regions=np.stack(regions),
         )
 
-    def sample(self, rgb, K, R, t, bbox, target: InstanceTargets, ids: tuple, seed: int, epoch: int,
+    def sample(self, rgb, K, pose: tuple, bbox, target: InstanceTargets, ids: tuple, draw: tuple[int, int],
                cfg: SampleConfig) -> dict:
-        """make_sample for one instance, with its own generator from (seed, epoch, scene_id,
-        im_id, gt_id), plus obj_index, its box and ids (scene_id, im_id, gt_id, obj_id)."""
+        """make_sample for one instance, with its own generator from draw = (seed, epoch) and
+        its ids (scene_id, im_id, gt_id, obj_id), plus obj_index, its box and ids."""
         scene_id, im_id, gt_id, obj_id = ids
         k = self.index(obj_id)
-        rng = np.random.default_rng([seed, epoch, scene_id, im_id, gt_id])
-        out = make_sample(rgb, K, R, t, bbox, target, self.box_min[k], self.box_min[k] + self.box_size[k],
-                          self.regions[k], rng, cfg)
+        rng = np.random.default_rng([*draw, scene_id, im_id, gt_id])
+        obj = SampleObject(self.box_min[k], self.box_min[k] + self.box_size[k], self.regions[k])
+        out = make_sample(rgb, K, pose, bbox, target, obj, rng, cfg)
         out["obj_index"] = np.int64(k)
         out["box_min"] = self.box_min[k].astype(np.float32)
         out["box_size"] = self.box_size[k].astype(np.float32)
@@ -153,9 +153,9 @@ class SceneDataset(torch.utils.data.Dataset):
         scene_dir, im_id, chosen = self.images[index]
         frame = self._scene(scene_dir).frame(im_id)
         rgb = read_rgb(rgb_file(scene_dir, im_id))
-        return [self.table.sample(rgb, frame.K, frame.instances[gt_id].R, frame.instances[gt_id].t, bbox,
+        return [self.table.sample(rgb, frame.K, (frame.instances[gt_id].R, frame.instances[gt_id].t), bbox,
                                   self.target(scene_dir, im_id, gt_id, obj_id), (frame.scene_id, im_id, gt_id, obj_id),
-                                  self.seed, self.epoch, self.cfg)
+                                  (self.seed, self.epoch), self.cfg)
                 for gt_id, obj_id, bbox in chosen]
 
 
@@ -238,8 +238,8 @@ class ShardDataset(torch.utils.data.IterableDataset):
                 continue
             if rgb is None:
                 rgb = read_rgb(record[rgb_member], f"{where} {rgb_member}")
-            yield self.table.sample(rgb, K, R, t, bbox, target, (scene_id, im_id, gt_id, obj_id), self.seed,
-                                    self.epoch, self.cfg)
+            yield self.table.sample(rgb, K, (R, t), bbox, target, (scene_id, im_id, gt_id, obj_id),
+                                    (self.seed, self.epoch), self.cfg)
 
 
 def _rle_masks(data: bytes | None, where: str) -> dict[str, np.ndarray]:

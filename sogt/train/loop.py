@@ -34,6 +34,7 @@ from .events import EVENTS_PREFIX, EventLog
 from .model import PRESETS, NetConfig, SOPoseNet
 from .objective import LossWeights, crop_coords, total_loss
 from .ranger import ranger
+from .defaults import DEFAULT_LOSS_MASK, LOSS_MASKS, TRAIN_DEFAULTS, augment_strength
 from .sample import SampleConfig
 
 COSINE_FROM = 0.72  # SO-Pose/GDR-Net: flat lr, then cosine annealing over the last 28%
@@ -64,14 +65,16 @@ class TrainConfig:
     val_scenes: list[int] | None = None  # held out: scored at each checkpoint, never trained on
     layout: str = "sogt"
     preset: str = "full"
-    batch: int = 24
-    lr: float = 1e-4
+    batch: int | None = None  # None: the preset's (TRAIN_DEFAULTS)
+    lr: float | None = None
     steps: int = 10000
     workers: int = 2
     seed: int = 0
     use_q: bool = True
     use_cl: bool = True
-    augment: bool = True
+    augment: float | None = None  # strength 0..1 (False: 0, True: 1); None: augment_strength
+    loss_mask: str = DEFAULT_LOSS_MASK  # the mask the xyz and region losses weigh (LOSS_MASKS)
+    pm_norm_by_extent: bool = True
     backbone_weights: str | None = None
     clip_grad: float = CLIP_GRAD
     checkpoint_every: int = 500
@@ -79,8 +82,21 @@ class TrainConfig:
     amp: bool | None = None  # float16 autocast and loss scaling; None: on a GPU only
     net: dict = field(default_factory=dict)
 
+    def __post_init__(self):
+        defaults = TRAIN_DEFAULTS.get(self.preset)
+        if defaults is not None:
+            self.batch = defaults.batch if self.batch is None else self.batch
+            self.lr = defaults.lr_for(self.steps) if self.lr is None else self.lr
+            self.augment = augment_strength(self.preset, self.steps) if self.augment is None else float(self.augment)
+
     def check(self) -> None:
         """Refuse settings no run can use, before anything is written."""
+        if self.preset not in TRAIN_DEFAULTS:
+            raise SogtError(f"unknown preset '{self.preset}' (choose from {', '.join(TRAIN_DEFAULTS)})")
+        if self.loss_mask not in LOSS_MASKS:
+            raise SogtError(f"--loss-mask must be one of {', '.join(LOSS_MASKS)}, not {self.loss_mask!r}")
+        if not 0.0 <= self.augment <= 1.0:
+            raise SogtError(f"--augment must be a strength from 0 to 1, not {self.augment}")
         check_at_least(batch=(self.batch, 1), steps=(self.steps, 1), workers=(self.workers, 0),
                        checkpoint_every=(self.checkpoint_every, 1), seed=(self.seed, 0))
         if not (math.isfinite(self.lr) and self.lr > 0):
@@ -372,7 +388,8 @@ def _train(cfg: TrainConfig, resume: bool, show_progress: bool, log_every: int, 
     out = Path(cfg.out)
     torch.manual_seed(cfg.seed)
     proto = net_config(cfg, 1)
-    sample_cfg = SampleConfig(in_res=proto.in_res, out_res=proto.out_res, augment=cfg.augment)
+    sample_cfg = SampleConfig(in_res=proto.in_res, out_res=proto.out_res, augment=cfg.augment,
+                              loss_mask=cfg.loss_mask)
     # The data and the weights are checked before the run folder is made.
     table, dataset = make_dataset(cfg, sample_cfg, proto.n_regions)
     net = SOPoseNet(net_config(cfg, len(table.obj_ids)), cfg.backbone_weights).to(device)
@@ -395,7 +412,7 @@ def _train(cfg: TrainConfig, resume: bool, show_progress: bool, log_every: int, 
                                                       f"wait for it to end, or stop it"))
     opt = ranger(net.parameters(), lr=cfg.lr)
     sched = torch.optim.lr_scheduler.LambdaLR(opt.inner, lambda s: lr_factor(s, cfg.steps))
-    weights = LossWeights(use_q=cfg.use_q, use_cl=cfg.use_cl)
+    weights = LossWeights(use_q=cfg.use_q, use_cl=cfg.use_cl, pm_norm_by_extent=cfg.pm_norm_by_extent)
     points = torch.as_tensor(table.points * 1e-3, dtype=torch.float32, device=device)
     amp = device.type == "cuda" if cfg.amp is None else cfg.amp
     scaler = torch.amp.GradScaler(device.type, enabled=amp)

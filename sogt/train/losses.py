@@ -82,12 +82,13 @@ def denormalise_q(q: torch.Tensor, box_min: torch.Tensor, box_size: torch.Tensor
     return out
 
 
-def q_def_loss(K, R_gt, t_gt, pred_q, uv, valid, box_min, box_size) -> torch.Tensor:
+def q_def_loss(K, R_gt, t_gt, pred_q, uv, valid, box) -> torch.Tensor:
     """L_Q-def (SO-Pose's Q_def loss): the predicted Q0_a placed with the GT pose,
     Q_a = R Q0_a + t, projects onto the pixel u whose ray it lies on. For each plane a, the mean
     over its valid, visible pixels (those in front of the camera) of |π(Q_a) − u| per image
-    axis, in pixels; summed over the planes (divide by f for normalised units)."""
-    Q = _camera(R_gt, t_gt, denormalise_q(pred_q, box_min, box_size))  # (B, 3 planes, 3, H, W)
+    axis, in pixels; summed over the planes (divide by f for normalised units). box: Ω as
+    (box_min, box_size), each (B, 3) mm."""
+    Q = _camera(R_gt, t_gt, denormalise_q(pred_q, *box))  # (B, 3 planes, 3, H, W)
     q_uv, in_front = _project(K, Q)
     err = (q_uv - uv[:, None]).abs().sum(2) / 2.0  # the mean of the two axes, as the reference
     keep = valid[:, 0::2] * in_front
@@ -102,12 +103,12 @@ def _camera(R: torch.Tensor, t: torch.Tensor, pts: torch.Tensor) -> torch.Tensor
     return cam.reshape(shape)
 
 
-def cl3d_loss(R, t, pred_xyz, pred_q, valid, box_min, box_size) -> torch.Tensor:
+def cl3d_loss(R, t, pred_xyz, pred_q, valid, box) -> torch.Tensor:
     """L_cl-3D (Eq. 7 as a residual): for each plane a with normal n_a,
     (R n_a)ᵀt · P − (R n_a)ᵀP · Q_a = 0 in the camera frame, for P = R P0 + t and
     Q_a = R Q0_a + t on one camera ray. Mean norm (m²) over the valid, visible planes."""
-    P = _camera(R, t, denormalise_p(pred_xyz, box_min, box_size))  # (B, 3, H, W)
-    Q = _camera(R, t, denormalise_q(pred_q, box_min, box_size))  # (B, 3 planes, 3, H, W)
+    P = _camera(R, t, denormalise_p(pred_xyz, *box))  # (B, 3, H, W)
+    Q = _camera(R, t, denormalise_q(pred_q, *box))  # (B, 3 planes, 3, H, W)
     n_cam = R.transpose(1, 2)  # row a = (R n_a)ᵀ
     nt = torch.einsum("baj,bj->ba", n_cam, t)  # (B, 3)
     nP = torch.einsum("baj,bjhw->bahw", n_cam, P)  # (B, 3, H, W)
@@ -130,12 +131,12 @@ def _project(K: torch.Tensor, pts: torch.Tensor) -> tuple[torch.Tensor, torch.Te
     return uv.reshape(shape[:-3] + (2,) + shape[-2:]), in_front[:, :, 0].reshape(shape[:-3] + shape[-2:]).to(pts.dtype)
 
 
-def cl2d_loss(K, R, t, pred_xyz, pred_q, uv, valid, box_min, box_size) -> torch.Tensor:
+def cl2d_loss(K, R, t, pred_xyz, pred_q, uv, valid, box) -> torch.Tensor:
     """L_cl-2D: P and each Q_a project to one pixel, the pixel u whose ray they lie on:
     |π(P) − π(Q_a)| + |π(Q_a) − u|, in pixels (λ1 = 1/f brings it to normalised units), over
     the valid, visible planes whose P and Q_a lie in front of the camera."""
-    P = _camera(R, t, denormalise_p(pred_xyz, box_min, box_size))
-    Q = _camera(R, t, denormalise_q(pred_q, box_min, box_size))
+    P = _camera(R, t, denormalise_p(pred_xyz, *box))
+    Q = _camera(R, t, denormalise_q(pred_q, *box))
     p_uv, p_front = _project(K, P)  # (B, 2, H, W), (B, H, W)
     q_uv, q_front = _project(K, Q)  # (B, 3, 2, H, W), (B, 3, H, W)
     err = (p_uv[:, None] - q_uv).abs().sum(2) + (q_uv - uv[:, None]).abs().sum(2)

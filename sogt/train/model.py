@@ -24,7 +24,9 @@ BACKBONES = {"resnet18": 512, "resnet34": 512, "resnet50": 2048}
 @dataclass(frozen=True)
 class NetConfig:
     """backbone: a torchvision ResNet; in_res: input side (out_res = in_res / 4);
-    width: decoder channels; use_q: the self-occlusion layer (False: GDR-Net-style baseline)."""
+    width: decoder channels; use_q: the self-occlusion layer (False: GDR-Net-style baseline);
+    dense_head: what the xyz and Q outputs pass through, "linear" (SO-Pose's) or "sigmoid"
+    (sogt's first choice, so what a checkpoint without the field was trained with)."""
 
     # Declared with their ranges: a checkpoint's net_config is read back through them.
     n_objects: Annotated[int, msgspec.Meta(ge=1, le=1 << 20)]
@@ -33,6 +35,7 @@ class NetConfig:
     width: Annotated[int, msgspec.Meta(ge=1, le=4096)] = 256
     n_regions: Annotated[int, msgspec.Meta(ge=1, le=4096)] = 64
     use_q: bool = True
+    dense_head: Literal["sigmoid", "linear"] = "sigmoid"
 
     @property
     def out_res(self) -> int:
@@ -182,10 +185,11 @@ class SOPoseNet(nn.Module):
         feats = self.encoder((rgb - self.mean) / self.std)
         geo = self._pick(self.geometry(feats), obj_index, sum(self.geo_channels))
         mask, xyz, region = torch.split(geo, self.geo_channels, dim=1)
-        out = {"mask": mask[:, 0], "xyz": torch.sigmoid(xyz), "region": region}
+        squash = torch.sigmoid if self.cfg.dense_head == "sigmoid" else (lambda x: x)
+        out = {"mask": mask[:, 0], "xyz": squash(xyz), "region": region}
         parts = [out["xyz"], torch.softmax(region, dim=1)[:, 1:], coord]
         if self.selfocc is not None:
-            out["q"] = torch.sigmoid(self._pick(self.selfocc(feats), obj_index, 6))
+            out["q"] = squash(self._pick(self.selfocc(feats), obj_index, 6))
             parts.insert(1, out["q"])
         out["rot6d"], out["site"] = self.pnp(torch.cat(parts, dim=1))
         return out

@@ -16,7 +16,8 @@ class LossWeights:
     """SO-Pose's LMO weights: λ1 = 1/f for L_cl-2D (f the batch's mean focal length), λ2 = 10
     for L_cl-3D, λ3 = 1 for L_Q1, λ4 = 10/f for L_Q-def, 1 for each term of L_pose;
     cl_start: the fraction of training after which L_cl joins (20%). use_q / use_cl switch the
-    Q and consistency terms off (ablations)."""
+    Q and consistency terms off (ablations); pm_norm_by_extent: divide L_pm by the object's
+    largest extent (GDR-Net's LM config) rather than take it in metres (SO-Pose's LMO config)."""
 
     cl_2d: float = 1.0
     cl_3d: float = 10.0
@@ -25,6 +26,7 @@ class LossWeights:
     cl_start: float = 0.2
     use_q: bool = True
     use_cl: bool = True
+    pm_norm_by_extent: bool = True
 
 
 def crop_coords(batch: dict) -> torch.Tensor:
@@ -45,14 +47,16 @@ def gt_pose_params(batch: dict) -> tuple[torch.Tensor, torch.Tensor]:
     return matrix_to_rot6d(ego_to_allo(batch["R"], batch["t"])), site
 
 
-def pose_terms(out: dict, batch: dict, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, dict]:
+def pose_terms(out: dict, batch: dict, points: torch.Tensor,
+               norm_by_extent: bool = True) -> tuple[torch.Tensor, torch.Tensor, dict]:
     """L_pose's terms (pm, centroid, z) of the network's rot6d and SITE, with the decoded R
-    (B, 3, 3) and t (B, 3) metres. points (O, P, 3) model points in metres."""
+    (B, 3, 3) and t (B, 3) metres. points (O, P, 3) model points in metres; norm_by_extent:
+    L_pm in units of each object's largest extent, else in metres."""
     R, t = decode_pose(out, batch)
     _, site_gt = gt_pose_params(batch)
+    extent = batch["box_size"].amax(1) * losses.MM if norm_by_extent else torch.ones_like(batch["box_size"][:, 0])
     terms = {
-        "pm": losses.point_matching_loss(R, batch["R"], points[batch["obj_index"]],
-                                         batch["box_size"].amax(1) * losses.MM),
+        "pm": losses.point_matching_loss(R, batch["R"], points[batch["obj_index"]], extent),
         "centroid": losses.centroid_loss(out["site"], site_gt),
         "z": losses.z_loss(out["site"], site_gt),
     }
@@ -63,7 +67,7 @@ def total_loss(out: dict, batch: dict, points: torch.Tensor, weights: LossWeight
                progress: float) -> tuple[torch.Tensor, dict]:
     """(scalar loss, {term: float}) for one batch. points (O, P, 3) model points in metres;
     progress: the fraction of training done (for L_cl's start)."""
-    R, t, pose = pose_terms(out, batch, points)
+    R, t, pose = pose_terms(out, batch, points, weights.pm_norm_by_extent)
     focal = batch["K"][:, 0, 0].mean()
     mask, loss_mask = batch["mask_visib"], batch["loss_mask"]
     terms = {
@@ -76,12 +80,11 @@ def total_loss(out: dict, batch: dict, points: torch.Tensor, weights: LossWeight
     if weights.use_q and "q" in out:
         valid = batch["q_valid"] * loss_mask[:, None]
         terms["q1"] = losses.q_loss(out["q"], batch["q"], valid)
-        terms["q_def"] = losses.q_def_loss(batch["K"], batch["R"], batch["t"], out["q"], batch["uv"], valid,
-                                           batch["box_min"], batch["box_size"])
+        box = (batch["box_min"], batch["box_size"])
+        terms["q_def"] = losses.q_def_loss(batch["K"], batch["R"], batch["t"], out["q"], batch["uv"], valid, box)
         total = total + weights.q * terms["q1"] + weights.q_def / focal * terms["q_def"]
         if weights.use_cl and progress >= weights.cl_start:
-            terms["cl2d"] = losses.cl2d_loss(batch["K"], R, t, out["xyz"], out["q"], batch["uv"], valid,
-                                             batch["box_min"], batch["box_size"])
-            terms["cl3d"] = losses.cl3d_loss(R, t, out["xyz"], out["q"], valid, batch["box_min"], batch["box_size"])
+            terms["cl2d"] = losses.cl2d_loss(batch["K"], R, t, out["xyz"], out["q"], batch["uv"], valid, box)
+            terms["cl3d"] = losses.cl3d_loss(R, t, out["xyz"], out["q"], valid, box)
             total = total + weights.cl_2d / focal * terms["cl2d"] + weights.cl_3d * terms["cl3d"]
     return total, {k: float(v.detach()) for k, v in terms.items()}

@@ -12,21 +12,25 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..camera import camera_center_in_model
-from ..gt.dzi import zoom_box
+from ..gt.dzi import DZI_SCALE_RATIO, DZI_SHIFT_RATIO, zoom_box
 from ..gt.selfocc import Q_AXES, channel_validity, q0_channels, q0_from_p0
 from ..gt.targets import InstanceTargets
 from .augment import IDENTITY, draw_background, draw_color, draw_dropout, draw_erosion
+from .defaults import DEFAULT_LOSS_MASK
 from .zoom import crop_image, nearest_pixels
 
 @dataclass(frozen=True)
 class SampleConfig:
-    """in_res: input crop side; out_res: side of the dense outputs; augment: DZI jitter,
-    colour jitter and mask erosion (off for evaluation)."""
+    """in_res: input crop side; out_res: side of the dense outputs; augment: the strength
+    (0..1) of the DZI jitter, background, colour, inversion and dropout augmentation, which
+    scales each one's probability and the jitter's range (1: GDR-Net's; 0: none, and no mask
+    erosion either, as for evaluation)."""
 
     in_res: int = 256
     out_res: int = 64
-    augment: bool = True
+    augment: float = 1.0
     q_source: str = "recompute"  # or "precomputed": resample the stored Q0 instead
+    loss_mask: str = DEFAULT_LOSS_MASK  # the pixels the xyz and region losses weigh (LOSS_MASKS)
 
     @property
     def stored_q(self) -> bool:
@@ -59,29 +63,42 @@ def normalise(values: np.ndarray, lo: np.ndarray, size: np.ndarray) -> np.ndarra
     return (values - lo) / size
 
 
-def make_sample(rgb, K: np.ndarray, R: np.ndarray, t: np.ndarray, bbox_xywh,
-                target: InstanceTargets, box_min: np.ndarray, box_max: np.ndarray,
-                regions: np.ndarray, rng: np.random.Generator | None, cfg: SampleConfig) -> dict:
+@dataclass(frozen=True)
+class SampleObject:
+    """The object a sample shows: its cuboid Ω (box_min, box_max (3,) mm) and its surface
+    regions' centres (R, 3) mm."""
+
+    box_min: np.ndarray
+    box_max: np.ndarray
+    regions: np.ndarray
+
+
+def make_sample(rgb, K: np.ndarray, pose: tuple[np.ndarray, np.ndarray], bbox_xywh, target: InstanceTargets,
+                obj: SampleObject, rng: np.random.Generator | None, cfg: SampleConfig) -> dict:
     """Build one sample as a dict of arrays (channel-first images, float32 unless noted).
 
-    rgb: the image, (H, W, 3) uint8; K (3, 3); R (3, 3), t (3,) mm model-to-camera;
-    bbox_xywh the box the crop is zoomed on; regions (R, 3): the object's surface-region
-    centres (mm).
+    rgb: the image, (H, W, 3) uint8; K (3, 3); pose (R (3, 3), t (3,) mm) model-to-camera;
+    bbox_xywh the box the crop is zoomed on.
     Keys: rgb (3, in, in) uint8, not yet augmented; color (10,), noise_seed (), erode (),
     background (3,) and dropout (cells, cells): what `augment.augment_batch` applies to the
     batch; crop_mask (in, in)
     bool, the crop's pixels on the instance's visible mask; xyz
     (3, out, out) and q (6, out, out) normalised to [0, 1] by Ω; mask_visib, mask_full,
     loss_mask (out, out), loss_mask not yet eroded; q_valid
-    (6, out, out); region (out, out) int64, 1 + the surface region at visible pixels, else 0;
+    (6, out, out); region (out, out) int64, 1 + the surface region on the loss mask, else 0;
     uv (2, out, out) the image pixels the outputs were sampled at; R, t (m), K, center (2,),
     scale ().
     """
     height, width = rgb.shape[:2]
-    aug = rng if cfg.augment else None
-    center, scale = zoom_box(bbox_xywh, aug, (width, height))
+    R, t = pose
+    box_min, box_max, regions = obj.box_min, obj.box_max, obj.regions
+    strength = float(cfg.augment)
+    aug = rng if strength > 0 else None
+    # DZI's jitter too: at full range it cost a 1,500-step run on the duck set 19 degrees of
+    # median rotation error and 16 mm of translation, even scored on noisy boxes.
+    center, scale = zoom_box(bbox_xywh, aug, (width, height), DZI_SCALE_RATIO * strength, DZI_SHIFT_RATIO * strength)
     crop = crop_image(rgb, center, scale, cfg.in_res)
-    color, noise_seed = draw_color(aug) if aug is not None else (IDENTITY.copy(), np.int64(0))
+    color, noise_seed = draw_color(aug, strength) if aug is not None else (IDENTITY.copy(), np.int64(0))
 
     # The output grid's source pixels; the grid rows and columns that meet the target window.
     res = cfg.out_res
@@ -118,12 +135,15 @@ def make_sample(rgb, K: np.ndarray, R: np.ndarray, t: np.ndarray, bbox_xywh,
     xyz[:, pix] = normalise(p0, box_min, size).T
     q[:, seen_pix] = np.where(q_ok, normalise(q6, box_min[axes], size[axes]), 0.0).T
     q_valid[:, seen_pix] = q_ok.T
-    region = np.zeros(n, np.int64)  # its loss is taken over visible pixels only
-    if len(seen_pix):
-        region[seen_pix] = nearest_region(p0_seen, regions) + 1
+    # Region labels, like xyz, where the loss mask will weigh them; Q0 stays visible-only.
+    full_loss = cfg.loss_mask == "full"
+    labelled, labelled_p0 = (pix, p0) if full_loss else (seen_pix, p0_seen)
+    region = np.zeros(n, np.int64)
+    if len(labelled):
+        region[labelled] = nearest_region(labelled_p0, regions) + 1
     visib = visib.reshape(res, res)
     erode = draw_erosion(aug) if aug is not None else np.int64(0)
-    background = draw_background(aug, cfg.in_res)
+    background = draw_background(aug, cfg.in_res, strength)
     dropout = draw_dropout(aug, color, cfg.in_res)
     # The input crop's pixels on the instance's visible mask: a new background goes elsewhere.
     ui, vi = nearest_pixels(center, scale, cfg.in_res)
@@ -144,7 +164,7 @@ def make_sample(rgb, K: np.ndarray, R: np.ndarray, t: np.ndarray, bbox_xywh,
         "q_valid": q_valid.reshape(6, *grid_shape),
         "mask_visib": visib.astype(f32),
         "mask_full": full.reshape(grid_shape).astype(f32),
-        "loss_mask": visib.astype(f32),  # eroded by `erode` pixels on the batch
+        "loss_mask": (full.reshape(grid_shape) if full_loss else visib).astype(f32),  # eroded on the batch
         "erode": erode,
         "background": background,
         "dropout": dropout,

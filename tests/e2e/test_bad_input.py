@@ -22,6 +22,7 @@ import pytest
 from sogt.catalog import load_object_set
 from sogt.cli import main
 from sogt.testing import make_bop_dataset
+from conftest import ROOT  # noqa: E402
 
 SCENE = "ds/train_pbr/000000"
 PLY_HEAD = "ply\nformat ascii 1.0\nelement vertex {n}\nproperty float x\nproperty float y\nproperty float z\n"
@@ -168,7 +169,7 @@ def huge_translation(t: Path) -> None:
 
 def recipe_edit(name: str, old: str, new: str):
     """t/NAME: the bop preset with one line changed."""
-    text = (Path(__file__).parents[1] / "scenes/bop.toml").read_text()
+    text = (ROOT / "scenes/bop.toml").read_text()
     assert old in text
     return write(name, text.replace(old, new, 1))
 
@@ -206,12 +207,14 @@ def fragment_without(t: Path, key: str) -> None:
 def target_outside_the_image(t: Path) -> None:
     """A target EXR of instance 0 of image 0 whose crop runs past the image's corner."""
     from sogt.bop.targets_exr import write_target_exr
+    from sogt.gt.targets import InstanceTargets
 
     h, w = 30, 70
     (t / SCENE / "targets").mkdir(exist_ok=True)
-    write_target_exr(t / SCENE / "targets" / "000000_000000.exr", [600, 460, 600 + w - 1, 460 + h - 1], (640, 480),
-                     np.zeros((h, w, 3)), np.zeros((h, w, 6)), np.zeros((h, w, 3), bool), np.ones((h, w), bool),
-                     np.ones((h, w), bool), {"obj_id": used_obj(t), "scene_id": 0, "im_id": 0, "gt_id": 0})
+    ones = np.ones((h, w), bool)
+    target = InstanceTargets(0, used_obj(t), [600, 460, 600 + w - 1, 460 + h - 1], np.zeros((h, w, 3)), ones, ones,
+                             q6=np.zeros((h, w, 6)), valid=np.zeros((h, w, 3), bool))
+    write_target_exr(t / SCENE / "targets" / "000000_000000.exr", target, (640, 480), 0, 0)
 
 
 def depth_of_size(t: Path) -> None:
@@ -222,7 +225,7 @@ def depth_of_size(t: Path) -> None:
 
 def fast_recipe(t: Path) -> None:
     """t/fast.toml: the BOP recipe with conftest's FAST settings, as the `rendered` fixture used."""
-    text = (Path(__file__).parents[1] / "scenes" / "bop.toml").read_text()
+    text = (ROOT / "scenes" / "bop.toml").read_text()
     for old, new in (("targets = [15, 21]", "targets = [3, 5]"), ("distractors = [6, 10]", "distractors = [1, 2]"),
                      ("max_seconds = 4.0", "max_seconds = 1.0"), ("per_scene = 25", "per_scene = 2"),
                      ("crop_spp = 8", "crop_spp = 2"), ("guide_spp = 8", "guide_spp = 1"),
@@ -327,12 +330,12 @@ CASES = [
     ("render --split a path", ["render", "--out", OUT, "--split", "../x"], None, r"--split '\.\./x' must be a plain folder name"),
     ("render missing recipe", ["render", "--out", OUT, "--recipe", "{t}/none.toml"], None, r"unknown recipe .*none\.toml"),
     ("render malformed recipe", ["render", "--out", OUT, "--recipe", "{t}/bad.toml"], write("bad.toml", "[objects\n"), r"malformed recipe .*bad\.toml"),
-    ("render missing texture folder", ["render", "--out", OUT, "--recipe", "{t}/tex.toml"], write("tex.toml", (Path(__file__).parents[1] / "scenes/bop.toml").read_text().replace('textures = "procedural"', 'textures = "/nonexistent/textures"')), r"texture folder not found: /nonexistent/textures"),
-    ("render corrupt texture", ["render", "--out", OUT, "--recipe", "{t}/tex.toml"], lambda t: (write("tex.toml", (Path(__file__).parents[1] / "scenes/bop.toml").read_text().replace('textures = "procedural"', f'textures = "{t}/tx"'))(t), write("tx/wood.jpg", b"\xff\xd8 not a jpeg")(t)), r"cannot read texture .*wood\.jpg"),
+    ("render missing texture folder", ["render", "--out", OUT, "--recipe", "{t}/tex.toml"], write("tex.toml", (ROOT / "scenes/bop.toml").read_text().replace('textures = "procedural"', 'textures = "/nonexistent/textures"')), r"texture folder not found: /nonexistent/textures"),
+    ("render corrupt texture", ["render", "--out", OUT, "--recipe", "{t}/tex.toml"], lambda t: (write("tex.toml", (ROOT / "scenes/bop.toml").read_text().replace('textures = "procedural"', f'textures = "{t}/tx"'))(t), write("tx/wood.jpg", b"\xff\xd8 not a jpeg")(t)), r"cannot read texture .*wood\.jpg"),
     ("render --textures missing folder", ["render", "--out", OUT, "--textures", "{t}/nocc"], None, r"texture folder not found: .*nocc"),
-    ("render --textures broken roughness map", ["render", "--out", OUT, "--textures", "{t}/cc"], lambda t: (write("cc/W1/W1_Color.png", (Path(__file__).parents[1] / "docs/images/demo_000000_000000.png").read_bytes())(t), write("cc/W1/W1_Roughness.jpg", b"\xff\xd8 not a jpeg")(t)), r"cannot read texture .*W1_Roughness\.jpg"),
-    ("render recipe tile_size", ["render", "--out", OUT, "--recipe", "{t}/tile.toml"], write("tile.toml", (Path(__file__).parents[1] / "scenes/bop.toml").read_text().replace("tile_size = [500.0, 2000.0]", "tile_size = [0.0, 10.0]")), r"room\.tile_size\[0\]: expected a number > 0"),
-    ("render recipe same_material", ["render", "--out", OUT, "--recipe", "{t}/same.toml"], write("same.toml", (Path(__file__).parents[1] / "scenes/bop.toml").read_text().replace("same_material = true", "same_material = 1")), r"room\.same_material: expected true or false, got a whole number"),
+    ("render --textures broken roughness map", ["render", "--out", OUT, "--textures", "{t}/cc"], lambda t: (write("cc/W1/W1_Color.png", (ROOT / "docs/images/demo_000000_000000.png").read_bytes())(t), write("cc/W1/W1_Roughness.jpg", b"\xff\xd8 not a jpeg")(t)), r"cannot read texture .*W1_Roughness\.jpg"),
+    ("render recipe tile_size", ["render", "--out", OUT, "--recipe", "{t}/tile.toml"], write("tile.toml", (ROOT / "scenes/bop.toml").read_text().replace("tile_size = [500.0, 2000.0]", "tile_size = [0.0, 10.0]")), r"room\.tile_size\[0\]: expected a number > 0"),
+    ("render recipe same_material", ["render", "--out", OUT, "--recipe", "{t}/same.toml"], write("same.toml", (ROOT / "scenes/bop.toml").read_text().replace("same_material = true", "same_material = 1")), r"room\.same_material: expected true or false, got a whole number"),
     ("render unknown object set", ["render", "--out", OUT, "--objects", "{t}/nomodels"], None, r"unknown object set .*nomodels"),
     ("render lmo without BOP root", ["render", "--out", OUT, "--objects", "lmo", "--bop-root", "{t}/bop"], None, r"lmo models not found .*lmo_models\.zip"),
     ("render --out names a file", ["render", "--out", "{t}/file"], write("file", "x"), r"file is a file, not a folder"),

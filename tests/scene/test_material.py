@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from sogt.camera import Camera
 from sogt.errors import SogtError, SogtWarning
 from sogt.scene.material import RoomMaterial, normal_map
 from sogt.scene.material_folder import load_material, material_library
@@ -125,7 +126,7 @@ def render_plane(material: RoomMaterial, emitter: dict, spp: int = 64) -> np.nda
     t_w2c = -R_w2c @ np.array([0.0, 0.0, 1000.0])
     plane = {"type": "rectangle", "to_world": mi.ScalarTransform4f().scale([0.5, 0.5, 1.0]),
              "bsdf": plane_bsdf(material, (1.0, 1.0))}
-    return render_shapes({"plane": plane}, {"light": emitter}, R_w2c, t_w2c, K_PLANE, RES, RES, spp)
+    return render_shapes({"plane": plane}, {"light": emitter}, (R_w2c, t_w2c), Camera(K_PLANE, RES, RES), spp)
 
 
 def plain(size=64, **changes) -> RoomMaterial:
@@ -176,7 +177,7 @@ def test_walls_are_upright_and_their_normal_maps_face_the_room():
 
     def wall(material, emitter):
         shapes = room_shapes(500.0, 1000.0, [material] * 5, np.zeros(3))
-        return render_shapes({"wall": shapes["room_wall0"]}, {"light": emitter}, R_w2c, t_w2c, K, RES, RES)
+        return render_shapes({"wall": shapes["room_wall0"]}, {"light": emitter}, (R_w2c, t_w2c), Camera(K, RES, RES))
 
     img = wall(flat, sun([1.0, 0.0, 0.0]))
     red = img[..., 0] - img[..., 1]

@@ -11,15 +11,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import FAST, ROOT, another_cpu, render
+from conftest import FAST, ROOT, another_cpu, digest, render
+from sogt.camera import Camera
 from sogt.bop.scenewise import SceneReader, list_scene_dirs
 from sogt.jobs.check import run_check
 
-
-
-def digest(root: Path) -> dict:
-    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(root.rglob("*")) if p.is_file()}
 
 
 @pytest.fixture(scope="module")
@@ -301,7 +297,7 @@ def test_rgb_and_gt_share_pixel_centres(tmp_path):
     R_w2c = R_c2w.T
     t_w2c = -R_w2c @ np.array([0.0, 0.0, 900.0])
     recipe = load_recipe("bop", {"render.spp": 64, "render.max_depth": 2})
-    scene = build_scene(layout, objset, [(R_w2c, t_w2c)], K, 640, 480, recipe)
+    scene = build_scene(layout, objset, [(R_w2c, t_w2c)], Camera(K, 640, 480), recipe)
     rgb = render_view(scene, 0, Sampling(64), 1).astype(float).mean(axis=2)
     gt = frame_gt(RayCaster(objset.objects), layout, R_w2c, t_w2c, K, 640, 480)
     mask = gt.masks_visib[0]
@@ -394,9 +390,9 @@ def _small_view(seed=11, max_depth=3):
     rng = np.random.default_rng([seed, 0])
     recipe = load_recipe("bop", {**FAST, "render.max_depth": max_depth})
     layout = compose_scene(recipe, objset, rng)
-    cameras = sample_cameras(layout, objset, recipe, (350.0, 1500.0), K, 160, 120, 1, rng)
+    cameras = sample_cameras(layout, objset, recipe, (350.0, 1500.0), Camera(K, 160, 120), 1, rng)
     gt = frame_gt(RayCaster({**objset.objects, **layout.distractors}), layout, *cameras[0], K, 160, 120)
-    return build_scene(layout, objset, cameras, K, 160, 120, recipe), gt, K
+    return build_scene(layout, objset, cameras, Camera(K, 160, 120), recipe), gt, K
 
 
 def test_denoise_brings_a_few_samples_close_to_many():
@@ -508,7 +504,7 @@ def _lit_sphere(bsdf_of_mesh, specular: float) -> np.ndarray:
             mesh.set_bsdf(mi.load_dict(bsdf_of_mesh(specular)))
     K = np.array([[300.0, 0, 40], [0, 300.0, 40], [0, 0, 1]])
     light = {"light": {"type": "point", "position": [0.3, -0.2, -0.4], "intensity": {"type": "rgb", "value": [0.2] * 3}}}
-    return render_shapes(meshes, light, np.eye(3), np.array([0.0, 0.0, 400.0]), K, 80, 80, spp=256)
+    return render_shapes(meshes, light, (np.eye(3), np.array([0.0, 0.0, 400.0])), Camera(K, 80, 80), spp=256)
 
 
 def test_the_specular_blend_equals_the_principled_bsdf():

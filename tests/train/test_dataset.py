@@ -203,3 +203,30 @@ def test_shards_of_the_sopose_layout_give_the_same_samples(rendered, table, tmp_
         t = pkl[key]
         assert np.array_equal(s["mask_visib"], t["mask_visib"]) and np.array_equal(s["rgb"], t["rgb"])
         assert np.abs(s["xyz"] - t["xyz"]).max() < 2e-3  # box units: float16 metres in the pickles
+
+
+def test_the_loss_mask_is_the_chosen_mask_and_region_labels_cover_it(rendered, table):
+    """loss_mask "full" weighs the xyz and region losses over the whole silhouette (SO-Pose),
+    "visible" over the visible part; region labels exist exactly where the loss mask is,
+    and Q0 stays supervised at visible pixels only either way."""
+    occluded = 0
+    for kind, key in (("full", "mask_full"), ("visible", "mask_visib")):
+        cfg = SampleConfig(in_res=128, out_res=32, augment=False, loss_mask=kind)
+        for s in all_samples(SceneDataset(rendered, "train_pbr", table, cfg)):
+            assert np.array_equal(s["loss_mask"], s[key])
+            assert np.array_equal(s["region"] > 0, s[key] > 0)
+            assert not (s["q_valid"].any(0) & (s["mask_visib"] == 0)).any()
+            occluded += int(((s["mask_full"] > 0) & (s["mask_visib"] == 0)).sum())
+    assert occluded > 0  # the two choices differ on these renders
+
+
+def test_augmentation_strength_scales_the_dzi_jitter():
+    """Strength 0.5 halves DZI's shift and scale ranges: the same draws, half the offset."""
+    box, wh = [100, 50, 40, 20], (640, 480)
+    c0, s0 = zoom_box(box, None, wh)
+    for k in range(20):
+        c1, s1 = zoom_box(box, np.random.default_rng(k), wh)
+        ch, sh = zoom_box(box, np.random.default_rng(k), wh, 0.125, 0.125)
+        # snapping to whole pixels moves each by at most half a pixel
+        assert np.abs((ch - c0) - (c1 - c0) / 2).max() <= 1.0
+        assert abs((sh - s0) - (s1 - s0) / 2) <= 1.0

@@ -173,3 +173,17 @@ def test_background_replacement_keeps_the_instance_and_rolls_a_bank_texture():
     draws = np.stack([draw_background(np.random.default_rng(k), 16) for k in range(400)])
     assert 0.4 < (draws[:, 0] >= 0).mean() < 0.6 and draws[:, 0].max() < BACKGROUNDS
     assert np.array_equal(draw_background(None, 16), [-1, 0, 0])
+
+
+def test_strength_scales_how_often_each_augmentation_is_drawn():
+    """strength 0 draws nothing; strength s draws each change with s times its probability."""
+    from sogt.train.augment import BACKGROUND_PROB, COLOR_PROB
+
+    n = 4000
+    for strength in (0.0, 0.5, 1.0):
+        colours = [draw_color(np.random.default_rng([7, k]), strength)[0] for k in range(n)]
+        changed = np.mean([not np.array_equal(c, IDENTITY) for c in colours])
+        backgrounds = np.mean([draw_background(np.random.default_rng([8, k]), 16, strength)[0] >= 0 for k in range(n)])
+        # binomial: 4 standard deviations of n = 4000 draws is at most 0.032
+        assert abs(changed - COLOR_PROB * strength) < 0.032
+        assert abs(backgrounds - BACKGROUND_PROB * strength) < 0.032

@@ -376,12 +376,13 @@ def test_a_target_exr_with_a_corrupt_attribute_name_is_refused_not_a_crash(tmp_p
     """The fuzzer's find: one flipped byte in the name of the lineOrder attribute made the older
     OpenEXR binding segfault. Read in a child process, so that a crash fails the test."""
     from sogt.bop.targets_exr import write_target_exr
+    from sogt.gt.targets import InstanceTargets
 
     h, w = 8, 6
     good = tmp_path / "good.exr"
-    write_target_exr(good, [10, 20, 10 + w - 1, 20 + h - 1], (64, 48), np.ones((h, w, 3)), np.ones((h, w, 6)),
-                     np.ones((h, w, 3), bool), np.ones((h, w), bool), np.ones((h, w), bool),
-                     {"obj_id": 1, "scene_id": 0, "im_id": 0, "gt_id": 0})
+    ones = np.ones((h, w), bool)
+    write_target_exr(good, InstanceTargets(0, 1, [10, 20, 10 + w - 1, 20 + h - 1], np.ones((h, w, 3)), ones, ones,
+                                           q6=np.ones((h, w, 6)), valid=np.ones((h, w, 3), bool)), (64, 48), 0, 0)
     raw = bytearray(good.read_bytes())
     at = raw.index(b"lineOrder\0") + 6
     raw[at] ^= 0xD3

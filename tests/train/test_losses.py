@@ -41,15 +41,15 @@ def test_eq7_and_2d_consistency_hold_on_gt_targets(batch):
     b = batch
     valid = b["q_valid"]
     assert valid.sum() > 100
-    l3 = losses.cl3d_loss(b["R"], b["t"], b["xyz"], b["q"], valid, b["box_min"], b["box_size"])
-    l2 = losses.cl2d_loss(b["K"], b["R"], b["t"], b["xyz"], b["q"], b["uv"], valid, b["box_min"], b["box_size"])
+    l3 = losses.cl3d_loss(b["R"], b["t"], b["xyz"], b["q"], valid, (b["box_min"], b["box_size"]))
+    l2 = losses.cl2d_loss(b["K"], b["R"], b["t"], b["xyz"], b["q"], b["uv"], valid, (b["box_min"], b["box_size"]))
     # float32 maps of points ~1 m away: residuals at rounding level (m² and pixels).
     assert float(l3) < 1e-6
     assert float(l2) < 0.02
     # A wrong pose breaks both.
     t_off = b["t"] + torch.tensor([0.01, 0.0, 0.0])
-    assert float(losses.cl3d_loss(b["R"], t_off, b["xyz"], b["q"], valid, b["box_min"], b["box_size"])) > 100 * max(float(l3), 1e-9)
-    assert float(losses.cl2d_loss(b["K"], b["R"], t_off, b["xyz"], b["q"], b["uv"], valid, b["box_min"], b["box_size"])) > 1.0
+    assert float(losses.cl3d_loss(b["R"], t_off, b["xyz"], b["q"], valid, (b["box_min"], b["box_size"]))) > 100 * max(float(l3), 1e-9)
+    assert float(losses.cl2d_loss(b["K"], b["R"], t_off, b["xyz"], b["q"], b["uv"], valid, (b["box_min"], b["box_size"]))) > 1.0
 
 
 def test_each_term_is_minimal_at_gt_and_positive_off_it_with_gradients(batch):
@@ -143,14 +143,14 @@ def _reprojection_reference(K, R, t, q_pts, uv, valid):
 def test_q_def_is_the_reprojection_of_the_predicted_q0_with_the_gt_pose(batch):
     b = batch
     # At the GT the predicted Q0 lies on its pixel's ray: no error (float32 maps, ~1 m away).
-    gt = losses.q_def_loss(b["K"], b["R"], b["t"], b["q"], b["uv"], b["q_valid"], b["box_min"], b["box_size"])
+    gt = losses.q_def_loss(b["K"], b["R"], b["t"], b["q"], b["uv"], b["q_valid"], (b["box_min"], b["box_size"]))
     assert float(gt) < 0.02
     gen = torch.Generator().manual_seed(1)
     q = (b["q"] + 0.05 * torch.randn(b["q"].shape, generator=gen)).double()
     n = 3
     args = [x[:n].double() for x in (b["K"], b["R"], b["t"])]
-    got = losses.q_def_loss(*args, q[:n], b["uv"][:n].double(), b["q_valid"][:n], b["box_min"][:n].double(),
-                            b["box_size"][:n].double())
+    got = losses.q_def_loss(*args, q[:n], b["uv"][:n].double(), b["q_valid"][:n],
+                            (b["box_min"][:n].double(), b["box_size"][:n].double()))
     q_pts = losses.denormalise_q(q[:n], b["box_min"][:n].double(), b["box_size"][:n].double()).numpy()
     want = _reprojection_reference(*[x.numpy() for x in args], q_pts, b["uv"][:n].double().numpy(),
                                    b["q_valid"][:n].numpy())
@@ -162,6 +162,21 @@ def test_points_behind_the_camera_are_left_out_of_the_2d_terms(batch):
     have nothing to measure (0), where clamping z would give errors of 1e6 pixels."""
     b = batch
     t_behind = b["t"] * torch.tensor([1.0, 1.0, -1.0])
-    cl2d = losses.cl2d_loss(b["K"], b["R"], t_behind, b["xyz"], b["q"], b["uv"], b["q_valid"], b["box_min"], b["box_size"])
-    qdef = losses.q_def_loss(b["K"], b["R"], t_behind, b["q"], b["uv"], b["q_valid"], b["box_min"], b["box_size"])
+    cl2d = losses.cl2d_loss(b["K"], b["R"], t_behind, b["xyz"], b["q"], b["uv"], b["q_valid"], (b["box_min"], b["box_size"]))
+    qdef = losses.q_def_loss(b["K"], b["R"], t_behind, b["q"], b["uv"], b["q_valid"], (b["box_min"], b["box_size"]))
     assert float(cl2d) == 0.0 and float(qdef) == 0.0
+
+
+def test_point_matching_in_metres_is_the_extent_normalised_term_times_the_extent(batch):
+    """pm_norm_by_extent=False (SO-Pose's LMO config): L_pm in metres; per sample it is the
+    normalised term times the object's largest extent."""
+    from sogt.train.objective import pose_terms
+
+    out = gt_outputs(batch)
+    out["rot6d"] = out["rot6d"] + 0.3  # off the GT
+    first = {k: v[:1] for k, v in batch.items()}
+    _, _, normed = pose_terms({k: v[:1] for k, v in out.items()}, first, batch["points"])
+    _, _, metres = pose_terms({k: v[:1] for k, v in out.items()}, first, batch["points"], norm_by_extent=False)
+    extent = float(first["box_size"].amax(1)[0]) * losses.MM
+    assert float(normed["pm"]) > 0
+    assert np.isclose(float(metres["pm"]), float(normed["pm"]) * extent, rtol=1e-5)

@@ -92,16 +92,6 @@ def test_lmo_preset_on_a_bop_models_folder(monkeypatch, tmp_path, real_objects):
         load_object_set("lmo", obj_ids=[2])
 
 
-def test_demo_set_needs_no_download():
-    objset = load_object_set("demo")
-    assert len(objset.obj_ids) == 6
-    for obj in objset.objects.values():
-        assert 60.0 <= obj.diameter <= 200.0
-        # BOP frame: the bbox is centred on the origin.
-        assert np.allclose(obj.box_min + obj.box_max, 0, atol=1e-6)
-        assert obj.vertex_colors is not None or obj.texture is not None
-
-
 def test_uchar_vertex_colours_become_floats(tmp_path):
     ape = ape_object()
     assert ape.vertex_colors.dtype == np.float32

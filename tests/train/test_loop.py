@@ -22,14 +22,17 @@ MINI = dict(preset="cpu-mini", batch=8, workers=0, augment=False, checkpoint_eve
 
 
 def test_overfit_two_images(rendered, tmp_path):
-    """A small gate 2 (issue 14): on scene 0's 2 images the loss falls by >= 90% and the
-    network learns their poses, scored in the GT boxes: median rotation error <= 10 deg and
+    """A small gate 2 (issue 14), at cpu-mini's defaults: on scene 0's 2 images the loss
+    falls by >= 90% and the network learns their poses, scored in the GT boxes: median rotation error <= 10 deg and
     translation error <= 20 mm (from 127 deg and 164 mm after 5 steps). SO-Pose's loss
     scales get there (0.1 deg, 1.9 mm here); sogt's earlier ones stayed at 92 deg."""
     torch.manual_seed(0)
     run = tmp_path / "run"
-    # RAdam warms up over its first few hundred steps, so a short run needs a higher lr.
-    cfg = TrainConfig(data=str(rendered), out=str(run), scenes=[0], steps=5, lr=1e-2, **MINI)
+    # cpu-mini's own lr and augmentation strength (the preset's defaults for a short run):
+    # the CI-sized check that the defaults learn (batch 8: the two images hold few instances).
+    mini = {k: v for k, v in MINI.items() if k != "augment"}
+    cfg = TrainConfig(data=str(rendered), out=str(run), scenes=[0], steps=5, **mini)
+    assert cfg.lr == 1e-2 and 0 < cfg.augment < 0.01
     train(cfg, show_progress=False, log_every=1)
     t_before, r_before = pose_errors(run, rendered, tmp_path)
     report = train(TrainConfig(**{**cfg.__dict__, "steps": 300}), resume=True, show_progress=False, log_every=1)
@@ -452,3 +455,22 @@ def test_val_scenes_are_held_out_scored_and_the_best_kept(rendered, tmp_path, ca
     scores = score_results(predict(run / "last.pt", rendered, "train_pbr", scenes=[1], show_progress=False),
                            rendered, "train_pbr", use_vsd=False, scenes=[1])["overall"]
     assert scores["median_re_deg"] == pytest.approx(rot[4], rel=1e-5)
+
+
+def test_each_preset_fills_in_its_own_defaults():
+    """Options left out take the preset's TRAIN_DEFAULTS; cpu-mini's augmentation grows with
+    the run's length up to full strength; what is given is kept."""
+    from sogt.train.defaults import TRAIN_DEFAULTS
+
+    mini = TrainConfig(data="d", out="o", preset="cpu-mini", steps=1500)
+    assert (mini.lr, mini.batch) == (TRAIN_DEFAULTS["cpu-mini"].lr, TRAIN_DEFAULTS["cpu-mini"].batch) == (1e-2, 16)
+    assert mini.augment == 1500 / 40000
+    long = TrainConfig(data="d", out="o", preset="cpu-mini", steps=80000)
+    assert (long.augment, long.lr) == (1.0, 3e-3)  # gate 3 diverged at 1e-2 past ~7,300 steps
+    assert TrainConfig(data="d", out="o", preset="cpu-mini", steps=6000).lr == 1e-2
+    full = TrainConfig(data="d", out="o", steps=1500)
+    assert (full.lr, full.batch, full.augment) == (1e-4, 24, 1.0)
+    given = TrainConfig(data="d", out="o", preset="cpu-mini", lr=3e-3, batch=4, augment=False)
+    assert (given.lr, given.batch, given.augment) == (3e-3, 4, 0.0)
+    with pytest.raises(SogtError, match="--loss-mask"):
+        TrainConfig(data="d", out="o", loss_mask="eroded").check()

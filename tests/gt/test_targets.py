@@ -18,7 +18,7 @@ def test_instance_targets_equal_a_pixel_loop():
         p0, q6 = rng.normal(size=(len(u), 3)), rng.normal(size=(len(u), 6))
         valid = rng.random((len(u), 3)) < 0.5
         visible = rng.random((H, W)) < 0.6
-        tg = instance_targets(3, 7, u, v, p0, q6, valid, visible, W, H)
+        tg = instance_targets(3, 7, u, v, p0, q6, valid, visible)
         inside = (u >= 0) & (u < W) & (v >= 0) & (v < H)
         if not inside.any():
             assert tg is None
@@ -48,7 +48,7 @@ def _frame_from_hit_lists(hits, slots, width, height):
     full, visib, full_px, visib_px = instance_masks(hits.inst, hits.u, hits.v, ids, slots, width, height, hits.margin)
     infos = gt_infos(full_px, visib_px, len(slots), width, height)
     targets = [instance_targets(k, 1, hits.u[hits.of(s)], hits.v[hits.of(s)], hits.p0[hits.of(s)], hits.q6[hits.of(s)],
-                                hits.valid[hits.of(s)], visib[k], width, height) for k, s in enumerate(slots)]
+                                hits.valid[hits.of(s)], visib[k]) for k, s in enumerate(slots)]
     return ids, zmap, full, visib, infos, targets
 
 

@@ -14,13 +14,11 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import pytest
 
-from conftest import FAST, ROOT
+from conftest import FAST, ROOT, TESTS, digest
 from killpoints import count_changes
-from test_render import digest
 
 # One scene folder of two drops, so that the merge joins several fragments.
 SETTINGS = dict(n=4, seed=3, fmt="both", layout="both", show_progress=False, recipe_overrides=FAST,
@@ -40,7 +38,7 @@ if not settings.pop("finish", True):
 changes = count_changes(kill_at)
 job.run_render(**settings)
 json.dump(changes, open(log, "w"))
-""" % (str(Path(__file__).parent),)
+""" % (str(TESTS),)
 
 
 def drive(out, kill_at: int = 0, finish: bool = True, resume: bool = False, **extra) -> list:

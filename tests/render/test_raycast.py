@@ -5,7 +5,7 @@ import pytest
 import trimesh
 from scipy.spatial.transform import Rotation
 
-from conftest import LM_K, analytic_set
+from conftest import LM_K, TESTS, analytic_set
 from reference import ray_box, ray_triangles
 from sogt.camera import camera_center_in_model, pixel_rays, project, transform
 from sogt.gt import first_hit, in_image, q0_channels, q0_from_p0
@@ -212,12 +212,11 @@ np.savez({out!r}, inst=h.inst, u=h.u, v=h.v, p0=h.p0, z=h.z, q6=h.q6, valid=h.va
 def test_scalar_and_llvm_variants_give_the_same_hits(tmp_path):
     import subprocess
     import sys
-    from pathlib import Path
 
     out = {}
     for variant in ("scalar_rgb", "llvm_ad_rgb"):
         path = tmp_path / f"{variant}.npz"
-        code = SCALAR_PROBE.format(tests=str(Path(__file__).parent), variant=variant, out=str(path))
+        code = SCALAR_PROBE.format(tests=str(TESTS), variant=variant, out=str(path))
         subprocess.run([sys.executable, "-c", code], check=True)
         out[variant] = np.load(path)
     scalar, llvm = out["scalar_rgb"], out["llvm_ad_rgb"]

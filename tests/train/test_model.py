@@ -59,3 +59,23 @@ def test_a_missing_layer_and_another_backbone_are_errors(tmp_path):
     torch.save(_imagenet_like(), tmp_path / "r18.pt")
     with pytest.raises(SogtError, match=r"(missing|is \(.*\), the network's)"):
         load_backbone(torchvision.models.resnet34(weights=None), str(tmp_path / "r18.pt"))
+
+
+def test_linear_dense_heads_are_the_sigmoid_heads_before_their_sigmoid():
+    """dense_head "linear" (SO-Pose's) gives the decoders' raw xyz and Q; "sigmoid" squashes
+    the same values; nothing else changes (rot6d and SITE read the heads' outputs)."""
+    from sogt.train.model import NetConfig, SOPoseNet
+
+    torch.manual_seed(0)
+    linear = SOPoseNet(NetConfig(n_objects=2, backbone="resnet18", in_res=64, width=8, n_regions=4,
+                                 dense_head="linear")).eval()
+    squashed = SOPoseNet(NetConfig(n_objects=2, backbone="resnet18", in_res=64, width=8, n_regions=4)).eval()
+    squashed.load_state_dict(linear.state_dict())
+    rgb = torch.randint(0, 256, (3, 3, 64, 64), dtype=torch.uint8)
+    obj, coord = torch.tensor([0, 1, 1]), torch.rand(3, 2, 16, 16)
+    with torch.no_grad():
+        a, b = linear(rgb, obj, coord), squashed(rgb, obj, coord)
+    for key in ("xyz", "q"):
+        assert torch.allclose(torch.sigmoid(a[key]), b[key], atol=1e-6)
+        assert (a[key] < 0).any() or (a[key] > 1).any()  # not squashed
+    assert torch.equal(a["mask"], b["mask"]) and torch.equal(a["region"], b["region"])

@@ -9,7 +9,7 @@ checks the contract that holds for any input:
 - it is done within a time limit (a FIFO must not make it wait for ever).
 
 CI runs FUZZ_EXAMPLES examples per reader (SOGT_FUZZ_EXAMPLES, default 25). Failures replay
-from tests/fuzz-db (read-only here; SOGT_FUZZ_SAVE=1 makes a local run add what it finds to it).
+from tests/e2e/fuzz-db (read-only here; SOGT_FUZZ_SAVE=1 makes a local run add what it finds to it).
 docs/reliability.md records the long local runs.
 """
 
@@ -37,11 +37,12 @@ from sogt.catalog import load_object_set
 from sogt.cli import main
 from sogt.errors import SogtError
 from sogt.testing import make_bop_dataset
+from conftest import ROOT  # noqa: E402
 
 FUZZ_EXAMPLES = int(os.environ.get("SOGT_FUZZ_EXAMPLES", "25"))
 TIME_LIMIT_S = 20
 _DB_DIR = Path(__file__).parent / "fuzz-db"
-_local = DirectoryBasedExampleDatabase(str(Path(__file__).parents[1] / ".hypothesis" / "fuzz"))
+_local = DirectoryBasedExampleDatabase(str(ROOT / ".hypothesis" / "fuzz"))
 DATABASE = (MultiplexedDatabase(DirectoryBasedExampleDatabase(str(_DB_DIR)), _local)
             if os.environ.get("SOGT_FUZZ_SAVE") == "1" else
             MultiplexedDatabase(ReadOnlyDatabase(DirectoryBasedExampleDatabase(str(_DB_DIR))), _local))
@@ -310,7 +311,7 @@ def test_fuzz_detections(pristine_dataset, data):
             assert all(b[2] > 0 and b[3] > 0 and np.isfinite(b).all() for _, _, b, _ in result)
 
 
-RECIPE = (Path(__file__).parents[1] / "scenes" / "bop.toml").read_text()
+RECIPE = (ROOT / "scenes" / "bop.toml").read_text()
 TOML_VALUES = st.one_of(st.sampled_from(["nan", "inf", "-inf", "true", "false", '"false"', '""', "[]", "[1]",
                                          "[2, 1]", "[-1, 5]", "[0.5, 0.5]", '"preset"', "1e400", "0", "-1",
                                          "99999999999999999999", "1979-05-27", "{a = 1}", '[1, "x"]']),

@@ -10,6 +10,7 @@ import pytest
 from sogt.catalog import load_object_set
 from sogt.cli import main
 from sogt.testing import make_bop_dataset
+from conftest import ROOT  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -71,7 +72,8 @@ def test_bad_train_settings(capsys, dataset, tmp_path):
                           (["--lr", "-1"], "--lr must be a positive"), (["--lr", "nan"], "--lr must be a positive"),
                           (["--clip-grad", "-1"], "--clip-grad must be"), (["--clip-grad", "inf"], "--clip-grad must be"),
                           (["--workers", "-1"], "--workers must be at least 0"), (["--seed", "-1"], "--seed must be"),
-                          (["--scenes", "5-2"], "ascending ranges")):
+                          (["--scenes", "5-2"], "ascending ranges"), (["--augment", "1.5"], "--augment must be a strength"),
+                          (["--augment", "nan"], "--augment must be a strength")):
         code, err = run_cli(capsys, "train", "--data", str(dataset), "--out", str(out), *args)
         assert code == 2 and len(err.splitlines()) == 1 and pattern in err, err
         assert not out.exists()
@@ -175,7 +177,7 @@ def test_train_with_a_wrong_data_folder_says_so_at_once(capsys, tmp_path):
     code = ("import sys\nfrom sogt.cli import main\ntry:\n    main(['train', '--data', sys.argv[1], '--out', sys.argv[2]])\n"
             "except SystemExit as e:\n    print(e.code, 'torch' in sys.modules)")
     proc = subprocess.run([sys.executable, "-c", code, str(tmp_path / "nothing"), str(tmp_path / "run")],
-                          capture_output=True, text=True, cwd=Path(__file__).parents[1])
+                          capture_output=True, text=True, cwd=ROOT)
     assert proc.stdout.split() == ["2", "False"], proc.stdout + proc.stderr
 
 
