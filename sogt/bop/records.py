@@ -108,11 +108,11 @@ def rigid_motion_problem(m: np.ndarray) -> str | None:
     return None
 
 
-SCENE_GT = Schema("scene_gt.json", dict[Id, list[GtInstance]], ("image", "gt"))
-SCENE_CAMERA = Schema("scene_camera.json", dict[Id, SceneCamera], ("image",))
-SCENE_GT_INFO = Schema("scene_gt_info.json", dict[Id, list[GtInfo]], ("image", "gt"))
-MODELS_INFO = Schema("models_info.json", dict[Id, ModelInfo], ("obj",))
-CAMERA = Schema("camera.json", CameraFile)
+SCENE_GT = Schema(paths.SCENE_GT, dict[Id, list[GtInstance]], ("image", "gt"))
+SCENE_CAMERA = Schema(paths.SCENE_CAMERA, dict[Id, SceneCamera], ("image",))
+SCENE_GT_INFO = Schema(paths.SCENE_GT_INFO, dict[Id, list[GtInfo]], ("image", "gt"))
+MODELS_INFO = Schema(paths.MODELS_INFO, dict[Id, ModelInfo], ("obj",))
+CAMERA = Schema(paths.CAMERA, CameraFile)
 IMAGE_SIZE = Schema("image size", tuple[Side, Side])  # (width, height)
 # One image's share of each, as a webdataset shard's KEY.camera.json, KEY.gt.json, KEY.gt_info.json.
 IMAGE_CAMERA = Schema("camera member", SceneCamera)
@@ -174,7 +174,7 @@ class CocoFile(OpenRecord):
     annotations: list[CocoAnnotation]
 
 
-SCENE_GT_COCO = Schema("scene_gt_coco.json", CocoFile)
+SCENE_GT_COCO = Schema(paths.SCENE_GT_COCO, CocoFile)
 
 
 class Fragment(Record):

@@ -6,7 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 LOSS_MASKS = ("visible", "full")  # which mask weighs the xyz and region losses
-DEFAULT_LOSS_MASK = "visible"
+DEFAULT_LOSS_MASK = "full"  # SO-Pose's; level with "visible" on the duck set (docs/training.md)
 
 
 @dataclass(frozen=True)

@@ -12,7 +12,7 @@ import os
 import shutil
 import time
 import warnings
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -74,7 +74,7 @@ class TrainConfig:
     use_cl: bool = True
     augment: float | None = None  # strength 0..1 (False: 0, True: 1); None: augment_strength
     loss_mask: str = DEFAULT_LOSS_MASK  # the mask the xyz and region losses weigh (LOSS_MASKS)
-    pm_norm_by_extent: bool = True
+    pm_norm_by_extent: bool = LossWeights.pm_norm_by_extent
     backbone_weights: str | None = None
     clip_grad: float = CLIP_GRAD
     checkpoint_every: int = 500
@@ -400,6 +400,11 @@ def _train(cfg: TrainConfig, resume: bool, show_progress: bool, log_every: int, 
     if ckpt_path.exists() and not resume:
         raise SogtError(f"{out} already holds a run; pass --resume to continue it or choose a new --out")
     state = read_checkpoint(ckpt_path, device) if ckpt_path.exists() else None
+    saved_net = state["net_config"] if state is not None else None
+    if saved_net is not None and saved_net != net.cfg and replace(saved_net, dense_head=net.cfg.dense_head) == net.cfg:
+        # A run from before linear heads became the presets' default goes on with its
+        # sigmoid ones: a resumed run keeps the network it was trained with.
+        net = SOPoseNet(saved_net).to(device)
     if state is None and out.is_dir():  # a dataset, or another tool's folder, is not a run folder
         others = sorted(p.name for p in out.iterdir() if not p.name.startswith((".", EVENTS_PREFIX))
                         and p.name not in RUN_FILES)

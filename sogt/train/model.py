@@ -42,9 +42,11 @@ class NetConfig:
         return self.in_res // 4
 
 
+# New runs' heads are linear, as SO-Pose's (level with sigmoid on the duck set: docs/training.md);
+# NetConfig's default stays sigmoid, what checkpoints that predate the field were trained with.
 PRESETS = {
-    "full": {"backbone": "resnet34", "in_res": 256, "width": 256},
-    "cpu-mini": {"backbone": "resnet18", "in_res": 96, "width": 32, "n_regions": 16},
+    "full": {"backbone": "resnet34", "in_res": 256, "width": 256, "dense_head": "linear"},
+    "cpu-mini": {"backbone": "resnet18", "in_res": 96, "width": 32, "n_regions": 16, "dense_head": "linear"},
 }
 
 

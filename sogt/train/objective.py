@@ -26,7 +26,7 @@ class LossWeights:
     cl_start: float = 0.2
     use_q: bool = True
     use_cl: bool = True
-    pm_norm_by_extent: bool = True
+    pm_norm_by_extent: bool = False  # SO-Pose's LMO config; level with True on the duck set
 
 
 def crop_coords(batch: dict) -> torch.Tensor:

@@ -474,3 +474,19 @@ def test_each_preset_fills_in_its_own_defaults():
     assert (given.lr, given.batch, given.augment) == (3e-3, 4, 0.0)
     with pytest.raises(SogtError, match="--loss-mask"):
         TrainConfig(data="d", out="o", loss_mask="eroded").check()
+
+
+def test_a_run_with_sigmoid_heads_resumes_with_them(rendered, tmp_path):
+    """Runs from before linear heads became the presets' default resume as they were trained."""
+    from sogt.train.loop import read_checkpoint
+
+    run = tmp_path / "run"
+    old = TrainConfig(data=str(rendered), out=str(run), scenes=[0], steps=2, **{**MINI, "net": {**MINI["net"], "dense_head": "sigmoid"}})
+    train(old, show_progress=False)
+    assert read_checkpoint(run / "last.pt")["net_config"].dense_head == "sigmoid"
+    train(TrainConfig(data=str(rendered), out=str(run), scenes=[0], steps=3, **MINI), resume=True, show_progress=False)
+    state = read_checkpoint(run / "last.pt")
+    assert state["step"] == 3 and state["net_config"].dense_head == "sigmoid"
+    fresh = tmp_path / "fresh"
+    train(TrainConfig(data=str(rendered), out=str(fresh), scenes=[0], steps=1, **MINI), show_progress=False)
+    assert read_checkpoint(fresh / "last.pt")["net_config"].dense_head == "linear"
