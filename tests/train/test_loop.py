@@ -259,7 +259,10 @@ def test_amp_clips_the_unscaled_gradients(rendered, tmp_path):
     the loss scale (65536 at the start). float16 autocast runs on a CPU too, only slowly."""
     def first_norm(amp):
         out = tmp_path / f"amp{amp}"
-        train(TrainConfig(data=str(rendered), out=str(out), scenes=[0], steps=1, amp=amp, **MINI),
+        # Sigmoid heads: the linear ones' first float16 backward overflows at a scale of
+        # 65536 on this tiny network, and GradScaler skips that step (inf norm, scale halved).
+        net = {**MINI["net"], "dense_head": "sigmoid"}
+        train(TrainConfig(data=str(rendered), out=str(out), scenes=[0], steps=1, amp=amp, **{**MINI, "net": net}),
               show_progress=False, log_every=1)
         (row,) = csv.DictReader(open(out / "log.csv"))
         return float(row["grad_norm"]), torch.load(out / "last.pt", weights_only=True)["scaler"]
@@ -282,7 +285,8 @@ def test_a_run_resumes_with_amp_switched_on_and_keeps_its_loss_scale(rendered, t
 
     assert run(1, amp=False)["scaler"] == {}
     state = run(2, amp=True)
-    assert state["step"] == 2 and state["scaler"]["scale"] == 65536.0
+    # A fresh scaler: 65536, or half of it where that first float16 step overflowed.
+    assert state["step"] == 2 and state["scaler"]["scale"] in (65536.0, 32768.0)
     state["scaler"]["scale"] = 1024.0
     torch.save(state, out / "last.pt")
     assert run(3, amp=True)["scaler"]["scale"] in (1024.0, 512.0)  # 512: that step overflowed
