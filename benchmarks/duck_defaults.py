@@ -1,0 +1,57 @@
+"""Issue 30's check of the trainer's defaults: `sogt train --preset cpu-mini --steps N` with no
+other option, on 25 `sogt render` images of the duck, scored on those images as `sogt eval
+--checkpoint` scores them (GT boxes with 10% noise, no VSD).
+
+The aims: a median rotation error below 30° at N = 1,500, and ADD(-S) 0.1d >= 50% at some
+N <= 5,000. CI checks a small version (tests/train/test_loop.py::test_overfit_two_images, at
+cpu-mini's defaults). About 12 minutes per 1,500 steps on 2 cores.
+
+Run: python3 benchmarks/duck_defaults.py [--steps 1500 5000] [--data DIR (reuse a render)]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import torch  # noqa: E402
+
+from sogt.eval.predict import predict  # noqa: E402
+from sogt.eval.score import score_results  # noqa: E402
+from sogt.jobs.render import run_render  # noqa: E402
+from sogt.train.loop import TrainConfig, train  # noqa: E402
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--steps", type=int, nargs="+", default=[1500])
+    ap.add_argument("--data", type=Path, help="a duck render to reuse (default: render one into a temporary folder)")
+    args = ap.parse_args()
+    print(f"machine: {platform.machine()}, {platform.processor() or '?'}, {os.cpu_count()} cores, torch {torch.__version__}")
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        data = args.data
+        if data is None:  # the command of docs/training.md: the default render, duck only
+            data = tmp / "duck"
+            run_render(data, objects="demo", obj_ids=[1], n=25, seed=2, show_progress=False)
+        print(f"{'steps':>6} {'minutes':>8} {'median rot':>11} {'median trans':>13} {'ADD(-S) 0.1d':>13} {'AR':>6}")
+        for steps in args.steps:
+            run = tmp / f"run{steps}"
+            start = time.perf_counter()
+            train(TrainConfig(data=str(data), out=str(run), preset="cpu-mini", steps=steps), show_progress=False)
+            minutes = (time.perf_counter() - start) / 60
+            estimates = predict(run / "last.pt", data, "train_pbr", show_progress=False)
+            s = score_results(estimates, data, "train_pbr", use_vsd=False)["overall"]
+            print(f"{steps:>6} {minutes:>8.1f} {s['median_re_deg']:>10.1f}° {s['median_te_mm']:>10.1f} mm "
+                  f"{100 * s['ADD(-S)_0.1d']:>12.1f}% {100 * s['AR']:>6.1f}")
+
+
+if __name__ == "__main__":
+    main()
