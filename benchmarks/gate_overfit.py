@@ -63,11 +63,11 @@ def main():
         cfg = TrainConfig(data=str(data), out=str(run), preset="cpu-mini", batch=args.batch, lr=args.lr,
                           steps=5, workers=1, augment=False, checkpoint_every=10**9)
         train(cfg, show_progress=False, log_every=1)
-        before = gt_box_pose_errors(run / "last.pt", data, "train_pbr", [0], tmp / "detections.json")
+        before = gt_box_pose_errors(run / "last.pt", data, "train_pbr", [0])
         start = time.perf_counter()
         report = train(TrainConfig(**{**cfg.__dict__, "steps": args.steps}), resume=True, show_progress=True)
         minutes = (time.perf_counter() - start) / 60
-        after = gt_box_pose_errors(run / "last.pt", data, "train_pbr", [0], tmp / "detections.json")
+        after = gt_box_pose_errors(run / "last.pt", data, "train_pbr", [0])
         rows = list(csv.DictReader(open(run / "log.csv")))
     losses = [float(r["loss"]) for r in rows]
     print(f"  loss: {np.mean(losses[:3]):.3f} (first steps) -> {np.mean(losses[-3:]):.3f} (last)")

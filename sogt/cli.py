@@ -16,6 +16,8 @@ from .errors import SogtError, SogtWarning
 from .scene.recipe import CROP_REGIONS, DENOISE_QUALITIES
 from .train.defaults import DEFAULT_LOSS_MASK, LOSS_MASKS, TRAIN_DEFAULTS
 
+SPLIT_HELP = f"{', '.join(paths.SPLITS[:-1])} or {paths.SPLITS[-1]}."  # BOP's split folders
+
 
 def _ids(text: str | None, option: str = "--objects") -> list[int] | None:
     if not text:
@@ -45,9 +47,9 @@ def info(bop_root):
 
 @cli.command()
 @click.argument("dataset_dir", type=click.Path())
-@click.option("--split", default="train_pbr", show_default=True, help="train, train_pbr, val or test.")
+@click.option("--split", default=paths.DEFAULT_SPLIT, show_default=True, help=SPLIT_HELP)
 @click.option("--objects", default=None, help="Comma-separated obj_ids (default: all).")
-@click.option("--layout", type=click.Choice(paths.LAYOUTS), default="sogt", show_default=True,
+@click.option("--layout", type=click.Choice(paths.LAYOUTS), default=paths.LAYOUT_SOGT, show_default=True,
               help="sogt: one EXR per instance; sopose: SO-Pose/GDR-Net pickles; both.")
 @click.option("--workers", type=int, default=1, show_default=True, help="Local worker processes.")
 @click.option("--resume", is_flag=True, help="Skip images whose targets all exist.")
@@ -90,7 +92,7 @@ def targets(dataset_dir, split, objects, layout, workers, resume, models_dir, sc
 
 @cli.command()
 @click.argument("dataset_dir", type=click.Path())
-@click.option("--split", default="train_pbr", show_default=True, help="train, train_pbr, val or test.")
+@click.option("--split", default=paths.DEFAULT_SPLIT, show_default=True, help=SPLIT_HELP)
 @click.option("--models", "models_dir", type=click.Path(), default=None,
               help="BOP models folder (default: DATASET_DIR/models).")
 @click.option("--scale", type=float, default=1.0, show_default=True,
@@ -119,9 +121,9 @@ def check(dataset_dir, split, models_dir, scale, max_images, iou_min, variant):
 @click.option("--spp", type=int, default=None, help="Samples per pixel everywhere (default: the recipe's).")
 @click.option("--crop-spp", type=int, default=None,
               help="At least this many samples per pixel in --crop-region (default: the recipe's).")
-@click.option("--format", "fmt", type=click.Choice(paths.OUTPUT_FORMATS), default="bop", show_default=True,
+@click.option("--format", "fmt", type=click.Choice(paths.OUTPUT_FORMATS), default=paths.FORMAT_BOP, show_default=True,
               help="BOP scene-wise folders, webdataset shards too (wds, both).")
-@click.option("--layout", type=click.Choice(paths.LAYOUTS), default="sogt", show_default=True,
+@click.option("--layout", type=click.Choice(paths.LAYOUTS), default=paths.LAYOUT_SOGT, show_default=True,
               help="Layout of the P/Q targets, as in `sogt targets`.")
 @click.option("--workers", type=int, default=1, show_default=True, help="Local worker processes.")
 @click.option("--shard", default=None, help="k/N: render the scene folders f with f % N == k (this machine is k of N).")
@@ -135,7 +137,7 @@ def check(dataset_dir, split, models_dir, scale, max_images, iou_min, variant):
 @click.option("--images-per-scene", type=int, default=1000, show_default=True,
               help="Images per scene folder, rounded down to whole physics drops of the recipe's "
                    "[cameras] per_scene views (25 in the shipped recipes); at least one drop.")
-@click.option("--split", default="train_pbr", show_default=True, help="Name of the split folder in --out.")
+@click.option("--split", default=paths.DEFAULT_SPLIT, show_default=True, help="Name of the split folder in --out.")
 @click.option("--executor", type=click.Choice(["local", "ray"]), default="local", show_default=True,
               help="local processes (--workers), or Ray tasks on a cluster (pip install 'sogt[ray]').")
 @click.option("--address", default=None, help="Ray cluster address (default: start a local Ray instance).")
@@ -181,7 +183,7 @@ def render(objects, n, out, seed, recipe, spp, crop_spp, fmt, layout, workers, s
 
 @cli.command()
 @click.argument("dataset_dir", type=click.Path())
-@click.option("--split", default="train_pbr", show_default=True, help="train, train_pbr, val or test.")
+@click.option("--split", default=paths.DEFAULT_SPLIT, show_default=True, help=SPLIT_HELP)
 @click.option("--n", "n", type=int, default=4, show_default=True, help="How many images.")
 @click.option("--out", type=click.Path(), default=None, help="Folder of the PNGs (default: DATASET_DIR/sheets).")
 @click.option("--models", "models_dir", type=click.Path(), default=None,
@@ -237,12 +239,12 @@ def _per_preset(field: str) -> str:
               help="A BOP dataset folder (scene-wise, with models/ and targets) or a folder of shard-*.tar.")
 @click.option("--out", type=click.Path(), required=True, help="Run folder: checkpoints, log.csv, config.json.")
 @click.option("--objects", default=None, help="Comma-separated obj_ids (default: all of models/).")
-@click.option("--split", default="train_pbr", show_default=True, help="train, train_pbr, val or test.")
+@click.option("--split", default=paths.DEFAULT_SPLIT, show_default=True, help=SPLIT_HELP)
 @click.option("--scenes", default=None, help="Scene ids to train on, e.g. 0-3,7 (default: all).")
 @click.option("--val-scenes", default=None,
               help="Scene ids held out: never trained on, scored at each checkpoint (ADD(-S), median errors; "
                    "in TensorBoard under val/), the best kept as best.pt.")
-@click.option("--layout", type=click.Choice(paths.TRAIN_LAYOUTS), default="sogt", show_default=True,
+@click.option("--layout", type=click.Choice(paths.TRAIN_LAYOUTS), default=paths.LAYOUT_SOGT, show_default=True,
               help="Where the P/Q targets are: sogt EXRs or SO-Pose pickles.")
 @click.option("--preset", type=click.Choice(["full", "cpu-mini"]), default="full", show_default=True,
               help="full: ResNet-34 at 256x256; cpu-mini: ResNet-18 at 96x96 for CPU runs.")

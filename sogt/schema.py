@@ -94,7 +94,8 @@ def _message(exc: msgspec.ValidationError, where: str, names: tuple[str, ...] = 
         if path.startswith("key` in `"):
             place = _place(path[len("key` in `"):], names, key)
             label = names[0] if names else "key"
-            return f"{where}{' ' + place if place else ''}: the key {key!r} is not a valid {label} id"[:400]
+            which = f"the key {key!r}" if key is not None else f"a key ({_words(text)})"
+            return f"{where}{' ' + place if place else ''}: {which} is not a valid {label} id"[:400]
         place = _place(path, names, key)
         if place:
             where = f"{where} {place}"

@@ -14,7 +14,6 @@ from .bop.writer import write_models
 from .camera import Camera, pixel_rays
 from .catalog.objectset import ObjectSet
 from .eval.metrics import RANDOM_ROTATION_MEDIAN_DEG
-from .fileio import write_json
 from .gt import first_hit, gt_infos, instance_masks
 
 
@@ -48,7 +47,7 @@ class RandomScenes:
     centres: tuple[float, float] = (0.15, 0.85)
 
 
-def make_bop_dataset(root: str | Path, objset: ObjectSet, split: str = "train_pbr", **scenes) -> Path:
+def make_bop_dataset(root: str | Path, objset: ObjectSet, split: str = paths.DEFAULT_SPLIT, **scenes) -> Path:
     """Write a BOP scene-wise dataset of random poses of `objset`'s objects, with exact
     masks, depth and gt_info from sogt's own ray caster; scenes: `RandomScenes` fields.
     Returns the dataset folder."""
@@ -100,17 +99,18 @@ def _mk(path: Path) -> Path:
     return path
 
 
-def gt_box_pose_errors(checkpoint, data: str | Path, split: str, scene_ids, detections_path: str | Path,
-                       min_visib: float = 0.1) -> dict:
+def gt_box_pose_errors(model, data: str | Path, split: str, scene_ids, min_visib: float = 0.1) -> dict:
     """The network's pose errors on the instances of `scene_ids` with visib_fract >= min_visib,
-    each predicted in its exact visible box (written as a detections file to detections_path,
-    so no box noise) and matched to its own instance. Returns arrays over the instances:
-    rot_deg, t_mm, and add_d, the ADD (ADD-S for objects with symmetries) error in units of
-    the object's diameter; "ADD(-S) 0.1d" is the fraction of add_d < 0.1."""
+    each predicted in its exact visible box (no box noise) and matched to its own instance.
+    model: a checkpoint path, or a (network, obj_ids) pair as the trainer holds it. Returns
+    arrays over the instances: rot_deg, t_mm, and add_d, the ADD (ADD-S for objects with
+    symmetries) error in units of the object's diameter; "ADD(-S) 0.1d" is the fraction of
+    add_d < 0.1."""
     from .bop.scenewise import SceneReader, split_dir
     from .catalog.objectset import load_models_dir
     from .eval.metrics import add, adi, is_symmetric, rotation_error_deg, translation_error_mm
-    from .eval.predict import predict
+    from .eval.predict import predict_net
+    from .train.loop import load_network
 
     data = Path(data)
     models = load_models_dir(data / paths.MODELS).objects
@@ -121,10 +121,11 @@ def gt_box_pose_errors(checkpoint, data: str | Path, split: str, scene_ids, dete
             for ins, info in zip(scene.frame(im_id).instances, scene.gt_info(im_id)):
                 if info.visib_fract >= min_visib:
                     boxes[(scene_id, im_id, ins.obj_id, tuple(info.bbox_visib))] = ins
-    write_json(detections_path, [{"scene_id": s, "image_id": i, "category_id": obj, "bbox": list(box), "score": 1.0}
-                                 for s, i, obj, box in boxes])
-    estimates = predict(checkpoint, data, split, detections=detections_path, scenes=list(scene_ids),
-                        show_progress=False)
+    if isinstance(model, (str, Path)):
+        net, state = load_network(model)
+        model = (net, [int(i) for i in state["obj_ids"]])
+    listed = [((s, i), obj, list(box), 1.0) for s, i, obj, box in boxes]
+    estimates = predict_net(*model, data, split, listed, scenes=list(scene_ids), show_progress=False)
     if len(estimates) != len(boxes):
         raise AssertionError(f"{len(estimates)} estimates for {len(boxes)} boxes")
     rot, trans, add_d = [], [], []

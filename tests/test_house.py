@@ -60,3 +60,41 @@ def test_no_function_takes_more_than_eight_parameters():
             if count > 8 and not command:
                 wide.append(f"{path.relative_to(ROOT)}:{node.lineno} {node.name} ({count})")
     assert wide == []
+
+
+def _defined(path: Path) -> set[str]:
+    """The names a module defines at its top level."""
+    names = set()
+    for node in ast.parse(path.read_text()).body:
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+            names.add(node.name)
+        elif isinstance(node, (ast.Assign, ast.AnnAssign)):
+            targets = node.targets if isinstance(node, ast.Assign) else [node.target]
+            names |= {n.id for t in targets for n in ast.walk(t) if isinstance(n, ast.Name)}
+    return names
+
+
+def test_every_module_has_a_test_file_of_its_name_that_imports_it():
+    """sogt/PKG/NAME.py is tested directly in tests/PKG/test_NAME.py (docs/architecture.md):
+    the test file imports the module, or names it defines through its package."""
+    missing = []
+    for path in sorted(SOGT.rglob("*.py")):
+        if path.name == "__init__.py":
+            continue
+        parts = path.relative_to(SOGT).with_suffix("").parts
+        test = ROOT.joinpath("tests", *parts[:-1], f"test_{parts[-1]}.py")
+        module, package = ".".join(("sogt",) + parts), ".".join(("sogt",) + parts[:-1])
+        if not test.is_file():
+            missing.append(f"{test.relative_to(ROOT)} (none)")
+            continue
+        imported, through_package = set(), set()
+        for node in ast.walk(ast.parse(test.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module:
+                imported |= {node.module} | {f"{node.module}.{a.name}" for a in node.names}
+                if node.module == package:
+                    through_package |= {a.name for a in node.names}
+            elif isinstance(node, ast.Import):
+                imported |= {a.name for a in node.names}
+        if module not in imported and not through_package & _defined(path):
+            missing.append(f"{test.relative_to(ROOT)} (does not import {module})")
+    assert missing == []

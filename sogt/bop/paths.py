@@ -53,24 +53,30 @@ _RENDER_LOCK = ".sogt-render-{k}-of-{n}.lock"
 SHARED_LOCK = ".sogt-render-shared.lock"
 TARGETS_LOCK = ".sogt-targets.lock"
 
+# BOP's split folders; a render writes (and the other commands read) DEFAULT_SPLIT.
+SPLITS = ("train", "train_pbr", "val", "test")
+DEFAULT_SPLIT = "train_pbr"
+
 # Target layouts: sogt's EXRs, SO-Pose's/GDR-Net's pickles, or both (a trainer reads one).
-TRAIN_LAYOUTS = ("sogt", "sopose")
+LAYOUT_SOGT, LAYOUT_SOPOSE, BOTH = "sogt", "sopose", "both"
+TRAIN_LAYOUTS = (LAYOUT_SOGT, LAYOUT_SOPOSE)
+LAYOUTS = (*TRAIN_LAYOUTS, BOTH)
 # What a render writes: BOP scene folders, webdataset shards, or both.
-OUTPUT_FORMATS = ("bop", "wds", "both")
-LAYOUTS = (*TRAIN_LAYOUTS, "both")
+FORMAT_BOP, FORMAT_WDS = "bop", "wds"
+OUTPUT_FORMATS = (FORMAT_BOP, FORMAT_WDS, BOTH)
 
 
 def has_shards(fmt: str) -> bool:
     """Whether a render of OUTPUT_FORMATS `fmt` writes webdataset shards."""
-    return fmt in OUTPUT_FORMATS[1:]
+    return fmt in (FORMAT_WDS, BOTH)
 
 
 def has_exr(layout: str) -> bool:
-    return layout in ("sogt", "both")
+    return layout in (LAYOUT_SOGT, BOTH)
 
 
 def has_pickles(layout: str) -> bool:
-    return layout in ("sopose", "both")
+    return layout in (LAYOUT_SOPOSE, BOTH)
 
 
 def render_lock(k: int, n: int) -> str:
@@ -88,7 +94,13 @@ def parse_render_lock(name: str) -> tuple[int, int] | None:
     if not (name.startswith(head) and name.endswith(tail)):
         return None
     k, sep, n = name[len(head):len(name) - len(tail)].partition("-of-")
-    return (int(k), int(n)) if sep and k.isdigit() and n.isdigit() else None
+    if not (sep and _ascii_digits(k) and _ascii_digits(n)) or render_lock(int(k), int(n)) != name:
+        return None  # only the names render_lock writes
+    return int(k), int(n)
+
+
+def _ascii_digits(text: str) -> bool:
+    return text.isascii() and text.isdigit()
 
 
 def is_split_name(name: str) -> bool:
@@ -108,7 +120,7 @@ MAX_SCENE_ID = 999999  # scene folders have six digits
 
 
 def is_scene_name(name: str) -> bool:
-    return len(name) == 6 and name.isdigit() and name.isascii()
+    return len(name) == 6 and _ascii_digits(name)
 
 
 def eval_models_dir(dataset_dir: str | Path) -> Path:
@@ -124,7 +136,7 @@ def mesh_path(models_dir: str | Path, obj_id: int, suffix: str = ".ply") -> Path
 def mesh_obj_id(path: Path) -> int | None:
     """The obj_id of a models/ file named obj_XXXXXX.ply|obj, else None."""
     stem = path.stem
-    if path.suffix.lower() in MESH_SUFFIXES and stem.startswith("obj_") and stem[4:].isdigit():
+    if path.suffix.lower() in MESH_SUFFIXES and stem.startswith("obj_") and _ascii_digits(stem[4:]):
         return int(stem[4:])
     return None
 
@@ -202,11 +214,14 @@ def fragment_path(scene: str | Path, drop_in_scene: int) -> Path:
 
 
 # Webdataset shards: one per scene folder, members KEY.EXT as in BOP-imagewise.
+SHARD_SUFFIX = ".tar"
+
+
 def shard_name(scene_id: int) -> str:
-    return f"shard-{int(scene_id):06d}.tar"
+    return f"shard-{int(scene_id):06d}{SHARD_SUFFIX}"
 
 
-SHARD_GLOB = "shard-*.tar"  # matches every shard_name
+SHARD_GLOB = f"shard-*{SHARD_SUFFIX}"  # matches every shard_name
 
 
 def image_key(scene_id: int, im_id: int) -> str:
@@ -216,7 +231,7 @@ def image_key(scene_id: int, im_id: int) -> str:
 def parse_key(key: str) -> tuple[int, int] | None:
     """(scene_id, im_id) of a KEY, or None if it is not one."""
     scene, sep, im = key.partition("_")
-    if sep and is_scene_name(scene) and len(im) == 6 and im.isdigit():
+    if sep and is_scene_name(scene) and len(im) == 6 and _ascii_digits(im):
         return int(scene), int(im)
     return None
 

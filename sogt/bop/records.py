@@ -252,5 +252,29 @@ def camera_file(K: np.ndarray, width: int, height: int, depth_scale: float) -> d
 
 
 def empty_fragment() -> dict:
-    """A drop's fragment (`Fragment`) before its images are added."""
+    """A drop's fragment (`Fragment`, plain) before its images are added."""
     return {name: ([] if name.startswith("coco_") else {}) for name in Fragment.__struct_fields__}
+
+
+def add_frame(fragment: dict, im_id: int, scene_gt: list, scene_camera: dict, scene_gt_info: list,
+              coco_image: dict, coco_annotations: list) -> None:
+    """Add one image's entries (gt_entry list, camera_entry, GtInfo list, COCO image and
+    annotations) to a drop's plain fragment."""
+    key = str(int(im_id))
+    fragment["scene_gt"][key] = scene_gt
+    fragment["scene_camera"][key] = scene_camera
+    fragment["scene_gt_info"][key] = scene_gt_info
+    fragment["coco_images"].append(coco_image)
+    fragment["coco_annotations"] += coco_annotations
+
+
+def merge_fragments(fragments: list[dict]) -> Fragment:
+    """A scene's drops' plain fragments as one Fragment of plain entries, in drop order."""
+    merged = empty_fragment()
+    for fragment in fragments:
+        for name, entries in fragment.items():
+            if isinstance(entries, list):
+                merged[name] += entries
+            else:
+                merged[name].update(entries)
+    return Fragment(**merged)

@@ -18,13 +18,12 @@ import imageio.v3 as iio
 import numpy as np
 from PIL import Image
 
-from ..camera import check_intrinsics, check_poses
+from ..camera import check_intrinsics, check_pose, check_poses
 from ..errors import SogtError
 from ..fileio import MAX_IMAGE_BYTES, read_bytes, regular_file
 from . import paths, records
 from .records import GtInfo
 
-SPLITS = ("train", "train_pbr", "val", "test")
 
 
 @dataclass
@@ -46,6 +45,14 @@ class Frame:
     K: np.ndarray
     depth_scale: float
     instances: list[Instance]
+
+
+def image_frame(scene_id: int, im_id: int, camera: records.SceneCamera, instances: list[records.GtInstance]) -> Frame:
+    """One image's Frame from its decoded scene_camera entry and scene_gt instances, each
+    checked (a shard's KEY.camera.json and KEY.gt.json; SceneReader checks whole scenes)."""
+    K = check_intrinsics(camera.cam_K)
+    return Frame(int(scene_id), int(im_id), K, float(camera.depth_scale),
+                 [Instance(gt_id, gt.obj_id, *check_pose(gt.cam_R_m2c, gt.cam_t_m2c)) for gt_id, gt in enumerate(instances)])
 
 
 def existing_dataset(path: str | Path) -> Path:

@@ -115,7 +115,7 @@ def clear_killed_writes(scene_dir: Path) -> None:
     """Remove what a killed run leaves of a scene: temporaries (in the scene folder and in its
     target folders of either layout) and retired fragments."""
     scene_dir = Path(scene_dir)
-    for folder in paths.scene_subdirs(scene_dir) + paths.target_dirs(scene_dir.parent, int(scene_dir.name), "both"):
+    for folder in paths.scene_subdirs(scene_dir) + paths.target_dirs(scene_dir.parent, int(scene_dir.name), paths.BOTH):
         if folder.is_dir():
             remove_stale_temporaries(folder)
     shutil.rmtree(scene_dir / RETIRED_PARTS, ignore_errors=True)
@@ -125,24 +125,17 @@ def merge_scene(scene_dir: Path, n_drops: int, object_names: dict) -> None:
     """Write the scene's JSON files from the drops' fragments (scene_gt.json last); the
     fragments stay until `retire_fragments`."""
     scene_dir = Path(scene_dir)
-    merged = {"scene_gt": {}, "scene_camera": {}, "scene_gt_info": {}}
-    images, annotations = [], []
-    for d in range(n_drops):
-        frag = records.FRAGMENT.read(paths.fragment_path(scene_dir, d), plain=True)
-        for key in merged:
-            merged[key].update(frag[key])
-        images += frag["coco_images"]
-        annotations += frag["coco_annotations"]
-    order = lambda d: {k: d[k] for k in sorted(d, key=int)}  # noqa: E731
+    merged = records.merge_fragments([records.FRAGMENT.read(paths.fragment_path(scene_dir, d), plain=True)
+                                      for d in range(n_drops)])
     coco = {
         "info": {"description": "sogt render", "version": "1.0"}, "licenses": [],
         "categories": [{"id": i, "name": str(name), "supercategory": "object"} for i, name in sorted(object_names.items())],
-        "images": images, "annotations": annotations,
+        "images": merged.coco_images, "annotations": merged.coco_annotations,
     }
     records.SCENE_GT_COCO.write(scene_dir / paths.SCENE_GT_COCO, coco, indent=None)
-    records.SCENE_CAMERA.write(scene_dir / paths.SCENE_CAMERA, order(merged["scene_camera"]))
-    records.SCENE_GT_INFO.write(scene_dir / paths.SCENE_GT_INFO, order(merged["scene_gt_info"]))
-    records.SCENE_GT.write(scene_dir / paths.SCENE_GT, order(merged["scene_gt"]))
+    records.SCENE_CAMERA.write(scene_dir / paths.SCENE_CAMERA, merged.scene_camera)
+    records.SCENE_GT_INFO.write(scene_dir / paths.SCENE_GT_INFO, merged.scene_gt_info)
+    records.SCENE_GT.write(scene_dir / paths.SCENE_GT, merged.scene_gt)
 
 
 def retire_fragments(scene_dir: Path) -> None:

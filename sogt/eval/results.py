@@ -39,7 +39,8 @@ def write_results(path: str | Path, estimates: list[Estimate]) -> None:
                            f"line {n} of {path} to write")
         R = " ".join(f"{x:.8f}" for x in np.asarray(e.R, float).ravel())
         t = " ".join(f"{x:.6f}" for x in np.asarray(e.t, float).ravel())
-        buf.write(f"{e.scene_id},{e.im_id},{e.obj_id},{e.score:.6f},{R},{t},{e.time:.6f}\n")
+        # the score in full (as bop_toolkit writes it): BOP matches estimates in score order
+        buf.write(f"{e.scene_id},{e.im_id},{e.obj_id},{float(e.score)!r},{R},{t},{e.time:.6f}\n")
     write_bytes(path, buf.getvalue().encode())
 
 
@@ -63,6 +64,8 @@ def _row_values(row: list[str]) -> dict:
     (int, float, whitespace-separated floats), so sogt accepts what the official scorer does."""
     values = {"scene_id": int(row[0]), "im_id": int(row[1]), "obj_id": int(row[2]), "score": float(row[3]),
               "R": [float(x) for x in row[4].split()], "t": [float(x) for x in row[5].split()]}
+    if len(row) > len(COLUMNS):
+        raise ValueError("more columns than BOP's")
     if len(row) > 6:
         values["time"] = float(row[6])
     return values

@@ -16,7 +16,8 @@ from .visibility import first_hit_windows, window_masks
 @dataclass
 class FrameGT:
     """GT of one view, per GT instance in the order given: obj_ids, masks_full / masks_visib
-    (H, W) bool, infos (gt_info dicts; None when the visible masks came from elsewhere),
+    (H, W) bool (masks_full None when the visible masks came from elsewhere: the targets
+    hold their full masks, cropped), infos (gt_info dicts; None then too),
     targets (InstanceTargets, None for an instance with no pixel in the image). ids (H, W)
     int32: the cast instance hit first (-1: none), and zmap (H, W) mm its depth (0: none),
     both None when the visible masks came from elsewhere; zmap is the background's depth
@@ -24,7 +25,7 @@ class FrameGT:
     and the instances' (R, t), set by a renderer that knows them."""
 
     obj_ids: list
-    masks_full: list
+    masks_full: list | None
     masks_visib: list
     infos: list | None
     targets: list[InstanceTargets | None]
@@ -56,6 +57,5 @@ def frame_gt(hits, slots: list[int], gt_ids: list[int], obj_ids: list[int], widt
         seen = visible[gt_id] if visible is not None else visib[k]
         targets.append(window_targets(hits, slot, gt_id, obj_id, seen, width, height, bounds[k]) if bounds[k] else None)
     if visible is not None:
-        full = [tg.mask_full if tg is not None else None for tg in targets]
-        visib = [visible[g] for g in gt_ids]
+        full, visib = None, [visible[g] for g in gt_ids]
     return FrameGT(list(obj_ids), full, visib, infos, targets, ids, zmap)

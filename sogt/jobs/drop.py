@@ -160,14 +160,10 @@ def _render_drop(g: int) -> DropResult:
         depth_scale = depth_scale_for(float(gt.depth.max()))
         write_gt_images(scene_dir, im_id, gt.depth, depth_scale, gt.masks_full, gt.masks_visib)
         write_targets(split_path, scene_id, im_id, gt.targets, cfg.layout, (W, H))
-        key = str(im_id)
-        frag["scene_gt"][key] = [records.gt_entry(R, t, o) for (R, t), o in zip(gt.poses, gt.obj_ids)]
-        frag["scene_camera"][key] = records.camera_entry(K, depth_scale, R_w2c, t_w2c)
-        frag["scene_gt_info"][key] = gt.infos
         rgb_name = paths.rgb_path(scene_dir, im_id, cfg.rgb_format).relative_to(scene_dir).as_posix()
         image, anns = coco_entries(im_id, gt.obj_ids, gt.masks_visib, gt.infos, W, H, rgb_name, im_id * 1000)
-        frag["coco_images"].append(image)
-        frag["coco_annotations"] += anns
+        records.add_frame(frag, im_id, [records.gt_entry(R, t, o) for (R, t), o in zip(gt.poses, gt.obj_ids)],
+                          records.camera_entry(K, depth_scale, R_w2c, t_w2c), gt.infos, image, anns)
         stages["gt"] += t1 - t0
         stages["write"] += time.perf_counter() - t1
     del caster, gt

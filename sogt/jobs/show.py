@@ -98,7 +98,7 @@ def sheet(scene: SceneReader, im_id: int, objset) -> Image.Image:
     return canvas
 
 
-def run_show(dataset_dir: str | Path, split: str = "train_pbr", n: int = 4, out: str | Path | None = None,
+def run_show(dataset_dir: str | Path, split: str = paths.DEFAULT_SPLIT, n: int = 4, out: str | Path | None = None,
              models_dir: str | Path | None = None) -> list[Path]:
     """Write contact sheets of the first n images of the split; returns their paths. Every
     sheet is made before the first is written, so bad input writes none."""

@@ -276,7 +276,7 @@ class TargetsSettings:
     image, 0: never)."""
 
     obj_ids: list[int] | None = None
-    layout: str = "sogt"
+    layout: str = paths.LAYOUT_SOGT
     resume: bool = False
     models_dir: str | Path | None = None
     scale: float = 1.0
@@ -286,7 +286,7 @@ class TargetsSettings:
     silhouette_every: int = SILHOUETTE_EVERY
 
 
-def run_targets(dataset_dir: str | Path, split: str = "train_pbr", workers: int = 1, show_progress: bool = True,
+def run_targets(dataset_dir: str | Path, split: str = paths.DEFAULT_SPLIT, workers: int = 1, show_progress: bool = True,
                 pool: EarlyPool | None = None, **settings) -> TargetsReport:
     """Compute and write P0/Q0 targets for a split; returns a TargetsReport. settings:
     `TargetsSettings` fields. pool: `jobs.pool.targets_pool(workers, variant)` started

@@ -37,7 +37,8 @@ def sample_cameras(
 ) -> list[tuple[np.ndarray, np.ndarray]]:
     """n world-to-camera poses (R_w2c (3, 3), t_w2c (3,) mm).
 
-    Each looks at the mean of a random subset of target objects from a point on the shell
+    Each looks at the target nearest the mean of a random subset of poi_objects targets (as
+    BlenderProc's compute_poi; recipe poi = "mean": at the mean itself) from a point on the shell
     (radius_range, recipe elevation, any azimuth), rolled by the recipe's in-plane range; poses
     too close to an object (its bounding sphere) or seeing too few targets are redrawn.
     """
@@ -53,7 +54,10 @@ def sample_cameras(
     for _ in range(max_tries):
         if len(poses) == n:
             break
-        poi = target_centres[rng.choice(len(targets), size=k_poi, replace=False)].mean(axis=0)
+        drawn = target_centres[rng.choice(len(targets), size=k_poi, replace=False)]
+        poi = drawn.mean(axis=0)
+        if cfg["poi"] == "nearest":
+            poi = drawn[np.argmin(norm(drawn - poi))]
         r = rng.uniform(*radius_range)
         elev = np.radians(rng.uniform(*cfg["elevation"]))
         azim = rng.uniform(0, 2 * np.pi)

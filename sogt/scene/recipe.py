@@ -102,6 +102,8 @@ class Cameras(Section):
     elevation: span(Degrees)
     inplane: span()
     poi_objects: Whole1 = 10
+    # BlenderProc's compute_poi: the drawn target nearest their mean; "mean": the mean itself
+    poi: Literal["nearest", "mean"] = "nearest"
     min_obstacle_distance: NonNegative = 300.0
     min_visible_targets: Whole0 = 1
 

@@ -17,11 +17,10 @@ import numpy as np
 import torch
 
 from ..bop import paths, records
-from ..bop.scenewise import SceneReader, list_scene_dirs, read_rgb, rgb_file, split_dir
+from ..bop.scenewise import SceneReader, image_frame, list_scene_dirs, read_rgb, rgb_file, split_dir
 from ..bop.sopose import pickle_targets, sopose_target
 from ..bop.targets_exr import read_target_exr
 from ..bop.wds import check_shard, read_shard
-from ..camera import check_intrinsics, check_pose
 from ..catalog.objectset import load_models_dir
 from ..errors import SogtError
 from ..gt.targets import InstanceTargets
@@ -103,7 +102,7 @@ class SceneDataset(torch.utils.data.Dataset):
     """
 
     def __init__(self, data_dir, split: str, table: ObjectTable, cfg: SampleConfig = SampleConfig(),
-                 layout: str = "sogt", visib_min: float = VISIB_FRACT_MIN, seed: int = 0,
+                 layout: str = paths.LAYOUT_SOGT, visib_min: float = VISIB_FRACT_MIN, seed: int = 0,
                  scenes: list[int] | None = None):
         self.split_path = split_dir(data_dir, split)
         self.table, self.cfg, self.layout, self.seed = table, cfg, layout, seed
@@ -139,7 +138,7 @@ class SceneDataset(torch.utils.data.Dataset):
         return self._scenes[scene_dir]
 
     def target(self, scene_dir: str, im_id: int, gt_id: int, obj_id: int) -> InstanceTargets:
-        if self.layout == "sopose":
+        if self.layout == paths.LAYOUT_SOPOSE:
             return sopose_target(self.split_path, self._scene(scene_dir), im_id, gt_id, obj_id)
         path = paths.target_exr_path(scene_dir, im_id, gt_id)
         try:
@@ -210,16 +209,15 @@ class ShardDataset(torch.utils.data.IterableDataset):
         gts = records.IMAGE_GT.decode(record[paths.GT_MEMBER], f"{where} {paths.GT_MEMBER}")
         infos = records.IMAGE_GT_INFO.decode(record[paths.GT_INFO_MEMBER], f"{where} {paths.GT_INFO_MEMBER}")
         try:
-            K = check_intrinsics(cam.cam_K)
-            rows = [(gt.obj_id, *check_pose(gt.cam_R_m2c, gt.cam_t_m2c), info.visib_fract, info.bbox_visib)
-                    for gt, info in zip(gts, infos)]
+            frame = image_frame(scene_id, im_id, cam, gts)
         except SogtError as exc:
             raise SogtError(f"{where}: {exc}") from None
         if len(gts) != len(infos):
             raise SogtError(f"{where}: gt and gt_info list different numbers of instances")
         rgb, visible = None, None
-        for gt_id, (obj_id, R, t, visib_fract, bbox) in enumerate(rows):
-            if obj_id not in self.table.obj_ids or visib_fract < self.visib_min:
+        for ins, info in zip(frame.instances, infos):
+            gt_id, obj_id = ins.gt_id, ins.obj_id
+            if obj_id not in self.table.obj_ids or info.visib_fract < self.visib_min:
                 continue
             exr, xyz, q0 = (paths.target_member(gt_id), paths.xyz_member(gt_id), paths.q0_member(gt_id))
             if exr in record:
@@ -238,7 +236,7 @@ class ShardDataset(torch.utils.data.IterableDataset):
                 continue
             if rgb is None:
                 rgb = read_rgb(record[rgb_member], f"{where} {rgb_member}")
-            yield self.table.sample(rgb, K, (R, t), bbox, target, (scene_id, im_id, gt_id, obj_id),
+            yield self.table.sample(rgb, frame.K, (ins.R, ins.t), info.bbox_visib, target, (scene_id, im_id, gt_id, obj_id),
                                     (self.seed, self.epoch), self.cfg)
 
 

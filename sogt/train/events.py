@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import math
+import numbers
 import warnings
 from pathlib import Path
 
@@ -42,8 +43,8 @@ class EventLog:
         if self.writer is None:
             return
         for name, value in row.items():
-            if name not in NOT_SCALARS and isinstance(value, (int, float)) and math.isfinite(value):
-                self.writer.add_scalar(self.tag(name), value, row["step"])
+            if name not in NOT_SCALARS and isinstance(value, numbers.Real) and math.isfinite(value):
+                self.writer.add_scalar(self.tag(name), float(value), row["step"])
         self.writer.flush()
 
     def close(self) -> None:

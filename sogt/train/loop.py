@@ -60,10 +60,10 @@ class TrainConfig:
     data: str
     out: str
     objects: list[int] | None = None
-    split: str = "train_pbr"
+    split: str = paths.DEFAULT_SPLIT
     scenes: list[int] | None = None
     val_scenes: list[int] | None = None  # held out: scored at each checkpoint, never trained on
-    layout: str = "sogt"
+    layout: str = paths.LAYOUT_SOGT
     preset: str = "full"
     batch: int | None = None  # None: the preset's (TRAIN_DEFAULTS)
     lr: float | None = None
@@ -248,7 +248,7 @@ def _device(cfg: TrainConfig, local_rank: int) -> torch.device:
 
 def shard_paths(data: Path) -> list[str] | None:
     """The webdataset shards `data` names (a .tar, or a folder of shard-*.tar), else None."""
-    if data.is_file() and data.suffix == ".tar":
+    if data.is_file() and data.suffix == paths.SHARD_SUFFIX:
         return [str(data)]
     if data.is_dir() and not (data / paths.MODELS).is_dir():
         shards = sorted(str(p) for p in data.glob(paths.SHARD_GLOB))

@@ -137,8 +137,9 @@ def set_variant(prefer=None):
     width.restype, features.restype = ctypes.c_uint32, ctypes.c_char_p
     native = width()
     if name == "llvm_ad_rgb" and native > 4:
-        # AVX2 on an AVX-512 CPU, SSE4.2 on an AVX2 one
-        tier = ("+avx512", "+evex512", "+avx10", "+amx") if native >= 16 else ("+avx", "+fma", "+f16c")
+        # AVX2 on an AVX-512 CPU, SSE4.2 (with FMA kept: without it LLVM lowers Dr.Jit's fma
+        # intrinsics to libm calls, which Dr.Jit refuses) on an AVX2 one
+        tier = ("+avx512", "+evex512", "+avx10", "+amx") if native >= 16 else ("+avx", "+f16c")
         lower = ",".join("-" + f[1:] if f.startswith(tier) else f for f in features().decode().split(","))
         set_target(b"x86-64", lower.encode(), ctypes.c_uint32(native // 2))
         with open(os.environ["SIMD_LOG"], "a") as log:
@@ -192,7 +193,9 @@ def _members_but_rgb(shard: Path) -> dict:
 # SIMD test above). It changed once on purpose, from 8ce53a75002992d8 (137e32d and before):
 # the room now occludes like any other surface, so 3 pixels of an object resting 1-5 mm into
 # the floor (pybullet's contact) left its visible mask in one of the 4 images (docs/format.md).
-GT_DIGEST = "283b40c40b6e3e0ba8c81a301e1858713106f684d5772c343e4c7611a193e2a8"
+# And from 283b40c40b6e3e0b (e74bacc and before): the cameras look at the drawn target nearest
+# the targets' mean, as BlenderProc's compute_poi (recipe cameras.poi = "mean" gives the old bytes).
+GT_DIGEST = "a9c7f9ba0c0c88c52c9f0eaa02fe5d4b5a38440158ae960db55a1ebfc274d2c4"
 
 
 def gt_digest(root: Path) -> str:
@@ -572,91 +575,6 @@ def test_denoised_renders_are_deterministic_across_workers(tmp_path):
     for name in denoised:
         # The manifest records the setting; the denoised colour is all that differs.
         assert (denoised[name] != plain[name]) == ("/rgb/" in name or name == "sogt_render.json"), name
-
-
-def _square(x):
-    return x * x
-
-
-def _no_init():
-    pass
-
-
-def test_workers_draw_tasks_lazily():
-    """An endless plan: the pool draws only a few tasks ahead of the results taken."""
-    import itertools
-
-    from sogt.jobs.pool import ordered_map
-
-    drawn = []
-
-    def endless():
-        for k in itertools.count():
-            drawn.append(k)
-            yield k
-
-    results = ordered_map(_square, endless(), 2, _no_init, ())
-    assert [next(results) for _ in range(20)] == [k * k for k in range(20)]
-    results.close()  # stops the pool; its feeder must not hang
-    assert len(drawn) < 20 + 4 * 2 + 2
-
-
-def _die_on_three(x):
-    import os
-    import signal
-
-    if x == 3:
-        os.kill(os.getpid(), signal.SIGKILL)  # as the kernel's OOM killer would
-    return x
-
-
-def test_a_worker_that_dies_stops_the_map_with_one_error():
-    from sogt.errors import SogtError
-    from sogt.jobs.pool import ordered_map
-
-    for per_process in (None, 1):
-        results = ordered_map(_die_on_three, range(8), 2, _no_init, (), tasks_per_process=per_process)
-        with pytest.raises(SogtError, match="a worker process died"):
-            list(results)
-
-
-_early: dict = {}
-
-
-def _early_boot(tag):
-    import os
-
-    _early["boot"] = (tag, os.getpid())
-
-
-def _early_init(payload):
-    _early["payload"] = payload
-
-
-def _early_task(x):
-    import os
-
-    assert _early["boot"][1] == os.getpid()  # booted in this very process
-    return x + sum(_early["payload"]), _early["boot"][0]
-
-
-def test_an_early_pool_boots_before_its_work_and_gets_the_payload_once():
-    """Workers start (and boot) at once, receive init's large arguments when the parent has
-    them, and map in order; an error before start() stops them instead of leaving them
-    waiting, for one worker and for two."""
-    from sogt.jobs.pool import EarlyPool
-
-    for workers in (1, 2):
-        with EarlyPool(workers, _early_boot, ("booted",)) as pool:
-            pool.start(_early_init, (list(range(1000)),))
-            assert list(pool.map(_early_task, range(20), chunksize=2)) == [(x + 499500, "booted") for x in range(20)]
-    import time
-
-    start = time.perf_counter()
-    with pytest.raises(ValueError):
-        with EarlyPool(2, _early_boot, ("booted",)):
-            raise ValueError("the split is bad")  # before start(): the workers wait for their payload
-    assert time.perf_counter() - start < 30
 
 
 def test_a_plan_of_twenty_million_images_starts_at_once(tmp_path, monkeypatch):

@@ -1,5 +1,6 @@
-"""Room materials: normal maps from heights, the procedural families, ambientCG folders, and
-that each map reaches Mitsuba's BSDF (a lit plane rendered and measured)."""
+"""scene.material: normal maps from heights, and that each map of a RoomMaterial reaches
+Mitsuba's BSDF (a lit plane rendered and measured); in a render, materials change the RGB only.
+The procedural families and material folders have their own files."""
 
 import warnings
 
@@ -10,8 +11,6 @@ from scipy.spatial.transform import Rotation
 from sogt.camera import Camera
 from sogt.errors import SogtError, SogtWarning
 from sogt.scene.material import RoomMaterial, normal_map
-from sogt.scene.material_folder import load_material, material_library
-from sogt.scene.procedural import FAMILIES, GENERATORS, procedural_material
 from sogt.testing import dome_height, make_material_folder, render_shapes
 
 
@@ -24,88 +23,6 @@ def test_normal_map_of_ramps_follows_opengl():
         n = normal_map(height, bump)[2:-2, 2:-2] * 2 - 1  # away from the wrap-around seam
         want = np.array(expected) / np.linalg.norm(expected)
         assert np.allclose(n, want, atol=1e-6)
-
-
-@pytest.mark.parametrize("family", FAMILIES)
-def test_procedural_family_is_seeded_tileable_and_in_range(family):
-    make = GENERATORS[family]
-    color, roughness, height, metallic, tile_mm, bump = make(np.random.default_rng([4, 2]))
-    again = make(np.random.default_rng([4, 2]))
-    other = make(np.random.default_rng([4, 3]))
-    assert np.array_equal(color, again[0]) and np.array_equal(height, again[2])
-    assert not np.array_equal(color, other[0])
-    assert color.shape[2] == 3 and color.min() >= 0 and color.max() <= 1
-    assert roughness.min() >= 0 and roughness.max() <= 1 and 50 <= tile_mm <= 3000 and bump > 0
-    assert metallic is None or metallic.shape == roughness.shape
-    # Tileable: the seam (last row to first, last column to first) steps on average no more
-    # than the most-stepping line between neighbours inside the tile (a plank joint or a grout
-    # line may be that line); a map that does not tile steps more at its seam than anywhere.
-    for field in (color, roughness, height):
-        f = np.atleast_3d(field)
-        for axis in (0, 1):
-            lines = np.abs(np.diff(f, axis=axis)).mean(axis=(1 - axis, 2))
-            seam = np.abs(np.take(f, 0, axis) - np.take(f, -1, axis)).mean()
-            assert seam <= 1.05 * lines.max() + 1e-9, (family, axis, seam, lines.max())
-
-
-def test_procedural_materials_cover_every_family():
-    names = {procedural_material(np.random.default_rng([0, k])).name for k in range(40)}
-    assert names == {f"procedural:{f}" for f in FAMILIES}
-
-
-def test_ambientcg_folder_maps_and_fallbacks(tmp_path):
-    root = make_material_folder(tmp_path / "cc", {
-        "Wood001": ("Color", "Roughness", "NormalGL", "NormalDX"),  # GL wins over DX
-        "Tiles002": ("Color", "Roughness", "NormalDX", "Metalness"),
-        "Rock003": ("Color", "Displacement"),  # no roughness; normals from the displacement
-        "Paper004": ("Color",),
-    })
-    (root / "Wood001" / "Wood001.png").write_bytes((root / "Wood001" / "Wood001_2K-PNG_Color.png").read_bytes())
-    lib = material_library(root)
-    assert lib.pbr and [m.name for m in lib.materials] == [
-        "Paper004/Paper004_2K-PNG", "Rock003/Rock003_2K-PNG", "Tiles002/Tiles002_2K-PNG", "Wood001/Wood001_2K-PNG"]
-    paper, rock, tiles, wood = (load_material(m, 1000.0) for m in lib.materials)
-    assert wood.normal is not None and tiles.normal is not None and paper.normal is None
-    # NormalDX is flipped to OpenGL: the same dome gives the same map either way.
-    assert np.allclose(wood.normal, tiles.normal, atol=1.5 / 255)
-    assert rock.normal is not None and np.allclose(rock.roughness, 0.5)
-    assert tiles.metallic is not None and wood.metallic is None
-    assert wood.color.shape == (32, 32, 3) and wood.tile_mm == 1000.0
-    message = lib.warning()
-    assert message.count("\n") == 0
-    assert "2 without a roughness map (roughness 0.5): Paper004/Paper004_2K-PNG, Rock003/Rock003_2K-PNG" in message
-    assert "1 without a normal map (flat): Paper004/Paper004_2K-PNG" in message
-
-
-def test_plain_image_folder_and_broken_files(tmp_path):
-    import imageio.v3 as iio
-
-    iio.imwrite(tmp_path / "a.png", np.full((8, 8, 3), 200, np.uint8))
-    iio.imwrite(tmp_path / "b.jpg", np.full((8, 8), 90, np.uint8))
-    lib = material_library(tmp_path)
-    assert not lib.pbr and lib.warning() is None and len(lib.materials) == 2
-    grey = load_material(lib.materials[1], 700.0)
-    assert grey.color.shape == (8, 8, 3) and np.allclose(grey.color, 90 / 255, atol=2 / 255)
-    (tmp_path / "c.png").write_bytes(b"\x89PNG broken")
-    with pytest.raises(SogtError, match="cannot read texture .*c.png"):
-        material_library(tmp_path)
-
-
-def test_large_and_16_bit_maps_are_read_and_shrunk(tmp_path):
-    import imageio.v3 as iio
-
-    from sogt.scene.material_folder import read_map
-
-    iio.imwrite(tmp_path / "M_Color.png", np.zeros((2048, 2048, 3), np.uint8))
-    ramp = np.linspace(0, 65535, 2048).round().astype(np.uint16)[None].repeat(64, 0)
-    iio.imwrite(tmp_path / "M_Displacement.png", ramp)
-    m = load_material(material_library(tmp_path).materials[0], 1000.0)
-    assert m.color.shape == (1024, 1024, 3)
-    assert m.normal.shape == (32, 1024, 3)
-    # 16 bits survive: the halved ramp has 1024 distinct levels (8 bits would give 256).
-    height = read_map(tmp_path / "M_Displacement.png", 1)[..., 0]
-    assert len(np.unique(height[0])) == 1024
-    assert np.allclose(height[0], ramp[0].reshape(-1, 2).mean(axis=1) / 65535, atol=1e-6)
 
 
 # --- each map reaches the BSDF: a 1 x 1 m plane seen from 1 m above, straight down ---------

@@ -1,4 +1,4 @@
-"""The training data pipeline: DZI keeps P/Q collinear, crops follow BOP's pixel centres,
+"""The training data pipeline: DZI keeps P/Q collinear, its boxes' jitter stays in bounds,
 samples are deterministic under a seed and the same for any worker count, and shards give
 the same samples as the scene folders."""
 
@@ -15,7 +15,6 @@ from sogt.train.loop import EpochSampler, ShuffleBuffer, _as_is  # noqa: E402
 from sogt.gt import Q_AXES  # noqa: E402
 from sogt.train.sample import SampleConfig  # noqa: E402
 from sogt.gt.dzi import zoom_box  # noqa: E402
-from sogt.train.zoom import crop_image  # noqa: E402
 
 CFG = SampleConfig(in_res=128, out_res=32, augment=True)
 
@@ -85,24 +84,6 @@ def test_recomputed_and_precomputed_q_agree(rendered, table):
     for x, y in zip(a, b):
         assert np.array_equal(x["q_valid"], y["q_valid"])
         assert np.abs(x["q"] - y["q"]).max() < 1e-5
-
-
-def test_crop_follows_bop_pixel_centres():
-    img = np.zeros((60, 80, 3), np.uint8)
-    img[..., 0] = np.arange(80)[None, :]
-    img[..., 1] = np.arange(60)[:, None]
-    # scale == res: crop pixel j sits exactly on image pixel cx - res/2 + j + 0.5.
-    crop = crop_image(img, np.array([40.5, 30.5]), 16.0, 16)
-    assert np.array_equal(crop[0, 0, :], np.arange(33, 49))
-    assert np.array_equal(crop[1, :, 0], np.arange(23, 39))
-    # Twice the resolution: crop pixel j samples x0 - 0.5 + (j + 0.5) / 2, bilinear.
-    up = crop_image(img, np.array([40.5, 30.5]), 16.0, 32)
-    x = 33 - 0.5 + (np.arange(32) + 0.5) / 2  # a linear ramp interpolates to itself
-    assert np.abs(up[0, 5].astype(float) - x).max() <= 0.5
-    # Off the image is black; a box off whole pixels is refused.
-    assert crop_image(img, np.array([2.5, 2.5]), 8.0, 8)[:, :2, :2].max() == 0
-    with pytest.raises(ValueError):
-        crop_image(img, np.array([40.0, 30.5]), 16.0, 16)
 
 
 def test_zoom_box_jitter_bounds():

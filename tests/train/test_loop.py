@@ -49,7 +49,7 @@ def test_overfit_two_images(rendered, tmp_path):
 def pose_errors(run, data, tmp_path) -> tuple[float, float]:
     """Median translation error (mm) and rotation error (deg) on scene 0's instances, each in
     its exact visible box."""
-    errors = gt_box_pose_errors(run / "last.pt", data, "train_pbr", [0], tmp_path / "detections.json")
+    errors = gt_box_pose_errors(run / "last.pt", data, "train_pbr", [0])
     return float(np.median(errors["t_mm"])), float(np.median(errors["rot_deg"]))
 
 

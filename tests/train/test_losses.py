@@ -1,5 +1,5 @@
-"""Every loss term is ~0 at the GT, positive off it, and passes gradients; Eq. 7 and the 2D
-consistency hold on GT targets."""
+"""train.losses: every loss term is ~0 at the GT, positive off it, and passes gradients; Eq. 7
+and the 2D consistency hold on GT targets. (The objective's weighing: test_objective.py.)"""
 
 import numpy as np
 import pytest
@@ -9,7 +9,7 @@ torch = pytest.importorskip("torch")
 from sogt.train import losses  # noqa: E402
 from sogt.train.dataset import ObjectTable, SceneDataset  # noqa: E402
 from sogt.train.loop import collate  # noqa: E402
-from sogt.train.objective import LossWeights, decode_pose, gt_pose_params, total_loss  # noqa: E402
+from sogt.train.objective import LossWeights, gt_pose_params, total_loss  # noqa: E402
 from sogt.train.sample import SampleConfig  # noqa: E402
 
 RES = SampleConfig(in_res=128, out_res=32, augment=False)
@@ -30,11 +30,6 @@ def gt_outputs(b, n_regions=16):
     region = torch.nn.functional.one_hot(b["region"], n_regions + 1).permute(0, 3, 1, 2).float() * 30.0
     return {"xyz": b["xyz"].clone(), "q": b["q"].clone(), "mask": (b["mask_visib"] * 2 - 1) * 30.0,
             "region": region, "rot6d": rot6d, "site": site}
-
-
-def test_decoded_gt_pose_is_the_gt(batch):
-    R, t = decode_pose(gt_outputs(batch), batch)
-    assert torch.allclose(R, batch["R"], atol=1e-4) and torch.allclose(t, batch["t"], atol=1e-5)
 
 
 def test_eq7_and_2d_consistency_hold_on_gt_targets(batch):
@@ -73,17 +68,6 @@ def test_each_term_is_minimal_at_gt_and_positive_off_it_with_gradients(batch):
             assert t[name] > 1e-4, (key, name, t[name])
         loss.backward()
         assert out[key].grad is not None and out[key].grad.abs().sum() > 0, key
-
-
-def test_switches_drop_terms(batch):
-    out = gt_outputs(batch)
-    _, early = total_loss(out, batch, batch["points"], LossWeights(), progress=0.1)
-    assert "cl2d" not in early and "q1" in early  # L_cl joins after 20% of training
-    _, no_cl = total_loss(out, batch, batch["points"], LossWeights(use_cl=False), progress=0.9)
-    assert "cl2d" not in no_cl
-    out.pop("q")
-    _, no_q = total_loss(out, batch, batch["points"], LossWeights(use_q=False), progress=0.9)
-    assert not {"q1", "q_def", "cl2d", "cl3d"} & set(no_q)
 
 
 def test_masked_mean_of_empty_mask_is_zero():
@@ -165,18 +149,3 @@ def test_points_behind_the_camera_are_left_out_of_the_2d_terms(batch):
     cl2d = losses.cl2d_loss(b["K"], b["R"], t_behind, b["xyz"], b["q"], b["uv"], b["q_valid"], (b["box_min"], b["box_size"]))
     qdef = losses.q_def_loss(b["K"], b["R"], t_behind, b["q"], b["uv"], b["q_valid"], (b["box_min"], b["box_size"]))
     assert float(cl2d) == 0.0 and float(qdef) == 0.0
-
-
-def test_point_matching_in_metres_is_the_extent_normalised_term_times_the_extent(batch):
-    """pm_norm_by_extent=False (SO-Pose's LMO config): L_pm in metres; per sample it is the
-    normalised term times the object's largest extent."""
-    from sogt.train.objective import pose_terms
-
-    out = gt_outputs(batch)
-    out["rot6d"] = out["rot6d"] + 0.3  # off the GT
-    first = {k: v[:1] for k, v in batch.items()}
-    _, _, normed = pose_terms({k: v[:1] for k, v in out.items()}, first, batch["points"])
-    _, _, metres = pose_terms({k: v[:1] for k, v in out.items()}, first, batch["points"], norm_by_extent=False)
-    extent = float(first["box_size"].amax(1)[0]) * losses.MM
-    assert float(normed["pm"]) > 0
-    assert np.isclose(float(metres["pm"]), float(normed["pm"]) * extent, rtol=1e-5)

@@ -1,4 +1,4 @@
-"""Rotation parameterisations and SITE: round trips and the defining properties."""
+"""train.rotation: rotation parameterisations, round trips and the defining properties."""
 
 import numpy as np
 import pytest
@@ -8,7 +8,6 @@ torch = pytest.importorskip("torch")
 from scipy.spatial.transform import Rotation  # noqa: E402
 
 from sogt.train.rotation import allo_to_ego, ego_to_allo, matrix_to_rot6d, rot6d_to_matrix, view_rotation  # noqa: E402
-from sogt.train.site import site_decode, site_encode  # noqa: E402
 
 
 def rotations(n, seed=0):
@@ -56,16 +55,3 @@ def test_allocentric_rotation_is_what_the_crop_sees():
     t2 = torch.tensor([[300.0, -150.0, 900.0]], dtype=torch.float64)
     R2 = view_rotation(t2) @ R  # the same object re-seen along the new ray
     assert torch.allclose(ego_to_allo(R2, t2), ego_to_allo(R, t1), atol=1e-12)
-
-
-def test_site_round_trip_and_meaning():
-    t = translations(32, 3)
-    K = torch.tensor([[572.4, 0.0, 325.3], [0.0, 573.6, 242.0], [0.0, 0.0, 1.0]], dtype=torch.float64).expand(32, 3, 3)
-    uvw = (K @ t[:, :, None])[:, :, 0]
-    uv = uvw[:, :2] / uvw[:, 2:]
-    center = uv + torch.randn(32, 2, dtype=torch.float64) * 10
-    scale = torch.rand(32, dtype=torch.float64) * 200 + 50
-    site = site_encode(t, K, center, scale)
-    assert torch.allclose(site[:, :2], (uv - center) / scale[:, None])
-    assert torch.allclose(site[:, 2], t[:, 2] * scale / 64)
-    assert torch.allclose(site_decode(site, K, center, scale), t, atol=1e-9)

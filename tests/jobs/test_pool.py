@@ -1,0 +1,146 @@
+"""jobs.pool: ordered maps over worker processes (lazy, in order, a dead worker is one error),
+the early pool, a count shared across processes, and where the work runs."""
+
+import os
+import sys
+
+import pytest
+
+from sogt.errors import SogtError
+from sogt.jobs.pool import SharedCount, ordered_map, pool_context, ray_map
+
+
+def _square(x):
+    return x * x
+
+
+def _no_init():
+    pass
+
+
+def test_workers_draw_tasks_lazily():
+    """An endless plan: the pool draws only a few tasks ahead of the results taken."""
+    import itertools
+
+    drawn = []
+
+    def endless():
+        for k in itertools.count():
+            drawn.append(k)
+            yield k
+
+    results = ordered_map(_square, endless(), 2, _no_init, ())
+    assert [next(results) for _ in range(20)] == [k * k for k in range(20)]
+    results.close()  # stops the pool; its feeder must not hang
+    assert len(drawn) < 20 + 4 * 2 + 2
+
+
+def _die_on_three(x):
+    import os
+    import signal
+
+    if x == 3:
+        os.kill(os.getpid(), signal.SIGKILL)  # as the kernel's OOM killer would
+    return x
+
+
+def test_a_worker_that_dies_stops_the_map_with_one_error():
+    for per_process in (None, 1):
+        results = ordered_map(_die_on_three, range(8), 2, _no_init, (), tasks_per_process=per_process)
+        with pytest.raises(SogtError, match="a worker process died"):
+            list(results)
+
+
+_early: dict = {}
+
+
+def _early_boot(tag):
+    import os
+
+    _early["boot"] = (tag, os.getpid())
+
+
+def _early_init(payload):
+    _early["payload"] = payload
+
+
+def _early_task(x):
+    import os
+
+    assert _early["boot"][1] == os.getpid()  # booted in this very process
+    return x + sum(_early["payload"]), _early["boot"][0]
+
+
+def test_an_early_pool_boots_before_its_work_and_gets_the_payload_once():
+    """Workers start (and boot) at once, receive init's large arguments when the parent has
+    them, and map in order; an error before start() stops them instead of leaving them
+    waiting, for one worker and for two."""
+    from sogt.jobs.pool import EarlyPool
+
+    for workers in (1, 2):
+        with EarlyPool(workers, _early_boot, ("booted",)) as pool:
+            pool.start(_early_init, (list(range(1000)),))
+            assert list(pool.map(_early_task, range(20), chunksize=2)) == [(x + 499500, "booted") for x in range(20)]
+    import time
+
+    start = time.perf_counter()
+    with pytest.raises(ValueError):
+        with EarlyPool(2, _early_boot, ("booted",)):
+            raise ValueError("the split is bad")  # before start(): the workers wait for their payload
+    assert time.perf_counter() - start < 30
+
+
+_state: dict = {}
+
+
+def _keep_count(count):
+    _state["count"] = count
+
+
+def _count_task(n):
+    _state["count"].add(n)
+    return os.getpid()
+
+
+def _mark_here(tag):
+    _state["init"] = (tag, os.getpid())
+
+
+def _pid(x):
+    return x, os.getpid()
+
+
+def test_a_shared_count_counts_across_worker_processes():
+    count = SharedCount(pool_context())
+    count.add(100)  # the parent's own adds count too
+    pids = list(ordered_map(_count_task, range(1, 21), 2, _keep_count, (), shared=(count,)))
+    assert count.value == 100 + sum(range(1, 21))
+    assert os.getpid() not in pids
+
+
+def test_the_pool_context_is_a_fork_server_where_there_is_one():
+    import multiprocessing as mp
+
+    ctx = pool_context()
+    want = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
+    assert ctx.get_start_method() == want
+
+
+def test_one_worker_runs_here_unless_processes_are_recycled():
+    """workers <= 1: init and the tasks run in this process; with tasks_per_process and more
+    tasks than that, in child processes, a fresh one every tasks_per_process tasks."""
+    _state.pop("init", None)
+    assert list(ordered_map(_pid, range(5), 1, _mark_here, ("here",))) == [(x, os.getpid()) for x in range(5)]
+    assert _state["init"] == ("here", os.getpid())
+    recycled = list(ordered_map(_pid, range(4), 1, _mark_here, ("child",), tasks_per_process=1))
+    assert [x for x, _ in recycled] == list(range(4))
+    pids = [pid for _, pid in recycled]
+    assert os.getpid() not in pids and len(set(pids)) == 4
+    # As many tasks as tasks_per_process: no process to recycle, so here.
+    assert {pid for _, pid in ordered_map(_pid, range(3), 1, _mark_here, ("x",), tasks_per_process=3)} == {os.getpid()}
+
+
+def test_ray_map_without_ray_says_how_to_get_it(monkeypatch):
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray fails
+    with pytest.raises(SogtError, match=r"--executor ray needs Ray: pip install 'sogt\[ray\]'"):
+        list(ray_map(_pid, range(3), _mark_here, ("x",)))

@@ -1,0 +1,45 @@
+"""train.defaults: each preset's lr, batch and augmentation strength by run length, and that
+the module (which the CLI's help reads) loads without torch."""
+
+import subprocess
+import sys
+
+import pytest
+
+from conftest import ROOT
+from sogt.train.defaults import DEFAULT_LOSS_MASK, LOSS_MASKS, TRAIN_DEFAULTS, PresetDefaults, augment_strength
+
+
+@pytest.mark.parametrize("steps", [0, 1, 1500, 20000, 39999, 40000, 40001, 10**6])
+def test_cpu_mini_augmentation_grows_with_the_run_up_to_full(steps):
+    assert augment_strength("cpu-mini", steps) == min(1.0, steps / 40000)
+    assert augment_strength("full", steps) == 1.0  # the reference's at any length
+
+
+def test_cpu_mini_lr_drops_beyond_6000_steps():
+    mini = TRAIN_DEFAULTS["cpu-mini"]
+    assert [mini.lr_for(s) for s in (1, 1500, 6000, 6001, 80000)] == [1e-2, 1e-2, 1e-2, 3e-3, 3e-3]
+    assert mini.batch == 16
+    full = TRAIN_DEFAULTS["full"]
+    assert {full.lr_for(s) for s in (1, 6001, 10**6)} == {1e-4} and full.batch == 24
+
+
+def test_a_preset_without_a_long_lr_keeps_its_lr_and_augments_fully():
+    d = PresetDefaults(lr=0.5, batch=2, long_run=10)  # lr_long unset: long_run is ignored
+    assert d.lr_for(11) == 0.5 and d.lr_for(10**9) == 0.5
+    assert PresetDefaults(lr=0.5, batch=2, lr_long=0.1, long_run=10).lr_for(11) == 0.1
+
+
+def test_an_unknown_preset_is_a_key_error():
+    with pytest.raises(KeyError):
+        augment_strength("gpu-maxi", 100)
+
+
+def test_the_loss_mask_default_is_a_choice():
+    assert DEFAULT_LOSS_MASK in LOSS_MASKS and set(LOSS_MASKS) == {"visible", "full"}
+
+
+def test_it_loads_without_torch():
+    code = ("import sys; import sogt.train.defaults; "
+            "sys.exit(1 if any(m == 'torch' or m.startswith('torch.') for m in sys.modules) else 0)")
+    assert subprocess.run([sys.executable, "-c", code], cwd=ROOT).returncode == 0
