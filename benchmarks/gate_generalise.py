@@ -35,7 +35,7 @@ import torch  # noqa: E402
 
 from sogt.bop.scenewise import list_scene_dirs, split_dir  # noqa: E402
 from sogt.jobs.render import run_render  # noqa: E402
-from sogt.testing import gt_box_pose_errors, pose_summary  # noqa: E402
+from sogt.testing import gt_box_pose_errors, pose_figures, pose_summary  # noqa: E402
 from sogt.train.loop import TrainConfig, train  # noqa: E402
 
 OBJECT = 1  # the duck: asymmetric
@@ -52,16 +52,14 @@ class CurvePoint:
 
     def __init__(self, run: Path, data: Path, seen_scenes: list[int], held_scenes: list[int]):
         self.run, self.data, self.seen, self.held = run, data, seen_scenes, held_scenes
+        self.errors: dict = {}  # the last point's gt_box_pose_errors, by "held" and "seen"
 
     def __call__(self, net, obj_ids) -> dict:
         log = list(csv.DictReader(open(self.run / "log.csv")))  # log_every divides eval_every: its last row is this step's
         row = {"step": int(log[-1]["step"])}
         for name, scenes in (("held", self.held), ("seen", self.seen)):
-            errors = gt_box_pose_errors((net, obj_ids), self.data, "train_pbr", scenes)
-            row |= {f"{name}_add_01d": float(np.mean(errors["add_d"] < 0.1)),
-                    f"{name}_add_005d": float(np.mean(errors["add_d"] < 0.05)),
-                    f"{name}_rot_deg": float(np.median(errors["rot_deg"])),
-                    f"{name}_t_mm": float(np.median(errors["t_mm"]))}
+            self.errors[name] = gt_box_pose_errors((net, obj_ids), self.data, "train_pbr", scenes)
+            row |= {f"{name}_{k}": v for k, v in pose_figures(self.errors[name]).items()}
         net.train()
         rows = [r for r in read_curve(self.run) if r["step"] < row["step"]] + [row]  # a resumed run redoes its tail
         text = ",".join(CURVE_COLUMNS) + "\n" + "".join(",".join(f"{r[c]:g}" for c in CURVE_COLUMNS) + "\n" for r in rows)
@@ -151,11 +149,13 @@ def main():
         print(f"cpu-mini: batch {cfg.batch}, lr {cfg.lr:g}, augmentation strength {cfg.augment:g}, {cfg.steps} steps")
         start = time.perf_counter()
         # a kept run stopped part-way goes on from its checkpoint (exactly, as sogt train --resume)
+        curve = CurvePoint(run, data, train_scenes[:1], test_scenes)
         report = train(cfg, resume=(run / "last.pt").is_file(), show_progress=True, log_every=math.gcd(10, args.eval_every),
-                       held_out=CurvePoint(run, data, train_scenes[:1], test_scenes))
+                       held_out=curve)
         minutes = (time.perf_counter() - start) / 60
-        held = gt_box_pose_errors(run / "last.pt", data, "train_pbr", test_scenes)
-        seen = gt_box_pose_errors(run / "last.pt", data, "train_pbr", train_scenes[:1])
+        # the last step is always a point of the curve; a run already finished is scored afresh
+        held = curve.errors.get("held") or gt_box_pose_errors(run / "last.pt", data, "train_pbr", test_scenes)
+        seen = curve.errors.get("seen") or gt_box_pose_errors(run / "last.pt", data, "train_pbr", train_scenes[:1])
         draw_curve(read_curve(run), run / "curve.png")
         log = list(csv.DictReader(open(run / "log.csv")))
     for term in [k for k in log[0] if k not in ("step", "epoch", "lr", "seconds")]:

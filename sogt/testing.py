@@ -109,8 +109,7 @@ def gt_box_pose_errors(model, data: str | Path, split: str, scene_ids, min_visib
     from .bop.scenewise import SceneReader, split_dir
     from .catalog.objectset import load_models_dir
     from .eval.metrics import add, adi, is_symmetric, rotation_error_deg, translation_error_mm
-    from .eval.predict import predict_net
-    from .train.loop import load_network
+    from .eval.predict import predict_net, predictor
 
     data = Path(data)
     models = load_models_dir(data / paths.MODELS).objects
@@ -122,8 +121,7 @@ def gt_box_pose_errors(model, data: str | Path, split: str, scene_ids, min_visib
                 if info.visib_fract >= min_visib:
                     boxes[(scene_id, im_id, ins.obj_id, tuple(info.bbox_visib))] = ins
     if isinstance(model, (str, Path)):
-        net, state = load_network(model)
-        model = (net, [int(i) for i in state["obj_ids"]])
+        model = predictor(model, "cpu")
     listed = [((s, i), obj, list(box), 1.0) for s, i, obj, box in boxes]
     estimates = predict_net(*model, data, split, listed, scenes=list(scene_ids), show_progress=False)
     if len(estimates) != len(boxes):
@@ -189,9 +187,16 @@ def make_material_folder(root: str | Path, materials: dict[str, tuple[str, ...]]
 
 
 
+def pose_figures(errors: dict) -> dict:
+    """gt_box_pose_errors' figures: median rotation (deg) and translation (mm) errors, and
+    the ADD(-S) recalls (fractions) at 0.1 and 0.05 diameters."""
+    return {"rot_deg": float(np.median(errors["rot_deg"])), "t_mm": float(np.median(errors["t_mm"])),
+            "add_01d": float(np.mean(errors["add_d"] < 0.1)), "add_005d": float(np.mean(errors["add_d"] < 0.05))}
+
+
 def pose_summary(errors: dict) -> str:
-    """One line of gt_box_pose_errors' figures: median rotation and translation errors and
-    ADD(-S) recalls at 0.1 and 0.05 diameters."""
-    return (f"median rotation {np.median(errors['rot_deg']):6.2f} deg (chance {RANDOM_ROTATION_MEDIAN_DEG:.1f}), translation "
-            f"{np.median(errors['t_mm']):6.1f} mm, ADD(-S) 0.1d {100 * np.mean(errors['add_d'] < 0.1):5.1f}%, "
-            f"0.05d {100 * np.mean(errors['add_d'] < 0.05):5.1f}% over {len(errors['add_d'])} instances")
+    """One line of `pose_figures`, with the chance level and the instance count."""
+    f = pose_figures(errors)
+    return (f"median rotation {f['rot_deg']:6.2f} deg (chance {RANDOM_ROTATION_MEDIAN_DEG:.1f}), translation "
+            f"{f['t_mm']:6.1f} mm, ADD(-S) 0.1d {100 * f['add_01d']:5.1f}%, "
+            f"0.05d {100 * f['add_005d']:5.1f}% over {len(errors['add_d'])} instances")

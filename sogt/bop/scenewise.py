@@ -25,7 +25,6 @@ from . import paths, records
 from .records import GtInfo
 
 
-
 @dataclass
 class Instance:
     """One GT instance: gt_id indexes scene_gt's list for the image; R (3, 3), t (3,) mm."""

@@ -76,14 +76,20 @@ def detection_boxes(scenes: dict, obj_ids: list[int], detections, seed: int):
     return boxes
 
 
+def predictor(checkpoint, device=None) -> tuple[torch.nn.Module, list[int]]:
+    """A checkpoint's network, in eval mode on `device` (default: cuda if there is one), and
+    its obj_ids in its order: predict_net's first two arguments."""
+    device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
+    net, state = load_network(checkpoint, device)
+    return net, [int(i) for i in state["obj_ids"]]
+
+
 def predict(checkpoint, data_dir, split: str, detections=None, seed: int = 0, device=None,
             scenes: list[int] | None = None, show_progress: bool = True) -> list[Estimate]:
     """Estimates of a checkpoint's network for every box of the split (one per box); scenes:
     only these scene ids."""
-    device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
     listed = read_detections(detections) if detections is not None else None
-    net, state = load_network(checkpoint, device)
-    return predict_net(net, [int(i) for i in state["obj_ids"]], data_dir, split, listed, seed, scenes, show_progress)
+    return predict_net(*predictor(checkpoint, device), data_dir, split, listed, seed, scenes, show_progress)
 
 
 def held_out_scores(data_dir, split: str, scenes: list[int], seed: int = 0):
