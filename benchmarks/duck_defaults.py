@@ -26,6 +26,7 @@ import torch  # noqa: E402
 from sogt.eval.predict import predict  # noqa: E402
 from sogt.eval.score import score_results  # noqa: E402
 from sogt.jobs.render import run_render  # noqa: E402
+from sogt.testing import gt_box_pose_errors, pose_figures  # noqa: E402
 from sogt.train.loop import TrainConfig, train  # noqa: E402
 
 
@@ -33,24 +34,30 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--steps", type=int, nargs="+", default=[1500])
     ap.add_argument("--data", type=Path, help="a duck render to reuse (default: render one into a temporary folder)")
+    ap.add_argument("--jitter", type=float, default=None, help="DZI jitter strength (default: the preset's)")
+    ap.add_argument("--keep", type=Path, help="keep the render and the runs in this folder")
     args = ap.parse_args()
     print(f"machine: {platform.machine()}, {platform.processor() or '?'}, {os.cpu_count()} cores, torch {torch.__version__}")
     with tempfile.TemporaryDirectory() as tmp:
-        tmp = Path(tmp)
+        tmp = args.keep or Path(tmp)
         data = args.data
         if data is None:  # the command of docs/training.md: the default render, duck only
             data = tmp / "duck"
             run_render(data, objects="demo", obj_ids=[1], n=25, seed=2, show_progress=False)
-        print(f"{'steps':>6} {'minutes':>8} {'median rot':>11} {'median trans':>13} {'ADD(-S) 0.1d':>13} {'AR':>6}")
+        print(f"{'steps':>6} {'minutes':>8} {'median rot':>11} {'median trans':>13} {'ADD(-S) 0.1d':>13} {'AR':>6}"
+              "   in exact boxes (gate 2's protocol)", flush=True)
         for steps in args.steps:
             run = tmp / f"run{steps}"
             start = time.perf_counter()
-            train(TrainConfig(data=str(data), out=str(run), preset="cpu-mini", steps=steps), show_progress=False)
+            train(TrainConfig(data=str(data), out=str(run), preset="cpu-mini", steps=steps, jitter=args.jitter),
+                  show_progress=False)
             minutes = (time.perf_counter() - start) / 60
             estimates = predict(run / "last.pt", data, "train_pbr", show_progress=False)
             s = score_results(estimates, data, "train_pbr", use_vsd=False)["overall"]
+            exact = pose_figures(gt_box_pose_errors(run / "last.pt", data, "train_pbr", [0]))
             print(f"{steps:>6} {minutes:>8.1f} {s['median_re_deg']:>10.1f}° {s['median_te_mm']:>10.1f} mm "
-                  f"{100 * s['ADD(-S)_0.1d']:>12.1f}% {100 * s['AR']:>6.1f}")
+                  f"{100 * s['ADD(-S)_0.1d']:>12.1f}% {100 * s['AR']:>6.1f}   {exact['rot_deg']:.1f}°, "
+                  f"{exact['t_mm']:.1f} mm, {100 * exact['add_01d']:.1f}%", flush=True)
 
 
 if __name__ == "__main__":

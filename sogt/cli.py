@@ -228,6 +228,8 @@ def _per_preset(field: str) -> str:
     def shown(d):
         if field == "lr" and d.lr_long is not None:
             return f"{d.lr:g}, {d.lr_long:g} beyond {d.long_run:,} steps"
+        if field == "jitter_floor":
+            return "the augmentation's" if d.jitter_floor <= 0 else f"the augmentation's, at least {d.jitter_floor:g}"
         if field != "augment_full_at":
             return f"{getattr(d, field):g}"
         return "1" if d.augment_full_at <= 0 else f"steps/{d.augment_full_at:,}, at most 1"
@@ -253,6 +255,8 @@ def _per_preset(field: str) -> str:
               f"--resume follows the new --lr and --steps from the step reached [default: {_per_preset('lr')}].")
 @click.option("--augment", type=float, default=None, help="Augmentation strength from 0 (none) to 1 (GDR-Net's DZI jitter, "
               f"backgrounds, colour, inversion, dropout) [default: {_per_preset('augment_full_at')}].")
+@click.option("--jitter", type=float, default=None, help="Strength of DZI's box jitter alone, from 0 (centred crops) to 1 "
+              f"(GDR-Net's 25% shift and scale) [default: --augment's if given, else {_per_preset('jitter_floor')}].")
 @click.option("--loss-mask", type=click.Choice(LOSS_MASKS), default=DEFAULT_LOSS_MASK, show_default=True,
               help="The mask the xyz and region losses weigh: full (SO-Pose's, also behind occluders) or visible.")
 @click.option("--steps", type=int, default=10000, show_default=True, help="Optimiser steps in all.")
@@ -270,7 +274,7 @@ def _per_preset(field: str) -> str:
               "where float16 is an order of magnitude slower).")
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its last checkpoint. A run whose loss "
               "runs away (its 100-step median 3x its lowest) stops, and keeps a checkpoint from before.")
-def train(data, out, objects, split, scenes, val_scenes, layout, preset, batch, lr, augment, loss_mask, steps, workers, seed,
+def train(data, out, objects, split, scenes, val_scenes, layout, preset, batch, lr, augment, jitter, loss_mask, steps, workers, seed,
           no_q, no_cl,
           backbone_weights, clip_grad, checkpoint_every, device, amp, resume):
     """Train SO-Pose on sogt renders or BOP data with sogt targets (DDP under torchrun)."""
@@ -282,7 +286,7 @@ def train(data, out, objects, split, scenes, val_scenes, layout, preset, batch, 
 
     cfg = TrainConfig(data=data, out=out, objects=_ids(objects), split=split, scenes=_scene_ids(scenes),
                       val_scenes=_scene_ids(val_scenes, "--val-scenes"), layout=layout, preset=preset, batch=batch,
-                      lr=lr, augment=augment, loss_mask=loss_mask, steps=steps, workers=workers, seed=seed,
+                      lr=lr, augment=augment, jitter=jitter, loss_mask=loss_mask, steps=steps, workers=workers, seed=seed,
                       use_q=not no_q, use_cl=not no_cl, backbone_weights=backbone_weights, clip_grad=clip_grad,
                       checkpoint_every=checkpoint_every, device=device, amp=amp)
     held_out = None

@@ -294,6 +294,8 @@ def _render(job: RenderJob, workers: int, executor: str, address: str | None, sh
     bar = progress(total, "render", show_progress)
     ticks = SharedCount() if executor == "local" else None
     start = time.perf_counter()
+    # Workers beyond the drops would idle while the busy ones ran on one thread each.
+    workers = max(1, min(workers, pending))
     threads = 1 if workers > 1 else None
     try:
         if not total:

@@ -14,13 +14,15 @@ class PresetDefaults:
     """What a preset trains with when --lr, --batch or --augment is not given. lr_long: the lr
     of runs longer than long_run steps (None: lr at any length); augment_full_at: the run
     length (steps) from which the augmentation is at full strength; shorter runs get
-    steps / augment_full_at of it (0: full strength at any length)."""
+    steps / augment_full_at of it (0: full strength at any length); jitter_floor: the least
+    strength of DZI's jitter when neither --augment nor --jitter is given."""
 
     lr: float
     batch: int
     augment_full_at: int = 0
     lr_long: float | None = None
     long_run: int = 0
+    jitter_floor: float = 0.0
 
     def lr_for(self, steps: int) -> float:
         """The default lr of a run of `steps` steps."""
@@ -31,13 +33,21 @@ class PresetDefaults:
 # cpu-mini trains from random weights on a CPU, where short runs are the rule: at 1,500 steps
 # on the duck set, full augmentation left a 76° median rotation error, none 14°; gate 3 held
 # lr 1e-2 for 6,000 steps but diverged at about 7,300, where 3e-3 held (docs/training.md).
+# Its DZI jitter covers at least `sogt eval`'s box noise (BOX_NOISE 0.1 of DZI's 0.25) at any
+# length: a network that never saw an off-centre box misreads a detector's (docs/training.md).
 TRAIN_DEFAULTS = {"full": PresetDefaults(lr=1e-4, batch=24),
-                  "cpu-mini": PresetDefaults(lr=1e-2, batch=16, augment_full_at=40000, lr_long=3e-3, long_run=6000)}
+                  "cpu-mini": PresetDefaults(lr=1e-2, batch=16, augment_full_at=40000, lr_long=3e-3, long_run=6000,
+                                             jitter_floor=0.4)}
 
 
 def augment_strength(preset: str, steps: int) -> float:
     """The default augmentation strength (0..1) of a run of `steps` steps."""
     full_at = TRAIN_DEFAULTS[preset].augment_full_at
     return 1.0 if full_at <= 0 else min(1.0, steps / full_at)
+
+
+def jitter_strength(preset: str, steps: int) -> float:
+    """The default strength (0..1) of DZI's jitter of a run of `steps` steps."""
+    return max(augment_strength(preset, steps), TRAIN_DEFAULTS[preset].jitter_floor)
 
 

@@ -34,7 +34,7 @@ from .events import EVENTS_PREFIX, EventLog
 from .model import PRESETS, NetConfig, SOPoseNet
 from .objective import LossWeights, crop_coords, total_loss
 from .ranger import ranger
-from .defaults import DEFAULT_LOSS_MASK, LOSS_MASKS, TRAIN_DEFAULTS, augment_strength
+from .defaults import DEFAULT_LOSS_MASK, LOSS_MASKS, TRAIN_DEFAULTS, augment_strength, jitter_strength
 from .sample import SampleConfig
 
 COSINE_FROM = 0.72  # SO-Pose/GDR-Net: flat lr, then cosine annealing over the last 28%
@@ -73,6 +73,7 @@ class TrainConfig:
     use_q: bool = True
     use_cl: bool = True
     augment: float | None = None  # strength 0..1 (False: 0, True: 1); None: augment_strength
+    jitter: float | None = None  # DZI's jitter strength 0..1; None: --augment's if given, else jitter_strength
     loss_mask: str = DEFAULT_LOSS_MASK  # the mask the xyz and region losses weigh (LOSS_MASKS)
     pm_norm_by_extent: bool = LossWeights.pm_norm_by_extent
     backbone_weights: str | None = None
@@ -87,6 +88,8 @@ class TrainConfig:
         if defaults is not None:
             self.batch = defaults.batch if self.batch is None else self.batch
             self.lr = defaults.lr_for(self.steps) if self.lr is None else self.lr
+            if self.jitter is None:
+                self.jitter = jitter_strength(self.preset, self.steps) if self.augment is None else float(self.augment)
             self.augment = augment_strength(self.preset, self.steps) if self.augment is None else float(self.augment)
 
     def check(self) -> None:
@@ -95,8 +98,9 @@ class TrainConfig:
             raise SogtError(f"unknown preset '{self.preset}' (choose from {', '.join(TRAIN_DEFAULTS)})")
         if self.loss_mask not in LOSS_MASKS:
             raise SogtError(f"--loss-mask must be one of {', '.join(LOSS_MASKS)}, not {self.loss_mask!r}")
-        if not 0.0 <= self.augment <= 1.0:
-            raise SogtError(f"--augment must be a strength from 0 to 1, not {self.augment}")
+        for name, strength in (("--augment", self.augment), ("--jitter", self.jitter)):
+            if strength is not None and not 0.0 <= strength <= 1.0:
+                raise SogtError(f"{name} must be a strength from 0 to 1, not {strength}")
         check_at_least(batch=(self.batch, 1), steps=(self.steps, 1), workers=(self.workers, 0),
                        checkpoint_every=(self.checkpoint_every, 1), seed=(self.seed, 0))
         if not (math.isfinite(self.lr) and self.lr > 0):
@@ -389,7 +393,7 @@ def _train(cfg: TrainConfig, resume: bool, show_progress: bool, log_every: int, 
     torch.manual_seed(cfg.seed)
     proto = net_config(cfg, 1)
     sample_cfg = SampleConfig(in_res=proto.in_res, out_res=proto.out_res, augment=cfg.augment,
-                              loss_mask=cfg.loss_mask)
+                              jitter=cfg.jitter, loss_mask=cfg.loss_mask)
     # The data and the weights are checked before the run folder is made.
     table, dataset = make_dataset(cfg, sample_cfg, proto.n_regions)
     net = SOPoseNet(net_config(cfg, len(table.obj_ids)), cfg.backbone_weights).to(device)

@@ -29,6 +29,7 @@ class SampleConfig:
     in_res: int = 256
     out_res: int = 64
     augment: float = 1.0
+    jitter: float | None = None  # the DZI jitter's own strength (0..1); None: augment's
     q_source: str = "recompute"  # or "precomputed": resample the stored Q0 instead
     loss_mask: str = DEFAULT_LOSS_MASK  # the pixels the xyz and region losses weigh (LOSS_MASKS)
 
@@ -93,10 +94,12 @@ def make_sample(rgb, K: np.ndarray, pose: tuple[np.ndarray, np.ndarray], bbox_xy
     R, t = pose
     box_min, box_max, regions = obj.box_min, obj.box_max, obj.regions
     strength = float(cfg.augment)
+    jitter = strength if cfg.jitter is None else float(cfg.jitter)
     aug = rng if strength > 0 else None
     # DZI's jitter too: at full range it cost a 1,500-step run on the duck set 19 degrees of
     # median rotation error and 16 mm of translation, even scored on noisy boxes.
-    center, scale = zoom_box(bbox_xywh, aug, (width, height), DZI_SCALE_RATIO * strength, DZI_SHIFT_RATIO * strength)
+    center, scale = zoom_box(bbox_xywh, rng if strength > 0 or jitter > 0 else None, (width, height),
+                             DZI_SCALE_RATIO * jitter, DZI_SHIFT_RATIO * jitter)
     crop = crop_image(rgb, center, scale, cfg.in_res)
     color, noise_seed = draw_color(aug, strength) if aug is not None else (IDENTITY.copy(), np.int64(0))
 

@@ -565,11 +565,12 @@ def test_the_gt_does_not_depend_on_the_sampling(tmp_path):
 
 def test_denoised_renders_are_deterministic_across_workers(tmp_path):
     overrides = {**FAST, "render.denoise": True}
-    render(tmp_path / "one", n=2, recipe_overrides=overrides, fmt="bop", layout="sogt")
-    render(tmp_path / "two", n=2, recipe_overrides=overrides, fmt="bop", layout="sogt", workers=2)
+    # Two drops, so that two workers (one thread each) do share the work of one (two threads).
+    render(tmp_path / "one", n=4, recipe_overrides=overrides, fmt="bop", layout="sogt")
+    render(tmp_path / "two", n=4, recipe_overrides=overrides, fmt="bop", layout="sogt", workers=2)
     assert digest(tmp_path / "one") == digest(tmp_path / "two")
     # Denoising changes the colour images only: GT, targets and metadata keep their bytes.
-    render(tmp_path / "plain", n=2, fmt="bop", layout="sogt", recipe_overrides={**FAST, "render.denoise": False})
+    render(tmp_path / "plain", n=4, fmt="bop", layout="sogt", recipe_overrides={**FAST, "render.denoise": False})
     denoised, plain = digest(tmp_path / "one"), digest(tmp_path / "plain")
     assert denoised.keys() == plain.keys()
     for name in denoised:
@@ -604,3 +605,20 @@ def test_a_scene_size_that_drops_cannot_fill_is_announced(tmp_path):
                                          r"\(cameras.per_scene\): scene folders will hold 2 images"):
         render(tmp_path / "odd", n=2, images_per_scene=3, fmt="bop", layout="sogt")
     assert sorted(p.name for p in (tmp_path / "odd" / "train_pbr").iterdir() if p.is_dir()) == ["000000"]
+
+
+def test_workers_beyond_the_drops_are_not_started(tmp_path, monkeypatch):
+    """One drop and --workers 2: one worker on every thread, not one thread while the other idles."""
+    import sogt.jobs.render as job
+
+    seen = []
+
+    def recording(func, tasks, workers, init, initargs, *rest, **kw):
+        seen.append((workers, initargs[1]))
+        return job_map(func, tasks, workers, init, initargs, *rest, **kw)
+
+    job_map = job.ordered_map
+    monkeypatch.setattr(job, "ordered_map", recording)
+    render(tmp_path / "one_drop", n=2, workers=2, fmt="bop", layout="sogt")
+    render(tmp_path / "two_drops", n=4, workers=2, fmt="bop", layout="sogt")
+    assert seen == [(1, None), (2, 1)]

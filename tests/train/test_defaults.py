@@ -7,7 +7,8 @@ import sys
 import pytest
 
 from conftest import ROOT
-from sogt.train.defaults import DEFAULT_LOSS_MASK, LOSS_MASKS, TRAIN_DEFAULTS, PresetDefaults, augment_strength
+from sogt.train.defaults import (DEFAULT_LOSS_MASK, LOSS_MASKS, TRAIN_DEFAULTS, PresetDefaults, augment_strength,
+                                 jitter_strength)
 
 
 @pytest.mark.parametrize("steps", [0, 1, 1500, 20000, 39999, 40000, 40001, 10**6])
@@ -43,3 +44,21 @@ def test_it_loads_without_torch():
     code = ("import sys; import sogt.train.defaults; "
             "sys.exit(1 if any(m == 'torch' or m.startswith('torch.') for m in sys.modules) else 0)")
     assert subprocess.run([sys.executable, "-c", code], cwd=ROOT).returncode == 0
+
+
+@pytest.mark.parametrize("steps", [1, 1500, 5000, 16000, 40000, 10**6])
+def test_cpu_mini_jitter_never_falls_below_its_floor(steps):
+    floor = TRAIN_DEFAULTS["cpu-mini"].jitter_floor
+    assert floor == pytest.approx(0.1 / 0.25)  # sogt eval's BOX_NOISE over DZI's shift ratio
+    assert jitter_strength("cpu-mini", steps) == max(floor, min(1.0, steps / 40000))
+    assert jitter_strength("full", steps) == 1.0
+
+
+def test_the_jitter_floor_covers_sogt_evals_box_noise():
+    from sogt.gt.dzi import DZI_SCALE_RATIO, DZI_SHIFT_RATIO
+
+    torch = pytest.importorskip("torch")  # noqa: F841  (eval.predict imports it)
+    from sogt.eval.predict import BOX_NOISE
+
+    floor = TRAIN_DEFAULTS["cpu-mini"].jitter_floor
+    assert floor * DZI_SHIFT_RATIO >= BOX_NOISE - 1e-12 and floor * DZI_SCALE_RATIO >= BOX_NOISE - 1e-12

@@ -23,9 +23,10 @@ MINI = dict(preset="cpu-mini", batch=8, workers=0, augment=False, checkpoint_eve
 
 def test_overfit_two_images(rendered, tmp_path):
     """A small gate 2 (issue 14), at cpu-mini's defaults: on scene 0's 2 images the loss
-    falls by >= 90% and the network learns their poses, scored in the GT boxes: median rotation error <= 10 deg and
-    translation error <= 20 mm (from 127 deg and 164 mm after 5 steps). SO-Pose's loss
-    scales get there (0.1 deg, 1.9 mm here); sogt's earlier ones stayed at 92 deg."""
+    falls by >= 70% and the network learns their poses, scored in the GT boxes: median rotation
+    error <= 10 deg and translation error <= 30 mm (130 deg and 355 mm after 5 steps; 3.4 deg,
+    20 mm and a loss down 80% at 300 steps, with the default DZI jitter of strength 0.4; 0.1 deg
+    and 1.9 mm without it). sogt's loss scales before SO-Pose's stayed at 92 deg."""
     torch.manual_seed(0)
     run = tmp_path / "run"
     # cpu-mini's own lr and augmentation strength (the preset's defaults for a short run):
@@ -41,9 +42,9 @@ def test_overfit_two_images(rendered, tmp_path):
     first = np.mean([float(r["loss"]) for r in rows[:3]])
     last = np.mean([float(r["loss"]) for r in rows[-3:]])
     assert report["steps"] == 300 and len(rows) == 300
-    assert last <= 0.1 * first, (first, last)
     assert r_before > 60.0 and t_before > 50.0, (t_before, r_before)
-    assert r_after <= 10.0 and t_after <= 20.0, (t_after, r_after)
+    assert r_after <= 10.0 and t_after <= 30.0, (t_after, r_after)
+    assert last <= 0.3 * first, (first, last)
 
 
 def pose_errors(run, data, tmp_path) -> tuple[float, float]:
@@ -476,6 +477,12 @@ def test_each_preset_fills_in_its_own_defaults():
     assert (full.lr, full.batch, full.augment) == (1e-4, 24, 1.0)
     given = TrainConfig(data="d", out="o", preset="cpu-mini", lr=3e-3, batch=4, augment=False)
     assert (given.lr, given.batch, given.augment) == (3e-3, 4, 0.0)
+    # DZI's jitter: at least the floor by default, the augmentation's when that is given.
+    assert (mini.jitter, long.jitter, full.jitter) == (0.4, 1.0, 1.0)
+    assert given.jitter == 0.0
+    assert TrainConfig(data="d", out="o", preset="cpu-mini", augment=0.1, jitter=0.3).jitter == 0.3
+    with pytest.raises(SogtError, match="--jitter must be a strength from 0 to 1"):
+        TrainConfig(data="d", out="o", jitter=1.5).check()
     with pytest.raises(SogtError, match="--loss-mask"):
         TrainConfig(data="d", out="o", loss_mask="eroded").check()
 

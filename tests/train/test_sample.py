@@ -159,3 +159,21 @@ def test_nearest_region_and_normalise_by_hand():
     np.testing.assert_array_equal(nearest_region(points, centres), [0, 1, 2, 1])
     np.testing.assert_allclose(normalise(np.array([[0.0, 5.0, -5.0]]), np.array([-10.0, 0.0, -10.0]),
                                          np.array([20.0, 10.0, 20.0])), [[0.5, 0.5, 0.25]])
+
+
+def test_the_jitter_has_a_strength_of_its_own():
+    """jitter moves the crop as DZI does at that strength (the same draws), whatever augment;
+    with jitter 0 the crop stays centred under full augmentation."""
+    rgb, pose, target, obj = instance()
+    bbox = [62, 41, 26, 28]
+    alone = make_sample(rgb, LM_K, pose, bbox, target, obj, np.random.default_rng(5),
+                        SampleConfig(in_res=32, out_res=12, augment=0.0, jitter=0.4))
+    expected = zoom_box(bbox, np.random.default_rng(5), (W, H), 0.25 * 0.4, 0.25 * 0.4)
+    assert alone["scale"] == expected[1] and np.array_equal(alone["center"], expected[0].astype(np.float32))
+    assert not np.array_equal(expected[0], zoom_box(bbox, None, (W, H), 0.0, 0.0)[0])
+    # No other augmentation came with it.
+    assert np.array_equal(alone["rgb"], crop_image(rgb, *expected, 32))
+    centred = make_sample(rgb, LM_K, pose, bbox, target, obj, np.random.default_rng(5),
+                          SampleConfig(in_res=32, out_res=12, augment=1.0, jitter=0.0))
+    center, scale = zoom_box(bbox, None, (W, H), 0.0, 0.0)
+    assert centred["scale"] == scale and np.array_equal(centred["center"], center.astype(np.float32))
