@@ -57,7 +57,7 @@ def test_cpu_mini_jitter_never_falls_below_its_floor(steps):
 def test_the_jitter_floor_covers_sogt_evals_box_noise():
     from sogt.gt.dzi import DZI_SCALE_RATIO, DZI_SHIFT_RATIO
 
-    torch = pytest.importorskip("torch")  # noqa: F841  (eval.predict imports it)
+    pytest.importorskip("torch")  # eval.predict imports it
     from sogt.eval.predict import BOX_NOISE
 
     floor = TRAIN_DEFAULTS["cpu-mini"].jitter_floor
