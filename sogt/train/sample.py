@@ -29,9 +29,9 @@ class SampleConfig:
     in_res: int = 256
     out_res: int = 64
     augment: float = 1.0
-    jitter: float | None = None  # the DZI jitter's own strength (0..1); None: augment's
     q_source: str = "recompute"  # or "precomputed": resample the stored Q0 instead
     loss_mask: str = DEFAULT_LOSS_MASK  # the pixels the xyz and region losses weigh (LOSS_MASKS)
+    jitter: float | None = None  # the DZI jitter's own strength (0..1); None: augment's
 
     @property
     def stored_q(self) -> bool:
