@@ -7,11 +7,13 @@ N <= 5,000. CI checks a small version (tests/train/test_loop.py::test_overfit_tw
 cpu-mini's defaults). About 12 minutes per 1,500 steps on 2 cores.
 
 Run: python3 benchmarks/duck_defaults.py [--steps 1500 5000] [--data DIR (reuse a render)]
+     [--set FIELD=JSON (an A/B arm: one TrainConfig field changed)]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import platform
 import sys
@@ -36,8 +38,14 @@ def main():
     ap.add_argument("--data", type=Path, help="a duck render to reuse (default: render one into a temporary folder)")
     ap.add_argument("--jitter", type=float, default=None, help="DZI jitter strength (default: the preset's)")
     ap.add_argument("--keep", type=Path, help="keep the render and the runs in this folder")
+    ap.add_argument("--set", action="append", default=[], metavar="FIELD=JSON",
+                    help='one TrainConfig field changed, for an A/B arm: --set erosion=\'"image"\' '
+                         '--set net=\'{"site_res": 24}\' (repeatable)')
     args = ap.parse_args()
-    print(f"machine: {platform.machine()}, {platform.processor() or '?'}, {os.cpu_count()} cores, torch {torch.__version__}")
+    changed = {k: json.loads(v) for k, v in (item.split("=", 1) for item in args.set)}
+    arm = "".join(f"_{k}" for k in changed)
+    print(f"machine: {platform.machine()}, {platform.processor() or '?'}, {os.cpu_count()} cores, torch {torch.__version__}"
+          + (f"; changed: {changed}" if changed else ""))
     with tempfile.TemporaryDirectory() as tmp:
         tmp = args.keep or Path(tmp)
         data = args.data
@@ -47,10 +55,10 @@ def main():
         print(f"{'steps':>6} {'minutes':>8} {'median rot':>11} {'median trans':>13} {'ADD(-S) 0.1d':>13} {'AR':>6}"
               "   in exact boxes (gate 2's protocol)", flush=True)
         for steps in args.steps:
-            run = tmp / f"run{steps}"
+            run = tmp / f"run{steps}{arm}"
             start = time.perf_counter()
-            train(TrainConfig(data=str(data), out=str(run), preset="cpu-mini", steps=steps, jitter=args.jitter),
-                  show_progress=False)
+            train(TrainConfig(data=str(data), out=str(run), preset="cpu-mini", steps=steps, jitter=args.jitter,
+                              **changed), show_progress=False)
             minutes = (time.perf_counter() - start) / 60
             estimates = predict(run / "last.pt", data, "train_pbr", show_progress=False)
             s = score_results(estimates, data, "train_pbr", use_vsd=False)["overall"]

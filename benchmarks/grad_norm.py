@@ -17,10 +17,9 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from sogt.train.augment import augment_batch  # noqa: E402
-from sogt.train.loop import (ShuffleBuffer, TrainConfig, collate, load_network, make_dataset,  # noqa: E402
-                             net_config)
-from sogt.train.objective import LossWeights, crop_coords, total_loss  # noqa: E402
-from sogt.train.sample import SampleConfig  # noqa: E402
+from sogt.train.loop import (ShuffleBuffer, TrainConfig, collate, load_network, loss_weights,  # noqa: E402
+                             make_dataset, net_config, sample_config)
+from sogt.train.objective import crop_coords, total_loss  # noqa: E402
 
 
 def main():
@@ -33,11 +32,10 @@ def main():
     net, state = load_network(args.checkpoint)
     cfg = TrainConfig(**{k: v for k, v in state["config"].items() if k in TrainConfig.__dataclass_fields__})
     proto = net_config(cfg, 1)
-    table, dataset = make_dataset(cfg, SampleConfig(in_res=proto.in_res, out_res=proto.out_res,
-                                                    augment=cfg.augment), proto.n_regions)
+    table, dataset = make_dataset(cfg, sample_config(cfg, proto), proto.n_regions)
     dataset.set_epoch(0)
     points = torch.as_tensor(table.points * 1e-3, dtype=torch.float32)
-    weights = LossWeights(use_q=cfg.use_q, use_cl=cfg.use_cl)
+    weights = loss_weights(cfg)
     net.train()
     order = np.random.default_rng(0).permutation(len(dataset))
     buffer = ShuffleBuffer(cfg.batch, np.random.default_rng(0))
@@ -47,7 +45,7 @@ def main():
         if cfg.augment:
             batch = augment_batch(batch)
         loss, _ = total_loss(net(batch["rgb"], batch["obj_index"], crop_coords(batch)), batch, points, weights,
-                             state["step"] / cfg.steps)
+                             state["step"] / cfg.steps, net.cfg.site_res)
         net.zero_grad()
         loss.backward()
         norms.append(float(torch.nn.utils.clip_grad_norm_(net.parameters(), float("inf"))))

@@ -13,13 +13,22 @@ from .errors import SogtError
 from .linalg import matmul, matvec
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Camera:
-    """A pinhole camera: intrinsics K (3, 3) in pixels and the image's width and height."""
+    """A pinhole camera: intrinsics K (3, 3) in pixels and the image's width and height.
+    Equal when K's values and the size are (the generated == would ask an array for a bool)."""
 
     K: np.ndarray
     width: int
     height: int
+
+    def __eq__(self, other) -> bool:
+        if not isinstance(other, Camera):
+            return NotImplemented
+        return (self.width, self.height) == (other.width, other.height) and np.array_equal(self.K, other.K)
+
+    def __hash__(self) -> int:
+        return hash((self.width, self.height, np.asarray(self.K, np.float64).tobytes()))
 
 
 def check_intrinsics(K) -> np.ndarray:

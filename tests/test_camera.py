@@ -93,3 +93,12 @@ def test_camera_is_frozen():
     assert cam.K is LM_K and (cam.width, cam.height) == (640, 480)
     with pytest.raises(dataclasses.FrozenInstanceError):
         cam.width = 320
+
+
+def test_cameras_compare_and_hash_by_value():
+    K = np.array(LM_K, float)
+    a, b = Camera(K, 640, 480), Camera(K.copy(), 640, 480)
+    assert a == b and hash(a) == hash(b) and len({a, b}) == 1
+    other_K = K.copy()
+    other_K[0, 0] += 1.0
+    assert a != Camera(other_K, 640, 480) and a != Camera(K, 640, 481) and a != "camera"

@@ -142,7 +142,7 @@ def predict_net(net, obj_ids: list[int], data_dir, split: str, listed=None, seed
             "K": torch.as_tensor(np.repeat(K[None], len(items), 0), dtype=torch.float32, device=device),
         }
         outputs = net(b["rgb"], torch.as_tensor(idx, device=device), crop_coords(b))
-        R, t = decode_pose(outputs, b)
+        R, t = decode_pose(outputs, b, net.cfg.site_res)
         elapsed = (time.perf_counter() - start) / len(items)
         for k, (obj_id, _, score) in enumerate(items):
             out.append(Estimate(scene_id, im_id, obj_id, score, R[k].double().cpu().numpy(),

@@ -89,10 +89,11 @@ def first_hit_windows(hits, width: int, height: int, background: np.ndarray | No
         if box is None:
             continue
         u0, v0, u1, v1 = box
-        hit, z = hits.hit_window(k), hits.cells(hits.z_cells, k)
-        nearer = hit & (z < zmap[v0:v1, u0:u1])
-        zmap[v0:v1, u0:u1][nearer] = z[nearer]
-        ids[v0:v1, u0:u1][nearer] = k
+        hit, z, zone = hits.hit_window(k), hits.cells(hits.z_cells, k), zmap[v0:v1, u0:u1]
+        nearer = hit & (z < zone)
+        # In place through the windows' views: masked copies, not boolean-index scatters.
+        np.copyto(zone, z, where=nearer)
+        np.copyto(ids[v0:v1, u0:u1], k, where=nearer)
     if background is None:
         zmap[ids < 0] = 0.0
     return ids, zmap

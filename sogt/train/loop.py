@@ -34,7 +34,8 @@ from .events import EVENTS_PREFIX, EventLog
 from .model import PRESETS, NetConfig, SOPoseNet
 from .objective import LossWeights, crop_coords, total_loss
 from .ranger import ranger
-from .defaults import DEFAULT_LOSS_MASK, LOSS_MASKS, TRAIN_DEFAULTS, augment_strength, jitter_strength
+from .defaults import (DEFAULT_EROSION, DEFAULT_LOSS_MASK, DEFAULT_MASK_LOSS, EROSIONS, LOSS_MASKS, MASK_LOSSES,
+                       TRAIN_DEFAULTS, augment_strength, jitter_strength)
 from .sample import SampleConfig
 
 COSINE_FROM = 0.72  # SO-Pose/GDR-Net: flat lr, then cosine annealing over the last 28%
@@ -82,6 +83,8 @@ class TrainConfig:
     device: str | None = None
     amp: bool | None = None  # float16 autocast and loss scaling; None: on a GPU only
     net: dict = field(default_factory=dict)
+    erosion: str = DEFAULT_EROSION  # how the loss mask loses its silhouette (EROSIONS)
+    mask_loss: str = DEFAULT_MASK_LOSS  # the visible-mask term (MASK_LOSSES)
 
     def __post_init__(self):
         defaults = TRAIN_DEFAULTS.get(self.preset)
@@ -96,8 +99,10 @@ class TrainConfig:
         """Refuse settings no run can use, before anything is written."""
         if self.preset not in TRAIN_DEFAULTS:
             raise SogtError(f"unknown preset '{self.preset}' (choose from {', '.join(TRAIN_DEFAULTS)})")
-        if self.loss_mask not in LOSS_MASKS:
-            raise SogtError(f"--loss-mask must be one of {', '.join(LOSS_MASKS)}, not {self.loss_mask!r}")
+        for name, value, choices in (("--loss-mask", self.loss_mask, LOSS_MASKS), ("erosion", self.erosion, EROSIONS),
+                                     ("mask_loss", self.mask_loss, MASK_LOSSES)):
+            if value not in choices:
+                raise SogtError(f"{name} must be one of {', '.join(choices)}, not {value!r}")
         for name, strength in (("--augment", self.augment), ("--jitter", self.jitter)):
             if strength is not None and not 0.0 <= strength <= 1.0:
                 raise SogtError(f"{name} must be a strength from 0 to 1, not {strength}")
@@ -107,6 +112,18 @@ class TrainConfig:
             raise SogtError(f"--lr must be a positive number, not {self.lr}")
         if not (math.isfinite(self.clip_grad) and self.clip_grad >= 0):
             raise SogtError(f"--clip-grad must be a number >= 0 (0: no clip), not {self.clip_grad}")
+
+
+def sample_config(cfg: TrainConfig, net_cfg: NetConfig) -> SampleConfig:
+    """How a run's samples are made: the network's resolutions and the run's augmentation."""
+    return SampleConfig(in_res=net_cfg.in_res, out_res=net_cfg.out_res, augment=cfg.augment, jitter=cfg.jitter,
+                        loss_mask=cfg.loss_mask, erosion=cfg.erosion)
+
+
+def loss_weights(cfg: TrainConfig) -> LossWeights:
+    """The objective a run trains with."""
+    return LossWeights(use_q=cfg.use_q, use_cl=cfg.use_cl, pm_norm_by_extent=cfg.pm_norm_by_extent,
+                       mask_loss=cfg.mask_loss)
 
 
 def warmup_steps(total: int) -> int:
@@ -392,8 +409,7 @@ def _train(cfg: TrainConfig, resume: bool, show_progress: bool, log_every: int, 
     out = Path(cfg.out)
     torch.manual_seed(cfg.seed)
     proto = net_config(cfg, 1)
-    sample_cfg = SampleConfig(in_res=proto.in_res, out_res=proto.out_res, augment=cfg.augment,
-                              jitter=cfg.jitter, loss_mask=cfg.loss_mask)
+    sample_cfg = sample_config(cfg, proto)
     # The data and the weights are checked before the run folder is made.
     table, dataset = make_dataset(cfg, sample_cfg, proto.n_regions)
     net = SOPoseNet(net_config(cfg, len(table.obj_ids)), cfg.backbone_weights).to(device)
@@ -421,7 +437,7 @@ def _train(cfg: TrainConfig, resume: bool, show_progress: bool, log_every: int, 
                                                       f"wait for it to end, or stop it"))
     opt = ranger(net.parameters(), lr=cfg.lr)
     sched = torch.optim.lr_scheduler.LambdaLR(opt.inner, lambda s: lr_factor(s, cfg.steps))
-    weights = LossWeights(use_q=cfg.use_q, use_cl=cfg.use_cl, pm_norm_by_extent=cfg.pm_norm_by_extent)
+    weights = loss_weights(cfg)
     points = torch.as_tensor(table.points * 1e-3, dtype=torch.float32, device=device)
     amp = device.type == "cuda" if cfg.amp is None else cfg.amp
     scaler = torch.amp.GradScaler(device.type, enabled=amp)
@@ -490,7 +506,7 @@ def _train(cfg: TrainConfig, resume: bool, show_progress: bool, log_every: int, 
                 with torch.autocast(device.type, dtype=torch.float16, enabled=amp):
                     outputs = ddp(batch["rgb"], batch["obj_index"], crop_coords(batch))
                 outputs = {k: v.float() for k, v in outputs.items()}
-                loss, terms = total_loss(outputs, batch, points, weights, step / cfg.steps)
+                loss, terms = total_loss(outputs, batch, points, weights, step / cfg.steps, net.cfg.site_res)
                 watched = loss.detach().clone()
                 if world > 1:  # every rank sees the same value, so all stop together
                     torch.distributed.all_reduce(watched)

@@ -29,8 +29,12 @@ def xyz_loss(pred: torch.Tensor, gt: torch.Tensor, mask: torch.Tensor) -> torch.
     return masked_mean((pred - gt).abs().sum(1), mask)
 
 
-def mask_loss(logits: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
-    """Binary cross-entropy of the visible-mask logits (B, H, W)."""
+def mask_loss(logits: torch.Tensor, gt: torch.Tensor, kind: str = "bce") -> torch.Tensor:
+    """The visible-mask term of the mask output (B, H, W) against gt in {0, 1}: "bce", binary
+    cross-entropy of logits; "l1", the mean absolute difference of the raw output (SO-Pose's
+    LMO config, whose mask output is then min-max normalised, never squashed)."""
+    if kind == "l1":
+        return (logits - gt).abs().mean()
     return F.binary_cross_entropy_with_logits(logits, gt)
 
 

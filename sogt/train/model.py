@@ -15,6 +15,7 @@ import torch.nn as nn
 import torchvision
 
 from ..errors import SogtError
+from .site import SITE_RES
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -26,7 +27,8 @@ class NetConfig:
     """backbone: a torchvision ResNet; in_res: input side (out_res = in_res / 4);
     width: decoder channels; use_q: the self-occlusion layer (False: GDR-Net-style baseline);
     dense_head: what the xyz and Q outputs pass through, "linear" (SO-Pose's) or "sigmoid"
-    (sogt's first choice, so what a checkpoint without the field was trained with)."""
+    (sogt's first choice, so what a checkpoint without the field was trained with);
+    site_res: the res of SITE's δz (site.py; SO-Pose's is out_res)."""
 
     # Declared with their ranges: a checkpoint's net_config is read back through them.
     n_objects: Annotated[int, msgspec.Meta(ge=1, le=1 << 20)]
@@ -36,6 +38,7 @@ class NetConfig:
     n_regions: Annotated[int, msgspec.Meta(ge=1, le=4096)] = 64
     use_q: bool = True
     dense_head: Literal["sigmoid", "linear"] = "sigmoid"
+    site_res: Annotated[int, msgspec.Meta(ge=1, le=4096)] = SITE_RES
 
     @property
     def out_res(self) -> int:

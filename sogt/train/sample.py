@@ -10,13 +10,14 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.ndimage import binary_erosion
 
 from ..camera import camera_center_in_model
 from ..gt.dzi import DZI_SCALE_RATIO, DZI_SHIFT_RATIO, zoom_box
 from ..gt.selfocc import Q_AXES, channel_validity, q0_channels, q0_from_p0
 from ..gt.targets import InstanceTargets
 from .augment import IDENTITY, draw_background, draw_color, draw_dropout, draw_erosion
-from .defaults import DEFAULT_LOSS_MASK
+from .defaults import DEFAULT_EROSION, DEFAULT_LOSS_MASK
 from .zoom import crop_image, nearest_pixels
 
 @dataclass(frozen=True)
@@ -32,6 +33,7 @@ class SampleConfig:
     q_source: str = "recompute"  # or "precomputed": resample the stored Q0 instead
     loss_mask: str = DEFAULT_LOSS_MASK  # the pixels the xyz and region losses weigh (LOSS_MASKS)
     jitter: float | None = None  # the DZI jitter's own strength (0..1); None: augment's
+    erosion: str = DEFAULT_EROSION  # how the loss mask loses its silhouette (EROSIONS)
 
     @property
     def stored_q(self) -> bool:
@@ -144,8 +146,15 @@ def make_sample(rgb, K: np.ndarray, pose: tuple[np.ndarray, np.ndarray], bbox_xy
     region = np.zeros(n, np.int64)
     if len(labelled):
         region[labelled] = nearest_region(labelled_p0, regions) + 1
-    visib = visib.reshape(res, res)
-    erode = draw_erosion(aug) if aug is not None else np.int64(0)
+    grid_shape = (res, res)
+    visib = visib.reshape(grid_shape)
+    loss_mask = full.reshape(grid_shape) if full_loss else visib
+    erode = draw_erosion(aug) if aug is not None else np.int64(0)  # drawn in either case: the same stream
+    if cfg.erosion == "image":  # SO-Pose's: part of the target, so in every sample, augmented or not
+        window = target.mask_full if full_loss else target.mask_visib
+        kept = np.zeros(n, bool)
+        kept[pix[binary_erosion(window)[rows, cols]]] = True
+        loss_mask, erode = kept.reshape(grid_shape), np.int64(0)
     background = draw_background(aug, cfg.in_res, strength)
     dropout = draw_dropout(aug, color, cfg.in_res)
     # The input crop's pixels on the instance's visible mask: a new background goes elsewhere.
@@ -156,7 +165,6 @@ def make_sample(rgb, K: np.ndarray, pose: tuple[np.ndarray, np.ndarray], bbox_xy
     # The source pixels themselves: P0 lies exactly on their rays (2D consistency holds at GT).
     uv = np.empty((2, res, res), np.float32)
     uv[0], uv[1] = uu, vv
-    grid_shape = (res, res)
     f32 = np.float32
     return {
         "rgb": crop,  # uint8: 4x less to ship from workers than float32
@@ -167,7 +175,7 @@ def make_sample(rgb, K: np.ndarray, pose: tuple[np.ndarray, np.ndarray], bbox_xy
         "q_valid": q_valid.reshape(6, *grid_shape),
         "mask_visib": visib.astype(f32),
         "mask_full": full.reshape(grid_shape).astype(f32),
-        "loss_mask": (full.reshape(grid_shape) if full_loss else visib).astype(f32),  # eroded on the batch
+        "loss_mask": loss_mask.astype(f32),  # eroded on the batch by `erode` pixels
         "erode": erode,
         "background": background,
         "dropout": dropout,

@@ -103,6 +103,15 @@ def test_map_losses_sum_their_channels_and_planes_as_the_reference():
     assert np.isclose(float(losses.q_loss(q_pred, torch.zeros_like(q_pred), valid)), 0.18)
 
 
+def test_the_mask_terms_by_hand():
+    """bce: -log sigmoid(2) on a mask pixel, -log(1 - sigmoid(-1)) off it; l1 (SO-Pose's LMO):
+    the raw output's mean distance, |2 - 1| and |-1 - 0|, with no squashing."""
+    out, gt = torch.tensor([[[2.0, -1.0]]]), torch.tensor([[[1.0, 0.0]]])
+    bce = (np.log1p(np.exp(-2.0)) + np.log1p(np.exp(-1.0))) / 2
+    assert np.isclose(float(losses.mask_loss(out, gt)), bce)
+    assert np.isclose(float(losses.mask_loss(out, gt, "l1")), 1.0)
+
+
 def _reprojection_reference(K, R, t, q_pts, uv, valid):
     """Per pixel and plane, as SO-Pose's Q_def loss: project R Q0_a + t, mean |π − u| of the
     two axes; per plane the mean over its pixels in front of the camera; summed over planes."""

@@ -68,6 +68,12 @@ def test_decoded_gt_pose_is_the_gt():
     torch.testing.assert_close(t, batch["t"], atol=1e-12, rtol=0)
     _, t_off = decode_pose({**perfect_pose(batch), "site": gt_pose_params(batch)[1] + 0.01}, batch)
     assert not torch.allclose(t_off, batch["t"], atol=1e-4)
+    # At another SITE res too; read at the wrong one, the depth is off by the ratio.
+    at_24 = {**perfect_pose(batch), "site": gt_pose_params(batch, 24)[1]}
+    torch.testing.assert_close(decode_pose(at_24, batch, 24)[1], batch["t"], atol=1e-12, rtol=0)
+    torch.testing.assert_close(decode_pose(at_24, batch)[1][:, 2], batch["t"][:, 2] * 64 / 24, atol=1e-12, rtol=0)
+    _, _, terms = pose_terms(at_24, batch, points(), site_res=24)
+    assert float(terms["z"]) < 1e-12 and float(terms["centroid"]) < 1e-12
 
 
 def test_crop_coords_by_hand():

@@ -177,3 +177,32 @@ def test_the_jitter_has_a_strength_of_its_own():
                           SampleConfig(in_res=32, out_res=12, augment=1.0, jitter=0.0))
     center, scale = zoom_box(bbox, None, (W, H), 0.0, 0.0)
     assert centred["scale"] == scale and np.array_equal(centred["center"], center.astype(np.float32))
+
+
+@pytest.mark.parametrize("loss_mask", ["full", "visible"])
+def test_image_erosion_drops_the_silhouette_pixels_of_the_image(loss_mask):
+    """erosion "image" (SO-Pose's): a grid point keeps its loss weight only when its source
+    pixel and that pixel's four neighbours are all on the mask in the image; in every sample,
+    augmented or not, with nothing left for the batch to erode, and the other draws unchanged."""
+    rgb, pose, target, obj = instance()
+    bbox = [62, 41, 26, 28]
+    x1, y1, x2, y2 = XYXY
+    image_mask = np.zeros((H, W), bool)
+    image_mask[y1:y2 + 1, x1:x2 + 1] = target.mask_full if loss_mask == "full" else target.mask_visib
+
+    def on(vv, uu):
+        return 0 <= vv < H and 0 <= uu < W and image_mask[vv, uu]
+
+    for augment in (0.0, 1.0):
+        cfg = SampleConfig(in_res=32, out_res=24, augment=augment, jitter=0.0, loss_mask=loss_mask, erosion="image")
+        s = make_sample(rgb, LM_K, pose, bbox, target, obj, np.random.default_rng(3), cfg)
+        u, v = s["uv"].astype(int)
+        want = np.array([[on(vv, uu) and on(vv - 1, uu) and on(vv + 1, uu) and on(vv, uu - 1) and on(vv, uu + 1)
+                          for uu, vv in zip(ur, vr)] for ur, vr in zip(u, v)])
+        np.testing.assert_array_equal(s["loss_mask"], want)
+        assert 0 < want.sum() < (s["mask_full"] if loss_mask == "full" else s["mask_visib"]).sum()
+        assert s["erode"] == 0
+        plain = make_sample(rgb, LM_K, pose, bbox, target, obj, np.random.default_rng(3),
+                            SampleConfig(in_res=32, out_res=24, augment=augment, jitter=0.0, loss_mask=loss_mask))
+        np.testing.assert_array_equal(s["color"], plain["color"])
+        np.testing.assert_array_equal(s["dropout"], plain["dropout"])

@@ -38,8 +38,12 @@ def test_one_case_by_hand():
     center, scale = torch.tensor([[362.0, 223.0]], dtype=torch.float64), torch.tensor([128.0], dtype=torch.float64)
     site = site_encode(t, K, center, scale)
     np.testing.assert_allclose(site.numpy(), [[0.0625, -0.0625, 2000.0]], rtol=1e-12)
-    assert SITE_RES == 64  # fixed, whatever the output map's size
+    assert SITE_RES == 64  # the default, whatever the output map's size
     np.testing.assert_allclose(site_decode(site, K, center, scale).numpy(), t.numpy(), rtol=1e-12)
+    # SO-Pose's r = out_res / crop at cpu-mini's out_res 24: dz = 1000 * 128 / 24, the same offsets.
+    at_24 = site_encode(t, K, center, scale, 24)
+    np.testing.assert_allclose(at_24.numpy(), [[0.0625, -0.0625, 1000.0 * 128 / 24]], rtol=1e-12)
+    np.testing.assert_allclose(site_decode(at_24, K, center, scale, 24).numpy(), t.numpy(), rtol=1e-12)
 
 
 def test_the_same_crop_nearer_or_farther_asks_the_same_numbers():
