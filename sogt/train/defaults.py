@@ -7,13 +7,14 @@ from dataclasses import dataclass
 
 LOSS_MASKS = ("visible", "full")  # which mask weighs the xyz and region losses
 DEFAULT_LOSS_MASK = "full"  # SO-Pose's; level with "visible" on the duck set (docs/training.md)
-# How the loss mask loses its silhouette: "output", one pixel of the output grid in half the
-# samples (sogt's first choice); "image", one pixel of the image before the crop, in every
-# sample (SO-Pose's binary_erosion of the full mask).
-EROSIONS = ("output", "image")
-DEFAULT_EROSION = "output"
-MASK_LOSSES = ("bce", "l1")  # the visible-mask term: BCE of logits, or SO-Pose's LMO L1 of the raw output
-DEFAULT_MASK_LOSS = "bce"
+# How the loss mask loses its silhouette: "image", one pixel of the image before the crop, in
+# every sample (SO-Pose's binary_erosion of the full mask); "output", one pixel of the output
+# grid in half the samples (sogt's first choice). SO-Pose's, since level or better on the duck
+# set (docs/training.md), as is its L1 for the mask term.
+EROSIONS = ("image", "output")
+DEFAULT_EROSION = "image"
+MASK_LOSSES = ("l1", "bce")  # the visible-mask term: SO-Pose's LMO L1 of the raw output, or BCE of logits
+DEFAULT_MASK_LOSS = "l1"
 
 
 @dataclass(frozen=True)

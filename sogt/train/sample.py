@@ -24,8 +24,8 @@ from .zoom import crop_image, nearest_pixels
 class SampleConfig:
     """in_res: input crop side; out_res: side of the dense outputs; augment: the strength
     (0..1) of the DZI jitter, background, colour, inversion and dropout augmentation, which
-    scales each one's probability and the jitter's range (1: GDR-Net's; 0: none, and no mask
-    erosion either, as for evaluation)."""
+    scales each one's probability and the jitter's range (1: GDR-Net's; 0: none, as for
+    evaluation, and no "output" erosion either; the "image" erosion is part of the target)."""
 
     in_res: int = 256
     out_res: int = 64

@@ -192,7 +192,7 @@ def test_the_loss_mask_is_the_chosen_mask_and_region_labels_cover_it(rendered, t
     and Q0 stays supervised at visible pixels only either way."""
     occluded = 0
     for kind, key in (("full", "mask_full"), ("visible", "mask_visib")):
-        cfg = SampleConfig(in_res=128, out_res=32, augment=False, loss_mask=kind)
+        cfg = SampleConfig(in_res=128, out_res=32, augment=False, loss_mask=kind, erosion="output")
         for s in all_samples(SceneDataset(rendered, "train_pbr", table, cfg)):
             assert np.array_equal(s["loss_mask"], s[key])
             assert np.array_equal(s["region"] > 0, s[key] > 0)

@@ -7,8 +7,8 @@ import sys
 import pytest
 
 from conftest import ROOT
-from sogt.train.defaults import (DEFAULT_LOSS_MASK, LOSS_MASKS, TRAIN_DEFAULTS, PresetDefaults, augment_strength,
-                                 jitter_strength)
+from sogt.train.defaults import (DEFAULT_EROSION, DEFAULT_LOSS_MASK, DEFAULT_MASK_LOSS, EROSIONS, LOSS_MASKS,
+                                 MASK_LOSSES, TRAIN_DEFAULTS, PresetDefaults, augment_strength, jitter_strength)
 
 
 @pytest.mark.parametrize("steps", [0, 1, 1500, 20000, 39999, 40000, 40001, 10**6])
@@ -38,6 +38,12 @@ def test_an_unknown_preset_is_a_key_error():
 
 def test_the_loss_mask_default_is_a_choice():
     assert DEFAULT_LOSS_MASK in LOSS_MASKS and set(LOSS_MASKS) == {"visible", "full"}
+
+
+def test_the_mask_defaults_are_so_poses():
+    """The A/Bs on the duck set were level or better for SO-Pose's erosion and mask term."""
+    assert (DEFAULT_LOSS_MASK, DEFAULT_EROSION, DEFAULT_MASK_LOSS) == ("full", "image", "l1")
+    assert DEFAULT_EROSION in EROSIONS and DEFAULT_MASK_LOSS in MASK_LOSSES
 
 
 def test_it_loads_without_torch():

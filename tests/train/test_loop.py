@@ -24,9 +24,11 @@ MINI = dict(preset="cpu-mini", batch=8, workers=0, augment=False, checkpoint_eve
 def test_overfit_two_images(rendered, tmp_path):
     """A small gate 2 (issue 14), at cpu-mini's defaults: on scene 0's 2 images the loss
     falls by >= 70% and the network learns their poses, scored in the GT boxes: median rotation
-    error <= 10 deg and translation error <= 30 mm (130 deg and 355 mm after 5 steps; 3.4 deg,
-    20 mm and a loss down 80% at 300 steps, with the default DZI jitter of strength 0.4; 0.1 deg
-    and 1.9 mm without it). sogt's loss scales before SO-Pose's stayed at 92 deg."""
+    error <= 10 deg and translation error <= 30 mm (130 deg and 355 mm after 5 steps; 5.1 deg,
+    24.5 mm and a loss down 83% at 300 steps with SO-Pose's erosion and L1 mask term, 3.4 deg and
+    20 mm before them, both with the default DZI jitter of strength 0.4; 0.1 deg and 1.9 mm
+    without it). sogt's loss scales before SO-Pose's stayed at 92 deg, and cpu-mini's δz at
+    SO-Pose's r = 24 / crop (net site_res 24) at 115 deg and 13 mm."""
     torch.manual_seed(0)
     run = tmp_path / "run"
     # cpu-mini's own lr and augmentation strength (the preset's defaults for a short run):

@@ -25,11 +25,12 @@ def batch(rendered):
     return b
 
 
-def gt_outputs(b, n_regions=16):
+def gt_outputs(b, n_regions=16, mask_loss=LossWeights.mask_loss):
+    """A perfect network's outputs: the mask is the mask itself under L1, confident logits under BCE."""
     rot6d, site = gt_pose_params(b)
     region = torch.nn.functional.one_hot(b["region"], n_regions + 1).permute(0, 3, 1, 2).float() * 30.0
-    return {"xyz": b["xyz"].clone(), "q": b["q"].clone(), "mask": (b["mask_visib"] * 2 - 1) * 30.0,
-            "region": region, "rot6d": rot6d, "site": site}
+    mask = b["mask_visib"].clone() if mask_loss == "l1" else (b["mask_visib"] * 2 - 1) * 30.0
+    return {"xyz": b["xyz"].clone(), "q": b["q"].clone(), "mask": mask, "region": region, "rot6d": rot6d, "site": site}
 
 
 def test_eq7_and_2d_consistency_hold_on_gt_targets(batch):

@@ -100,7 +100,7 @@ def test_the_total_is_the_weighted_sum_of_the_terms(weights):
     assert float(total) == pytest.approx(want, rel=1e-12)
     # The terms are the losses module's own, on the decoded pose.
     assert terms["xyz"] == pytest.approx(float(losses.xyz_loss(out["xyz"], batch["xyz"], batch["loss_mask"])))
-    assert terms["mask"] == pytest.approx(float(losses.mask_loss(out["mask"], batch["mask_visib"])))
+    assert terms["mask"] == pytest.approx(float(losses.mask_loss(out["mask"], batch["mask_visib"], weights.mask_loss)))
 
 
 def test_lmo_weights_are_the_defaults():

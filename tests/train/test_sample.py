@@ -48,7 +48,7 @@ def instance(with_q=False):
 
 def test_the_sample_is_the_targets_at_the_nearest_source_pixels():
     rgb, pose, target, obj = instance()
-    cfg = SampleConfig(in_res=32, out_res=12, augment=0.0)
+    cfg = SampleConfig(in_res=32, out_res=12, augment=0.0, erosion="output")  # no erosion at strength 0
     bbox = [62, 41, 26, 28]
     s = make_sample(rgb, LM_K, pose, bbox, target, obj, None, cfg)
     center, scale = zoom_box(bbox, None, (W, H), 0.0, 0.0)
@@ -68,7 +68,7 @@ def test_the_sample_is_the_targets_at_the_nearest_source_pixels():
             full = inside and target.mask_full[vv - y1, uu - x1]
             visib = inside and target.mask_visib[vv - y1, uu - x1]
             assert s["mask_full"][i, j] == full and s["mask_visib"][i, j] == visib
-            assert s["loss_mask"][i, j] == full  # the default loss mask is the full one
+            assert s["loss_mask"][i, j] == full  # the default loss mask is the full one, not eroded here
             if not full:
                 assert not s["xyz"][:, i, j].any() and s["region"][i, j] == 0 and not s["q"][:, i, j].any()
                 continue
@@ -115,7 +115,7 @@ def test_the_visible_loss_mask_labels_regions_only_where_seen():
     rgb, pose, target, obj = instance()
     bbox = [62, 41, 26, 28]
     s = make_sample(rgb, LM_K, pose, bbox, target, obj, None,
-                    SampleConfig(in_res=16, out_res=12, augment=0.0, loss_mask="visible"))
+                    SampleConfig(in_res=16, out_res=12, augment=0.0, loss_mask="visible", erosion="output"))
     np.testing.assert_array_equal(s["loss_mask"], s["mask_visib"])
     np.testing.assert_array_equal(s["region"] > 0, s["mask_visib"] > 0)
 
@@ -203,6 +203,7 @@ def test_image_erosion_drops_the_silhouette_pixels_of_the_image(loss_mask):
         assert 0 < want.sum() < (s["mask_full"] if loss_mask == "full" else s["mask_visib"]).sum()
         assert s["erode"] == 0
         plain = make_sample(rgb, LM_K, pose, bbox, target, obj, np.random.default_rng(3),
-                            SampleConfig(in_res=32, out_res=24, augment=augment, jitter=0.0, loss_mask=loss_mask))
+                            SampleConfig(in_res=32, out_res=24, augment=augment, jitter=0.0, loss_mask=loss_mask,
+                                         erosion="output"))
         np.testing.assert_array_equal(s["color"], plain["color"])
         np.testing.assert_array_equal(s["dropout"], plain["dropout"])
