@@ -144,8 +144,8 @@ def test_a_run_whose_loss_runs_away_stops_and_keeps_a_checkpoint_from_before(ren
 
     total_loss, clip, radam_step, cfg = loop.total_loss, torch.nn.utils.clip_grad_norm_, torch.optim.RAdam.step, None
 
-    def runaway_loss(out, batch, points, weights, progress):
-        loss, terms = total_loss(out, batch, points, weights, progress)
+    def runaway_loss(out, batch, points, weights, progress, *rest):
+        loss, terms = total_loss(out, batch, points, weights, progress, *rest)
         return (loss * 1000 if round(progress * cfg.steps) >= 9 else loss), terms
 
     monkeypatch.setattr(loop, "DivergenceGuard", ShortGuard)
