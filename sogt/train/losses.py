@@ -13,6 +13,7 @@ import torch
 import torch.nn.functional as F
 
 from ..gt.selfocc import Q_AXES
+from .defaults import DEFAULT_MASK_LOSS
 
 MM = 1e-3
 
@@ -29,7 +30,7 @@ def xyz_loss(pred: torch.Tensor, gt: torch.Tensor, mask: torch.Tensor) -> torch.
     return masked_mean((pred - gt).abs().sum(1), mask)
 
 
-def mask_loss(logits: torch.Tensor, gt: torch.Tensor, kind: str = "bce") -> torch.Tensor:
+def mask_loss(logits: torch.Tensor, gt: torch.Tensor, kind: str = DEFAULT_MASK_LOSS) -> torch.Tensor:
     """The visible-mask term of the mask output (B, H, W) against gt in {0, 1}: "bce", binary
     cross-entropy of logits; "l1", the mean absolute difference of the raw output (SO-Pose's
     LMO config, whose mask output is then min-max normalised, never squashed)."""

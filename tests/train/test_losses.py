@@ -109,7 +109,7 @@ def test_the_mask_terms_by_hand():
     the raw output's mean distance, |2 - 1| and |-1 - 0|, with no squashing."""
     out, gt = torch.tensor([[[2.0, -1.0]]]), torch.tensor([[[1.0, 0.0]]])
     bce = (np.log1p(np.exp(-2.0)) + np.log1p(np.exp(-1.0))) / 2
-    assert np.isclose(float(losses.mask_loss(out, gt)), bce)
+    assert np.isclose(float(losses.mask_loss(out, gt, "bce")), bce)
     assert np.isclose(float(losses.mask_loss(out, gt, "l1")), 1.0)
 
 
