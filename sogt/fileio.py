@@ -68,10 +68,27 @@ def keep_copy(src: str | os.PathLike, dst: str | os.PathLike) -> None:
             shutil.copyfile(src, tmp)
 
 
+def _sorted_keys(obj: Any) -> Any:
+    """obj with every dict's keys in bop_toolkit's order: as numbers where all of them are
+    integers (image and object ids: "2" before "10"), as text otherwise."""
+    if isinstance(obj, dict):
+        numeric = all(isinstance(k, int) or (isinstance(k, str) and k.isdecimal() and k.isascii()) for k in obj)
+        keys = sorted(obj, key=int if numeric else str)
+        return {k: _sorted_keys(obj[k]) for k in keys}
+    if isinstance(obj, (list, tuple)):
+        return [_sorted_keys(x) if isinstance(x, (dict, list, tuple)) else x for x in obj]
+    return obj
+
+
+def json_text(obj: Any, indent: int | None = None) -> str:
+    """Strict JSON: sorted keys (`_sorted_keys`), so the bytes are reproducible; NaN and inf
+    are refused, since they are not JSON."""
+    return json.dumps(_sorted_keys(obj), indent=indent, allow_nan=False)
+
+
 def json_bytes(obj: Any, indent: int | None = 2) -> bytes:
-    """Strict JSON (sorted keys, so the bytes are reproducible; NaN and inf are refused, since
-    they are not JSON) with a final newline."""
-    return (json.dumps(obj, indent=indent, sort_keys=True, allow_nan=False) + "\n").encode()
+    """`json_text` with a final newline, as bytes."""
+    return (json_text(obj, indent) + "\n").encode()
 
 
 def write_json(path: str | os.PathLike, obj: Any, indent: int | None = 2) -> None:

@@ -134,3 +134,21 @@ def test_remove_stale_temporaries_takes_only_the_named_temporaries(tmp_path):
     assert remove_stale_temporaries(tmp_path, "scene_gt.json") == 2
     assert remove_stale_temporaries(tmp_path) == 1
     assert sorted(p.name for p in tmp_path.iterdir()) == [".scene_gt.json.abc.probe", "scene_gt.json"]
+
+
+def test_json_keys_sort_as_bop_toolkit_writes_them(tmp_path):
+    """bop_toolkit's save_json writes a scene's images (and models_info's objects) in the order
+    of their integer ids; every other dict's keys sort as text, as json's sort_keys."""
+    scene = {str(im_id): [{"obj_id": 1, "cam_t_m2c": [0, 0, im_id], "cam_R_m2c": [1] * 9}]
+             for im_id in (11, 2, 10, 0, 1, 100, 3)}
+    write_json(tmp_path / "scene_gt.json", scene)
+    text = (tmp_path / "scene_gt.json").read_text()
+    top = [line.split('"')[1] for line in text.splitlines() if line.startswith('  "')]
+    assert top == ["0", "1", "2", "3", "10", "11", "100"]
+    assert json.loads(text) == scene
+    assert text.index('"cam_R_m2c"') < text.index('"cam_t_m2c"') < text.index('"obj_id"')
+    # Not all integers: text order; and the bytes never depend on the insertion order.
+    mixed = {"10": 1, "2": 2, "a": 3}
+    assert list(json.loads(json_bytes(mixed))) == ["10", "2", "a"]
+    assert json_bytes(dict(reversed(scene.items()))) == json_bytes(scene)
+    assert list(json.loads(json_bytes({"x": [{"9": 0, "10": 1}]}))["x"][0]) == ["9", "10"]

@@ -9,20 +9,19 @@ SSSSSS_IIIIII. Every name comes from `paths`.
 from __future__ import annotations
 
 import io
-import json
 import tarfile
 from pathlib import Path
 from typing import Iterator
 
 from ..errors import SogtError
-from ..fileio import atomic_path, regular_file
+from ..fileio import atomic_path, json_text, regular_file
 from . import paths, records
 from .rle import binary_mask_to_rle
 from .scenewise import read_mask
 
 
 def _json(obj) -> bytes:
-    return json.dumps(obj, sort_keys=True, allow_nan=False).encode()
+    return json_text(obj).encode()
 
 
 def _add(tar: tarfile.TarFile, name: str, data: bytes) -> None:
