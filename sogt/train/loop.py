@@ -43,6 +43,9 @@ CLIP_GRAD = 10.0  # SO-Pose's global gradient-norm clip (its float32 path)
 WARMUP, WARMUP_FACTOR = 1000, 0.001  # GDR-Net's linear warm-up: 1,000 iterations from 0.1% of the lr
 CHECKPOINT, PREVIOUS = "last.pt", "previous.pt"  # PREVIOUS: the checkpoint CHECKPOINT replaced
 CONFIG, LOG = "config.json", "log.csv"
+# The choices `sogt train` has no option for: a resumed run keeps its own, and a run from
+# before one existed goes on with what it trained with then (the value here).
+RUN_CHOICES = {"erosion": "output", "mask_loss": "bce"}
 BEST = "best.pt"  # with --val-scenes: the checkpoint of the best held-out score so far
 RUN_FILES = (CHECKPOINT, PREVIOUS, BEST, CONFIG, LOG)  # all a run folder holds
 BEST_KEY = "ADD(-S)_0.1d"  # what --val-scenes ranks checkpoints by; ties: the lower median rotation error
@@ -407,6 +410,13 @@ def _train(cfg: TrainConfig, resume: bool, show_progress: bool, log_every: int, 
     rank, world, local_rank = _distributed()
     device = _device(cfg, local_rank)
     out = Path(cfg.out)
+    ckpt_path = out / CHECKPOINT
+    if ckpt_path.exists() and not resume:
+        raise SogtError(f"{out} already holds a run; pass --resume to continue it or choose a new --out")
+    state = read_checkpoint(ckpt_path, device) if ckpt_path.exists() else None
+    if state is not None:
+        cfg = replace(cfg, **{name: state["config"].get(name, before) for name, before in RUN_CHOICES.items()})
+        cfg.check()
     torch.manual_seed(cfg.seed)
     proto = net_config(cfg, 1)
     sample_cfg = sample_config(cfg, proto)
@@ -416,10 +426,6 @@ def _train(cfg: TrainConfig, resume: bool, show_progress: bool, log_every: int, 
     # The checkpoints' plain fields as read_checkpoint will check them, before the first step.
     CHECKPOINT_HEAD.convert({"step": 0, "epoch": 0, "in_epoch": 0, "config": asdict(cfg),
                              "net_config": asdict(net.cfg), "obj_ids": table.obj_ids}, f"the checkpoints of {out}")
-    ckpt_path = out / CHECKPOINT
-    if ckpt_path.exists() and not resume:
-        raise SogtError(f"{out} already holds a run; pass --resume to continue it or choose a new --out")
-    state = read_checkpoint(ckpt_path, device) if ckpt_path.exists() else None
     saved_net = state["net_config"] if state is not None else None
     if saved_net is not None and saved_net != net.cfg and replace(saved_net, dense_head=net.cfg.dense_head) == net.cfg:
         # A run from before linear heads became the presets' default goes on with its

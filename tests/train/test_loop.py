@@ -489,6 +489,31 @@ def test_each_preset_fills_in_its_own_defaults():
         TrainConfig(data="d", out="o", loss_mask="eroded").check()
 
 
+def test_a_resumed_run_keeps_the_choices_it_was_started_with(rendered, tmp_path):
+    """erosion and mask_loss have no CLI option, so a resume (which builds its config from the
+    defaults) must take the run's own; a checkpoint from before they existed goes on with the
+    behaviour of then (output erosion, BCE), not with today's defaults."""
+    from sogt.train.loop import RUN_CHOICES, read_checkpoint
+
+    assert TrainConfig(data="d", out="o").erosion != RUN_CHOICES["erosion"]  # else this test shows nothing
+    run = tmp_path / "run"
+    train(TrainConfig(data=str(rendered), out=str(run), scenes=[0], steps=2, erosion="output", mask_loss="bce", **MINI),
+          show_progress=False)
+    train(TrainConfig(data=str(rendered), out=str(run), scenes=[0], steps=3, **MINI), resume=True, show_progress=False)
+    state = read_checkpoint(run / "last.pt")
+    assert (state["config"]["erosion"], state["config"]["mask_loss"]) == ("output", "bce")
+    assert json.loads((run / "config.json").read_text())["erosion"] == "output"
+    # An older checkpoint, whose config lacks both fields.
+    old = tmp_path / "old"
+    train(TrainConfig(data=str(rendered), out=str(old), scenes=[0], steps=2, **MINI), show_progress=False)
+    raw = torch.load(old / "last.pt", weights_only=True)
+    for name in RUN_CHOICES:
+        del raw["config"][name]
+    torch.save(raw, old / "last.pt")
+    train(TrainConfig(data=str(rendered), out=str(old), scenes=[0], steps=3, **MINI), resume=True, show_progress=False)
+    assert {k: read_checkpoint(old / "last.pt")["config"][k] for k in RUN_CHOICES} == RUN_CHOICES
+
+
 def test_a_run_with_sigmoid_heads_resumes_with_them(rendered, tmp_path):
     """Runs from before linear heads became the presets' default resume as they were trained."""
     from sogt.train.loop import read_checkpoint
