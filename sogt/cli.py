@@ -272,7 +272,8 @@ def _per_preset(field: str) -> str:
 @click.option("--device", default=None, help="cpu, cuda, cuda:1 (default: a GPU when present).")
 @click.option("--amp/--no-amp", default=None, help="float16 autocast with loss scaling (default: on a GPU, not on a CPU, "
               "where float16 is an order of magnitude slower).")
-@click.option("--resume", is_flag=True, help="Continue the run in --out from its last checkpoint. A run whose loss "
+@click.option("--resume", is_flag=True, help="Continue the run in --out from its last checkpoint. Ctrl-C or SIGTERM "
+              "stops a run at the end of its step, with a checkpoint there. A run whose loss "
               "runs away (its 100-step median 3x its lowest) stops, and keeps a checkpoint from before.")
 def train(data, out, objects, split, scenes, val_scenes, layout, preset, batch, lr, augment, jitter, loss_mask, steps, workers, seed,
           no_q, no_cl,
@@ -295,6 +296,12 @@ def train(data, out, objects, split, scenes, val_scenes, layout, preset, batch, 
 
         held_out = held_out_scores(data, split, cfg.val_scenes, seed)
     report = run_train(cfg, resume=resume, held_out=held_out)
+    if report["stopped"]:
+        import signal
+
+        click.echo(f"stopped by {report['stopped']} at step {report['steps']} of {cfg.steps}; {report['checkpoint']} "
+                   f"holds it: add --resume to go on", err=True)
+        sys.exit(128 + signal.Signals[report["stopped"]].value)
     click.echo(f"{report['steps']} steps in {report['seconds']:.1f} s; last loss {report['last'].get('loss', float('nan')):.4f}; "
                f"checkpoint {report['checkpoint']}")
     if report["best"]:

@@ -37,6 +37,7 @@ from .ranger import ranger
 from .defaults import (DEFAULT_EROSION, DEFAULT_LOSS_MASK, DEFAULT_MASK_LOSS, EROSIONS, LOSS_MASKS, MASK_LOSSES,
                        TRAIN_DEFAULTS, augment_strength, jitter_strength)
 from .sample import SampleConfig
+from .stop import ignore_stop_signals, stop_requests
 
 COSINE_FROM = 0.72  # SO-Pose/GDR-Net: flat lr, then cosine annealing over the last 28%
 CLIP_GRAD = 10.0  # SO-Pose's global gradient-norm clip (its float32 path)
@@ -387,7 +388,9 @@ def trim_log(log_path: Path, step: int) -> None:
 
 def train(cfg: TrainConfig, resume: bool = False, show_progress: bool = True, log_every: int = 10,
           held_out=None) -> dict:
-    """Train; returns {"steps", "seconds", "last": {term: value}, "checkpoint", "best"}. A run
+    """Train; returns {"steps", "seconds", "last": {term: value}, "checkpoint", "best",
+    "stopped"}: the name of the signal (SIGINT, SIGTERM) that stopped the run at "steps" with a
+    checkpoint there, else None (`stop`; one process only). A run
     folder that holds a checkpoint is continued only with resume=True, and by one process at a
     time. held_out: a function (net, obj_ids) -> overall scores of the cfg.val_scenes
     (`eval.predict.held_out_scores`), called at each checkpoint; best.pt keeps the best."""
@@ -486,19 +489,32 @@ def _train(cfg: TrainConfig, resume: bool, show_progress: bool, log_every: int, 
     writer = None
     bar = progress(cfg.steps, "train", show_progress and rank == 0, unit="step")
     bar.update(step)
-    t0, step0, last = time.perf_counter(), step, {}
+    t0, step0, last, stopped = time.perf_counter(), step, {}, None
+
+    def checkpoint() -> None:
+        save_checkpoint(ckpt_path, model=net.state_dict(), optimizer=opt.state_dict(),
+                        scheduler=sched.state_dict(), scaler=scaler.state_dict(), shuffle=buffer.state(),
+                        guard=guard.state(), seconds=seconds_before + time.perf_counter() - t0,
+                        step=step, epoch=epoch, in_epoch=consumed[0],
+                        config=asdict(cfg), net_config=asdict(net.cfg), obj_ids=table.obj_ids,
+                        best=best)
+
+    # Under DDP every rank would have to stop at the same step: torchrun's own handling stays.
+    stop = held.enter_context(stop_requests(world == 1))
     try:
-        while step < cfg.steps:
+        while step < cfg.steps and stopped is None:
             dataset.set_epoch(epoch)
             consumed = [start_in_epoch]
             if isinstance(dataset, SceneDataset):
                 sampler = EpochSampler(len(dataset), cfg.seed, rank, world)
                 sampler.set(epoch, start_in_epoch)
                 loader = torch.utils.data.DataLoader(dataset, batch_size=None, sampler=sampler,
-                                                     num_workers=cfg.workers, collate_fn=_as_is)
+                                                     num_workers=cfg.workers, collate_fn=_as_is,
+                                                     worker_init_fn=ignore_stop_signals)
             else:  # shards stream in a fixed order for a given world size and worker count
                 loader = itertools.islice(torch.utils.data.DataLoader(dataset, batch_size=None, num_workers=cfg.workers,
-                                                                      collate_fn=_as_is), start_in_epoch, None)
+                                                                      collate_fn=_as_is, worker_init_fn=ignore_stop_signals),
+                                          start_in_epoch, None)
             if shuffled is not None:  # resuming: the buffer as the checkpoint left it
                 buffer, shuffled = ShuffleBuffer.from_state(cfg.batch, shuffled), None
             else:
@@ -557,17 +573,20 @@ def _train(cfg: TrainConfig, resume: bool, show_progress: bool, log_every: int, 
                                         val_rot=f"{scores['median_re_deg']:.1f}°", refresh=False)
                     if improved:
                         best = {"step": step, BEST_KEY: scores[BEST_KEY], "median_re_deg": scores["median_re_deg"]}
-                    save_checkpoint(ckpt_path, model=net.state_dict(), optimizer=opt.state_dict(),
-                                    scheduler=sched.state_dict(), scaler=scaler.state_dict(), shuffle=buffer.state(),
-                                    guard=guard.state(), seconds=seconds_before + time.perf_counter() - t0,
-                                    step=step, epoch=epoch, in_epoch=consumed[0],
-                                    config=asdict(cfg), net_config=asdict(net.cfg), obj_ids=table.obj_ids,
-                                    best=best)
+                    checkpoint()
                     if improved:
                         keep_copy(ckpt_path, out / BEST)
                     saved_step = step
                 if step >= cfg.steps:
                     break
+                if stop.signal is not None:
+                    if rank == 0 and saved_step != step:
+                        checkpoint()
+                        saved_step = step
+                    stopped = stop.signal.name
+                    break
+            if stopped is not None:
+                break
             if step == steps_before and step < cfg.steps and start_in_epoch == 0:
                 raise SogtError(f"an epoch of {cfg.data} gave no batch of {cfg.batch} instances; lower --batch")
             epoch, start_in_epoch = epoch + 1, 0
@@ -578,7 +597,7 @@ def _train(cfg: TrainConfig, resume: bool, show_progress: bool, log_every: int, 
         if events is not None:
             events.close()
     return {"steps": step, "seconds": time.perf_counter() - t0, "last": last, "checkpoint": str(ckpt_path),
-            "best": best}
+            "best": best, "stopped": stopped}
 
 
 TENSOR_KEYS = ("model", "optimizer", "scheduler")  # beside CheckpointHead's plain fields
