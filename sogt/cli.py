@@ -259,7 +259,9 @@ def _per_preset(field: str) -> str:
               f"(GDR-Net's 25% shift and scale) [default: --augment's if given, else {_per_preset('jitter_floor')}].")
 @click.option("--loss-mask", type=click.Choice(LOSS_MASKS), default=DEFAULT_LOSS_MASK, show_default=True,
               help="The mask the xyz and region losses weigh: full (SO-Pose's, also behind occluders) or visible.")
-@click.option("--steps", type=int, default=10000, show_default=True, help="Optimiser steps in all.")
+@click.option("--steps", type=int, default=10000, show_default=True,
+              help="Optimiser steps in all (cpu-mini runs of "
+                   f"{TRAIN_DEFAULTS['cpu-mini'].site_out_res_from:,} or more take SO-Pose's δz at out_res).")
 @click.option("--workers", type=int, default=2, show_default=True, help="DataLoader worker processes.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the weights, the order and the augmentation.")
 @click.option("--no-q", "no_q", is_flag=True, help="No self-occlusion layer: the single-layer GDR-Net-style baseline.")

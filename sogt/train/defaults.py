@@ -23,7 +23,9 @@ class PresetDefaults:
     of runs longer than long_run steps (None: lr at any length); augment_full_at: the run
     length (steps) from which the augmentation is at full strength; shorter runs get
     steps / augment_full_at of it (0: full strength at any length); jitter_floor: the least
-    strength of DZI's jitter when neither --augment nor --jitter is given."""
+    strength of DZI's jitter when neither --augment nor --jitter is given; site_out_res_from:
+    the run length from which SITE's δz takes SO-Pose's r = out_res / crop (shorter runs, and
+    every run at 0, keep site.SITE_RES)."""
 
     lr: float
     batch: int
@@ -31,6 +33,11 @@ class PresetDefaults:
     lr_long: float | None = None
     long_run: int = 0
     jitter_floor: float = 0.0
+    site_out_res_from: int = 0
+
+    def site_at_out_res(self, steps: int) -> bool:
+        """Whether a run of `steps` steps takes δz at out_res by default."""
+        return 0 < self.site_out_res_from <= steps
 
     def lr_for(self, steps: int) -> float:
         """The default lr of a run of `steps` steps."""
@@ -43,9 +50,12 @@ class PresetDefaults:
 # lr 1e-2 for 6,000 steps but diverged at about 7,300, where 3e-3 held (docs/training.md).
 # Its DZI jitter covers at least `sogt eval`'s box noise (BOX_NOISE 0.1 of DZI's 0.25) at any
 # length: a network that never saw an off-centre box misreads a detector's (docs/training.md).
+# Its δz at SO-Pose's out_res (24) scales the z target by 64 / 24: at 5,000 steps on the duck set
+# that gave 51.5% ADD(-S) 0.1d against 43.4% at 64, while at 1,500 steps it cost 6° of rotation
+# and CI's 300-step overfit learnt no rotation with it (docs/training.md).
 TRAIN_DEFAULTS = {"full": PresetDefaults(lr=1e-4, batch=24),
                   "cpu-mini": PresetDefaults(lr=1e-2, batch=16, augment_full_at=40000, lr_long=3e-3, long_run=6000,
-                                             jitter_floor=0.4)}
+                                             jitter_floor=0.4, site_out_res_from=5000)}
 
 
 def augment_strength(preset: str, steps: int) -> float:

@@ -241,7 +241,10 @@ def to_device(batch: dict, device) -> dict:
 def net_config(cfg: TrainConfig, n_objects: int) -> NetConfig:
     if cfg.preset not in PRESETS:
         raise SogtError(f"unknown preset '{cfg.preset}' (choose from {', '.join(PRESETS)})")
-    return NetConfig(n_objects=n_objects, use_q=cfg.use_q, **{**PRESETS[cfg.preset], **cfg.net})
+    net = NetConfig(n_objects=n_objects, use_q=cfg.use_q, **{**PRESETS[cfg.preset], **cfg.net})
+    if "site_res" not in cfg.net and TRAIN_DEFAULTS[cfg.preset].site_at_out_res(cfg.steps):
+        net = replace(net, site_res=net.out_res)
+    return net
 
 
 def _distributed() -> tuple[int, int, int]:
@@ -430,9 +433,10 @@ def _train(cfg: TrainConfig, resume: bool, show_progress: bool, log_every: int, 
     CHECKPOINT_HEAD.convert({"step": 0, "epoch": 0, "in_epoch": 0, "config": asdict(cfg),
                              "net_config": asdict(net.cfg), "obj_ids": table.obj_ids}, f"the checkpoints of {out}")
     saved_net = state["net_config"] if state is not None else None
-    if saved_net is not None and saved_net != net.cfg and replace(saved_net, dense_head=net.cfg.dense_head) == net.cfg:
-        # A run from before linear heads became the presets' default goes on with its
-        # sigmoid ones: a resumed run keeps the network it was trained with.
+    if saved_net is not None and saved_net != net.cfg and replace(
+            saved_net, dense_head=net.cfg.dense_head, site_res=net.cfg.site_res) == net.cfg:
+        # A resumed run keeps the network it was trained with: sigmoid heads from before linear
+        # ones became the presets' default, and its δz res, which a new --steps could change.
         net = SOPoseNet(saved_net).to(device)
     if state is None and out.is_dir():  # a dataset, or another tool's folder, is not a run folder
         others = sorted(p.name for p in out.iterdir() if not p.name.startswith((".", EVENTS_PREFIX))

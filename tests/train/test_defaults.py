@@ -31,6 +31,15 @@ def test_a_preset_without_a_long_lr_keeps_its_lr_and_augments_fully():
     assert PresetDefaults(lr=0.5, batch=2, lr_long=0.1, long_run=10).lr_for(11) == 0.1
 
 
+def test_cpu_mini_takes_so_poses_dz_from_5000_steps():
+    """δz at out_res from the run length where it was measured better (5,000 steps on the duck
+    set), SITE_RES below it; full's out_res is 64 anyway, so it never switches."""
+    mini, full = TRAIN_DEFAULTS["cpu-mini"], TRAIN_DEFAULTS["full"]
+    assert [mini.site_at_out_res(s) for s in (0, 300, 1500, 4999, 5000, 40000)] == [False] * 4 + [True] * 2
+    assert not any(full.site_at_out_res(s) for s in (1, 5000, 10**6))
+    assert not PresetDefaults(lr=0.5, batch=2).site_at_out_res(10**9)
+
+
 def test_an_unknown_preset_is_a_key_error():
     with pytest.raises(KeyError):
         augment_strength("gpu-maxi", 100)

@@ -514,6 +514,29 @@ def test_a_resumed_run_keeps_the_choices_it_was_started_with(rendered, tmp_path)
     assert {k: read_checkpoint(old / "last.pt")["config"][k] for k in RUN_CHOICES} == RUN_CHOICES
 
 
+def test_dz_follows_the_run_length_and_a_resume_keeps_its_own(rendered, tmp_path, monkeypatch):
+    """A run long enough for δz at out_res gets it unless net names site_res; a resume whose
+    new --steps crosses the length keeps the δz it was trained with (its SITE outputs mean it)."""
+    from dataclasses import replace
+
+    from sogt.train import defaults
+    from sogt.train.loop import net_config, read_checkpoint
+
+    short = TrainConfig(data="d", out="o", steps=4999, **MINI)
+    out_res = net_config(short, 1).out_res
+    assert net_config(short, 1).site_res == 64 and out_res != 64
+    assert net_config(replace(short, steps=5000), 1).site_res == out_res
+    assert net_config(replace(short, steps=5000, net={**MINI["net"], "site_res": 64}), 1).site_res == 64
+    monkeypatch.setitem(defaults.TRAIN_DEFAULTS, "cpu-mini", replace(defaults.TRAIN_DEFAULTS["cpu-mini"], site_out_res_from=3))
+    run = tmp_path / "run"
+    train(TrainConfig(data=str(rendered), out=str(run), scenes=[0], steps=2, **MINI), show_progress=False)
+    train(TrainConfig(data=str(rendered), out=str(run), scenes=[0], steps=3, **MINI), resume=True, show_progress=False)
+    assert read_checkpoint(run / "last.pt")["net_config"].site_res == 64
+    fresh = tmp_path / "fresh"
+    train(TrainConfig(data=str(rendered), out=str(fresh), scenes=[0], steps=3, **MINI), show_progress=False)
+    assert read_checkpoint(fresh / "last.pt")["net_config"].site_res == out_res
+
+
 def test_a_run_with_sigmoid_heads_resumes_with_them(rendered, tmp_path):
     """Runs from before linear heads became the presets' default resume as they were trained."""
     from sogt.train.loop import read_checkpoint
