@@ -489,65 +489,50 @@ def test_each_preset_fills_in_its_own_defaults():
         TrainConfig(data="d", out="o", loss_mask="eroded").check()
 
 
-def test_a_resumed_run_keeps_the_choices_it_was_started_with(rendered, tmp_path):
-    """erosion and mask_loss have no CLI option, so a resume (which builds its config from the
-    defaults) must take the run's own; a checkpoint from before they existed goes on with the
-    behaviour of then (output erosion, BCE), not with today's defaults."""
-    from sogt.train.loop import RUN_CHOICES, read_checkpoint
-
-    assert TrainConfig(data="d", out="o").erosion != RUN_CHOICES["erosion"]  # else this test shows nothing
-    run = tmp_path / "run"
-    train(TrainConfig(data=str(rendered), out=str(run), scenes=[0], steps=2, erosion="output", mask_loss="bce", **MINI),
-          show_progress=False)
-    train(TrainConfig(data=str(rendered), out=str(run), scenes=[0], steps=3, **MINI), resume=True, show_progress=False)
-    state = read_checkpoint(run / "last.pt")
-    assert (state["config"]["erosion"], state["config"]["mask_loss"]) == ("output", "bce")
-    assert json.loads((run / "config.json").read_text())["erosion"] == "output"
-    # An older checkpoint, whose config lacks both fields.
-    old = tmp_path / "old"
-    train(TrainConfig(data=str(rendered), out=str(old), scenes=[0], steps=2, **MINI), show_progress=False)
-    raw = torch.load(old / "last.pt", weights_only=True)
-    for name in RUN_CHOICES:
-        del raw["config"][name]
-    torch.save(raw, old / "last.pt")
-    train(TrainConfig(data=str(rendered), out=str(old), scenes=[0], steps=3, **MINI), resume=True, show_progress=False)
-    assert {k: read_checkpoint(old / "last.pt")["config"][k] for k in RUN_CHOICES} == RUN_CHOICES
-
-
-def test_dz_follows_the_run_length_and_a_resume_keeps_its_own(rendered, tmp_path, monkeypatch):
-    """A run long enough for δz at out_res gets it unless net names site_res; a resume whose
-    new --steps crosses the length keeps the δz it was trained with (its SITE outputs mean it)."""
+def test_dz_follows_the_run_length_unless_net_names_it():
+    """δz at out_res from cpu-mini's site_out_res_from (5,000 steps) on, SITE_RES below."""
     from dataclasses import replace
 
-    from sogt.train import defaults
-    from sogt.train.loop import net_config, read_checkpoint
+    from sogt.train.loop import net_config
 
     short = TrainConfig(data="d", out="o", steps=4999, **MINI)
     out_res = net_config(short, 1).out_res
     assert net_config(short, 1).site_res == 64 and out_res != 64
     assert net_config(replace(short, steps=5000), 1).site_res == out_res
     assert net_config(replace(short, steps=5000, net={**MINI["net"], "site_res": 64}), 1).site_res == 64
+
+
+def test_a_resumed_run_keeps_what_it_was_trained_with(rendered, tmp_path, monkeypatch):
+    """A resume builds its config from the call, with today's defaults, so what the call cannot
+    say must come from the checkpoint: the erosion and mask term (no CLI option), sigmoid heads
+    (runs from before linear heads became the default) and the δz res, which a new --steps
+    could switch (here at 3 steps instead of 5,000). A checkpoint from before erosion and
+    mask_loss existed goes on with the behaviour of then (output erosion, BCE)."""
+    from dataclasses import replace
+
+    from sogt.train import defaults
+    from sogt.train.loop import RUN_CHOICES, read_checkpoint
+
+    assert TrainConfig(data="d", out="o").erosion != RUN_CHOICES["erosion"]  # else this test shows nothing
     monkeypatch.setitem(defaults.TRAIN_DEFAULTS, "cpu-mini", replace(defaults.TRAIN_DEFAULTS["cpu-mini"], site_out_res_from=3))
     run = tmp_path / "run"
-    train(TrainConfig(data=str(rendered), out=str(run), scenes=[0], steps=2, **MINI), show_progress=False)
-    train(TrainConfig(data=str(rendered), out=str(run), scenes=[0], steps=3, **MINI), resume=True, show_progress=False)
-    assert read_checkpoint(run / "last.pt")["net_config"].site_res == 64
-    fresh = tmp_path / "fresh"
-    train(TrainConfig(data=str(rendered), out=str(fresh), scenes=[0], steps=3, **MINI), show_progress=False)
-    assert read_checkpoint(fresh / "last.pt")["net_config"].site_res == out_res
-
-
-def test_a_run_with_sigmoid_heads_resumes_with_them(rendered, tmp_path):
-    """Runs from before linear heads became the presets' default resume as they were trained."""
-    from sogt.train.loop import read_checkpoint
-
-    run = tmp_path / "run"
-    old = TrainConfig(data=str(rendered), out=str(run), scenes=[0], steps=2, **{**MINI, "net": {**MINI["net"], "dense_head": "sigmoid"}})
-    train(old, show_progress=False)
-    assert read_checkpoint(run / "last.pt")["net_config"].dense_head == "sigmoid"
+    train(TrainConfig(data=str(rendered), out=str(run), scenes=[0], steps=2, erosion="output", mask_loss="bce",
+                      **{**MINI, "net": {**MINI["net"], "dense_head": "sigmoid"}}), show_progress=False)
     train(TrainConfig(data=str(rendered), out=str(run), scenes=[0], steps=3, **MINI), resume=True, show_progress=False)
     state = read_checkpoint(run / "last.pt")
-    assert state["step"] == 3 and state["net_config"].dense_head == "sigmoid"
+    assert state["step"] == 3 and (state["config"]["erosion"], state["config"]["mask_loss"]) == ("output", "bce")
+    assert (state["net_config"].dense_head, state["net_config"].site_res) == ("sigmoid", 64)
+    assert json.loads((run / "config.json").read_text())["erosion"] == "output"
+    # A fresh run of the same call gets today's defaults.
     fresh = tmp_path / "fresh"
-    train(TrainConfig(data=str(rendered), out=str(fresh), scenes=[0], steps=1, **MINI), show_progress=False)
-    assert read_checkpoint(fresh / "last.pt")["net_config"].dense_head == "linear"
+    train(TrainConfig(data=str(rendered), out=str(fresh), scenes=[0], steps=3, **MINI), show_progress=False)
+    state = read_checkpoint(fresh / "last.pt")
+    assert (state["net_config"].dense_head, state["net_config"].site_res) == ("linear", state["net_config"].out_res)
+    assert (state["config"]["erosion"], state["config"]["mask_loss"]) == ("image", "l1")
+    # An older checkpoint, whose config lacks erosion and mask_loss.
+    raw = torch.load(fresh / "last.pt", weights_only=True)
+    for name in RUN_CHOICES:
+        del raw["config"][name]
+    torch.save(raw, fresh / "last.pt")
+    train(TrainConfig(data=str(rendered), out=str(fresh), scenes=[0], steps=4, **MINI), resume=True, show_progress=False)
+    assert {k: read_checkpoint(fresh / "last.pt")["config"][k] for k in RUN_CHOICES} == RUN_CHOICES
