@@ -48,11 +48,12 @@ def test_a_run_stopped_by_sigterm_checkpoints_its_step_and_resumes_exactly(rende
             return total_loss(*args)
 
         monkeypatch.setattr(loop, "total_loss", loss_then_signal)
+        before = signal.getsignal(signal.SIGTERM)
         report = train(cfg, show_progress=False)
         monkeypatch.setattr(loop, "total_loss", total_loss)
         assert (report["stopped"], report["steps"]) == ("SIGTERM", stop_at)
         assert torch.load(out / "last.pt", weights_only=True)["step"] == stop_at
-        assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # the handler is gone with the run
+        assert signal.getsignal(signal.SIGTERM) is before  # the handler is gone with the run
         return train(cfg, resume=True, show_progress=False)
 
     torch.manual_seed(0)
