@@ -154,8 +154,8 @@ def main():
                        held_out=curve)
         minutes = (time.perf_counter() - start) / 60
         if report["stopped"]:  # Ctrl-C or SIGTERM: the checkpoint holds the step reached
-            if read_curve(run):
-                draw_curve(read_curve(run), run / "curve.png")
+            if rows := read_curve(run):
+                draw_curve(rows, run / "curve.png")
             sys.exit(f"stopped by {report['stopped']} at step {report['steps']}; run the same command to go on")
         # the last step is always a point of the curve; a run already finished is scored afresh
         held = curve.errors.get("held") or gt_box_pose_errors(run / "last.pt", data, "train_pbr", test_scenes)

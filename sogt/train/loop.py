@@ -583,8 +583,8 @@ def _train(cfg: TrainConfig, resume: bool, show_progress: bool, log_every: int, 
                     saved_step = step
                 if step >= cfg.steps:
                     break
-                if stop.signal is not None:
-                    if rank == 0 and saved_step != step:
+                if stop.signal is not None:  # one process only (stop_requests above)
+                    if saved_step != step:
                         checkpoint()
                         saved_step = step
                     stopped = stop.signal.name
