@@ -37,7 +37,7 @@ from .ranger import ranger
 from .defaults import (DEFAULT_EROSION, DEFAULT_LOSS_MASK, DEFAULT_MASK_LOSS, EROSIONS, LOSS_MASKS, MASK_LOSSES,
                        TRAIN_DEFAULTS, augment_strength, jitter_strength)
 from .sample import SampleConfig
-from .stop import ignore_stop_signals, stop_requests
+from .stop import LoaderWorkers, stop_requests
 
 COSINE_FROM = 0.72  # SO-Pose/GDR-Net: flat lr, then cosine annealing over the last 28%
 CLIP_GRAD = 10.0  # SO-Pose's global gradient-norm clip (its float32 path)
@@ -505,6 +505,7 @@ def _train(cfg: TrainConfig, resume: bool, show_progress: bool, log_every: int, 
 
     # Under DDP every rank would have to stop at the same step: torchrun's own handling stays.
     stop = held.enter_context(stop_requests(world == 1))
+    workers = LoaderWorkers()
     try:
         while step < cfg.steps and stopped is None:
             dataset.set_epoch(epoch)
@@ -514,10 +515,10 @@ def _train(cfg: TrainConfig, resume: bool, show_progress: bool, log_every: int, 
                 sampler.set(epoch, start_in_epoch)
                 loader = torch.utils.data.DataLoader(dataset, batch_size=None, sampler=sampler,
                                                      num_workers=cfg.workers, collate_fn=_as_is,
-                                                     worker_init_fn=ignore_stop_signals)
+                                                     worker_init_fn=workers.init_worker)
             else:  # shards stream in a fixed order for a given world size and worker count
                 loader = itertools.islice(torch.utils.data.DataLoader(dataset, batch_size=None, num_workers=cfg.workers,
-                                                                      collate_fn=_as_is, worker_init_fn=ignore_stop_signals),
+                                                                      collate_fn=_as_is, worker_init_fn=workers.init_worker),
                                           start_in_epoch, None)
             if shuffled is not None:  # resuming: the buffer as the checkpoint left it
                 buffer, shuffled = ShuffleBuffer.from_state(cfg.batch, shuffled), None
@@ -595,6 +596,7 @@ def _train(cfg: TrainConfig, resume: bool, show_progress: bool, log_every: int, 
                 raise SogtError(f"an epoch of {cfg.data} gave no batch of {cfg.batch} instances; lower --batch")
             epoch, start_in_epoch = epoch + 1, 0
     finally:
+        workers.release()
         bar.close()
         if log_file is not None:
             log_file.close()

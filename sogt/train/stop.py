@@ -5,6 +5,7 @@ exactly from there instead of from the last `--checkpoint-every` step."""
 from __future__ import annotations
 
 import contextlib
+import multiprocessing
 import signal
 import threading
 
@@ -44,8 +45,25 @@ def stop_requests(enabled: bool = True):
             signal.signal(s, handler)
 
 
-def ignore_stop_signals(worker_id: int = 0) -> None:
-    """A DataLoader worker's init: Ctrl-C reaches the whole process group, and a worker that
-    died of it would break the step the main process is finishing."""
-    for s in STOP_SIGNALS:
-        signal.signal(s, signal.SIG_IGN)
+class LoaderWorkers:
+    """How a run's DataLoader workers take the stop signals (`init_worker` is their
+    worker_init_fn). While the run lasts they ignore SIGINT and SIGTERM: a Ctrl-C, a
+    `pkill -f` or a scheduler's SIGTERM reaches the workers too, and one that died of it would
+    break the step the main process is finishing. Once the run has ended (`release`, success
+    or error) SIGTERM ends them again, since multiprocessing's exit terminates the daemon
+    workers left over (those an error's traceback still holds) and then waits for them."""
+
+    def __init__(self):
+        self._released = multiprocessing.Event()
+
+    def init_worker(self, worker_id: int = 0) -> None:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, self._on_sigterm)
+
+    def _on_sigterm(self, signum, frame) -> None:
+        if self._released.is_set():
+            signal.signal(signum, signal.SIG_DFL)
+            signal.raise_signal(signum)
+
+    def release(self) -> None:
+        self._released.set()

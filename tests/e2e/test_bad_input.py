@@ -13,6 +13,7 @@ import json
 import os
 import shutil
 import subprocess
+import sys
 import tarfile
 from pathlib import Path
 
@@ -456,9 +457,11 @@ def test_there_are_enough_cases():
     assert len(CASES) >= 40
 
 
-def test_a_crafted_target_pickle_is_refused_without_running(pristine, tmp_path, capsys):
-    """`sogt train --layout sopose` reads the dataset's pickles: one that names anything but
-    numpy's arrays stops the run with one line, and its code never runs."""
+def test_a_crafted_target_pickle_is_refused_without_running(pristine, tmp_path):
+    """`sogt train --layout sopose` reads the dataset's pickles in its loader workers: one
+    that names anything but numpy's arrays stops the run with one line and exit code 2, and
+    its code never runs. A command of its own, since the refusal is raised in a worker and
+    the process must still end (its worker held by the error's traceback until the exit)."""
     import pickle
 
     pytest.importorskip("torch")
@@ -470,12 +473,12 @@ def test_a_crafted_target_pickle_is_refused_without_running(pristine, tmp_path, 
     victims = sorted((t / "ds" / "train_pbr" / "xyz_crop").rglob("*.pkl"))
     for path in victims:
         path.write_bytes(pickle.dumps({"xyz_crop": Evil(t / PWNED), "xyxy": [0, 0, 1, 1]}))
-    with pytest.raises(SystemExit) as exc:
-        main(["train", "--data", str(t / "ds"), "--out", str(t / "run"), "--layout", "sopose", "--preset",
-              "cpu-mini", "--steps", "1", "--batch", "2", "--workers", "1"])
-    err = capsys.readouterr().err.strip()
+    done = subprocess.run([sys.executable, str(ROOT / "cli.py"), "train", "--data", str(t / "ds"), "--out",
+                           str(t / "run"), "--layout", "sopose", "--preset", "cpu-mini", "--steps", "1", "--batch",
+                           "2", "--workers", "1"], capture_output=True, text=True, timeout=240)
+    err = done.stderr.strip()
     last = err.splitlines()[-1]  # after the progress bar of the run it stopped
-    assert exc.value.code == 2 and "Traceback" not in err, err
+    assert done.returncode == 2 and "Traceback" not in err, err
     assert last.startswith("error: refused pickle") and "-xyz.pkl" in last and "posix.system" in last, err
     assert not (t / PWNED).exists()
 

@@ -13,7 +13,7 @@ torch = pytest.importorskip("torch")
 
 from conftest import ROOT  # noqa: E402
 from sogt.train.loop import TrainConfig, train  # noqa: E402
-from sogt.train.stop import stop_requests  # noqa: E402
+from sogt.train.stop import LoaderWorkers, stop_requests  # noqa: E402
 
 MINI = dict(preset="cpu-mini", batch=2, workers=0, augment=False, checkpoint_every=3, net={"in_res": 64})
 
@@ -28,6 +28,37 @@ def test_a_stop_signal_is_recorded_and_a_second_one_goes_through():
     assert signal.getsignal(signal.SIGINT) is before
     with stop_requests(enabled=False) as stop:
         assert signal.getsignal(signal.SIGTERM) is not stop._handle and stop.signal is None
+
+
+def _a_worker(workers, ready):
+    workers.init_worker(0)
+    ready.set()
+    while True:
+        time.sleep(0.05)
+
+
+def test_loader_workers_outlive_stop_signals_until_the_run_has_ended():
+    """A worker ignores SIGINT and SIGTERM during the run; after `release`, SIGTERM (what
+    multiprocessing's exit sends left-over daemon workers before it waits for them) ends it."""
+    import multiprocessing as mp
+
+    ctx = mp.get_context("fork")
+    workers, ready = LoaderWorkers(), ctx.Event()
+    worker = ctx.Process(target=_a_worker, args=(workers, ready), daemon=True)
+    worker.start()
+    try:
+        assert ready.wait(30)
+        for s in (signal.SIGINT, signal.SIGTERM):
+            os.kill(worker.pid, s)
+        worker.join(1.0)
+        assert worker.is_alive()
+        workers.release()
+        worker.terminate()
+        worker.join(30)
+        assert worker.exitcode == -signal.SIGTERM
+    finally:
+        if worker.is_alive():
+            worker.kill()
 
 
 def test_a_run_stopped_by_sigterm_checkpoints_its_step_and_resumes_exactly(rendered, tmp_path, monkeypatch):
