@@ -3,6 +3,7 @@ depends on: the tests need nothing outside the repository), small BOP datasets."
 
 from __future__ import annotations
 
+import multiprocessing
 import platform
 import hashlib
 from pathlib import Path
@@ -131,3 +132,16 @@ def another_cpu() -> dict:
         from numpy.core import _multiarray_umath as umath
     features = [f for f in umath.__cpu_dispatch__ if umath.__cpu_features__.get(f)]
     return {"OPENBLAS_CORETYPE": core, "NPY_DISABLE_CPU_FEATURES": " ".join(features)}
+
+
+def pytest_sessionfinish(session, exitstatus):
+    """Child processes still alive once the tests are done are a leak, and multiprocessing's
+    exit would wait for them (it did for a DataLoader worker, without end): fail and kill them."""
+    left = multiprocessing.active_children()
+    if left:
+        for process in left:
+            process.kill()
+            process.join(10)
+        names = ", ".join(f"{p.name} (pid {p.pid})" for p in left)
+        print(f"\nchild processes left alive by the tests, now killed: {names}")
+        session.exitstatus = pytest.ExitCode.TESTS_FAILED
