@@ -2,7 +2,9 @@
 
 A lock is a file held with flock(2): the kernel releases it when its process dies, so a
 killed run never leaves a stale lock behind, and the next run simply takes it. Linux maps
-flock onto NFS's own locks, so the locks hold across the machines of a cluster too.
+flock onto NFS's own locks, so the locks hold across the machines of a cluster too. A forked
+child (a DataLoader worker) closes its copies of the held locks: the lock is the process's
+that took it, so a child orphaned by a kill -9 cannot keep it from the next run.
 """
 
 from __future__ import annotations
@@ -19,6 +21,19 @@ try:
     import fcntl
 except ImportError:  # not POSIX: runs are not locked
     fcntl = None
+
+_held: set[int] = set()  # descriptors of the locks this process holds
+
+
+def _close_held_in_child() -> None:
+    for fd in _held:
+        with contextlib.suppress(OSError):
+            os.close(fd)
+    _held.clear()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_close_held_in_child)
 
 
 def _try_lock(path: Path, tries: int = 10, wait: bool = False) -> int | None:
@@ -81,6 +96,7 @@ def hold(path: str | os.PathLike, busy: str = "", wait: bool = False) -> Iterato
     fd = _try_lock(path, wait=wait)
     if fd is None:
         raise SogtError(busy.format(pid=holder(path) or "?"))
+    _held.add(fd)
     try:
         os.ftruncate(fd, 0)
         os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
@@ -88,4 +104,5 @@ def hold(path: str | os.PathLike, busy: str = "", wait: bool = False) -> Iterato
     finally:
         with contextlib.suppress(OSError):
             os.unlink(path)  # while still held, so nobody can take the removed file
+        _held.discard(fd)
         os.close(fd)

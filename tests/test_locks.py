@@ -1,6 +1,7 @@
 """sogt.locks: a held lock refuses a second holder (in this process or another), names the
 holder's pid, and is free again once its holder lets go or is killed."""
 
+import contextlib
 import os
 import subprocess
 import sys
@@ -87,3 +88,37 @@ def test_a_lock_file_without_a_pid_reads_as_question_mark(tmp_path):
                 pass
     finally:
         os.close(fd)
+
+
+# Holds the lock at argv[1], forks a child that outlives it (as a DataLoader worker orphaned
+# by a kill -9 does), prints the child's pid and waits to be killed.
+FORKING_HOLDER = """
+import os, sys, time
+from sogt.locks import hold
+with hold(sys.argv[1]):
+    child = os.fork()
+    if child == 0:
+        time.sleep(60)
+        os._exit(0)
+    print(child, flush=True)
+    sys.stdin.read()
+"""
+
+
+def test_a_forked_child_does_not_keep_the_lock_of_its_killed_parent(tmp_path):
+    path = tmp_path / "run.lock"
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    proc = subprocess.Popen([sys.executable, "-c", FORKING_HOLDER, str(path)], stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, env=env, text=True)
+    child = int(proc.stdout.readline())
+    try:
+        assert locks.holder(path) == str(proc.pid)
+        proc.kill()
+        proc.wait()
+        os.kill(child, 0)  # the orphan lives on
+        assert locks.holder(path) is None
+        with locks.hold(path):
+            assert locks.holder(path) == str(os.getpid())
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(child, 9)
