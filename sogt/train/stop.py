@@ -6,7 +6,9 @@ from __future__ import annotations
 
 import contextlib
 import multiprocessing
+import os
 import signal
+import sys
 import threading
 
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
@@ -51,14 +53,20 @@ class LoaderWorkers:
     `pkill -f` or a scheduler's SIGTERM reaches the workers too, and one that died of it would
     break the step the main process is finishing. Once the run has ended (`release`, success
     or error) SIGTERM ends them again, since multiprocessing's exit terminates the daemon
-    workers left over (those an error's traceback still holds) and then waits for them."""
+    workers left over (those an error's traceback still holds) and then waits for them.
+    A worker whose run was killed outright (kill -9, the OOM killer) is killed with it: torch's
+    workers would otherwise wait for ever on a queue no one reads."""
 
     def __init__(self):
         self._released = multiprocessing.Event()
+        self._run_pid = os.getpid()
 
     def init_worker(self, worker_id: int = 0) -> None:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         signal.signal(signal.SIGTERM, self._on_sigterm)
+        _die_with_parent()
+        if os.getppid() != self._run_pid:  # the run died before the line above
+            os._exit(1)
 
     def _on_sigterm(self, signum, frame) -> None:
         if self._released.is_set():
@@ -67,3 +75,15 @@ class LoaderWorkers:
 
     def release(self) -> None:
         self._released.set()
+
+
+def _die_with_parent() -> None:
+    """SIGKILL this process when its parent dies (Linux's PR_SET_PDEATHSIG; elsewhere nothing)."""
+    if not sys.platform.startswith("linux"):
+        return
+    import ctypes
+
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass

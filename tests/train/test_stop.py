@@ -61,6 +61,56 @@ def test_loader_workers_outlive_stop_signals_until_the_run_has_ended():
             worker.kill()
 
 
+KILLED_RUN = """
+import multiprocessing as mp, signal, sys, time
+sys.path.insert(0, {root!r})
+from sogt.train.stop import LoaderWorkers
+
+def work(workers):
+    workers.init_worker()
+    time.sleep(600)
+
+if __name__ == "__main__":
+    worker = mp.get_context("fork").Process(target=work, args=(LoaderWorkers(),), daemon=True)
+    worker.start()
+    print(worker.pid, flush=True)
+    time.sleep(600)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
+def test_a_worker_dies_with_its_run_killed_outright(tmp_path):
+    """kill -9 of the run: its worker, which ignores SIGTERM, is killed too (orphaned, torch's
+    workers had slept on for ever, holding the run's files)."""
+
+    script = tmp_path / "run.py"
+    script.write_text(KILLED_RUN.format(root=str(ROOT)))
+    run = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True)
+    worker_pid = None
+    try:
+        worker_pid = int(run.stdout.readline())
+        time.sleep(0.5)  # the worker is past init_worker
+        os.kill(run.pid, signal.SIGKILL)
+        run.wait(30)
+        deadline = time.monotonic() + 30
+        while _alive(worker_pid) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not _alive(worker_pid)
+    finally:
+        run.kill()
+        if worker_pid is not None and _alive(worker_pid):
+            os.kill(worker_pid, signal.SIGKILL)
+
+
+def _alive(pid: int) -> bool:
+    """Whether pid runs (a zombie, dead but not yet reaped by init, does not)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
 def test_a_run_stopped_by_sigterm_checkpoints_its_step_and_resumes_exactly(rendered, tmp_path, monkeypatch):
     """SIGTERM during step 5 of 7 (checkpoints every 3): the run ends step 5, writes last.pt at
     step 5 (not 3) and says so; resumed, it ends with the weights of a run never stopped."""
