@@ -71,7 +71,7 @@ def targets(dataset_dir, split, objects, layout, workers, resume, models_dir, sc
 
     # The workers start booting first; the job's modules load meanwhile.
     with targets_pool(workers, variant) if workers > 1 else contextlib.nullcontext() as pool:
-        from .jobs.targets import run_targets
+        from .jobs.targets import UNREADABLE, file_errors, run_targets
 
         report = run_targets(dataset_dir, split, workers, pool=pool, obj_ids=_ids(objects), layout=layout, resume=resume,
                              models_dir=models_dir, scale=scale, variant=variant, dtype=dtype, max_images=max_images,
@@ -82,11 +82,19 @@ def targets(dataset_dir, split, objects, layout, workers, resume, models_dir, sc
     if report.low_iou:
         click.echo(f"warning: {len(report.low_iou)} instances whose cast silhouette disagrees with the "
                    f"dataset's mask (IoU < 0.9): wrong poses, models or units? See targets_report.json", err=True)
-    if report.errors:
-        e = report.errors[0]
-        click.echo(f"error: {len(report.errors)} instances got no target because their pose contradicts the "
+    unreadable = file_errors(report.errors)
+    if unreadable:
+        first = next(e for e in unreadable if "another mask" not in e["problem"])["problem"][len(UNREADABLE):]
+        images = len({(e["scene_id"], e["im_id"]) for e in unreadable})
+        click.echo(f"error: {len(unreadable)} instances of {images} images got no target because a mask of their "
+                   f"image cannot be read (first: {first}); restore it, then run again with --resume", err=True)
+    contradicted = [e for e in report.errors if e not in unreadable]
+    if contradicted:
+        e = contradicted[0]
+        click.echo(f"error: {len(contradicted)} instances got no target because their pose contradicts the "
                    f"dataset's mask_visib (first: scene {e['scene_id']} image {e['im_id']} gt {e['gt_id']}: "
                    f"{e['problem']}); see targets_report.json", err=True)
+    if report.errors:
         sys.exit(1)
 
 

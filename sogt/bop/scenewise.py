@@ -94,17 +94,21 @@ def image_size(dataset_dir: str | Path, scene: "SceneReader | None" = None) -> t
             raise SogtError(f"{cam}: gives one of width and height, not both")
         if info.width is not None:
             return info.width, info.height
-    if scene is not None:
-        for sub in (*paths.RGB_DIRS, paths.DEPTH_DIR, *paths.MASK_KINDS):
-            files = sorted((scene.path / sub).glob("*.*")) if (scene.path / sub).is_dir() else []
-            if files:
-                try:
-                    props = iio.improps(regular_file(files[0], "image", MAX_IMAGE_BYTES))
-                except SogtError:
-                    raise
-                except Exception:
-                    raise SogtError(f"cannot read image {files[0]}") from None
-                return tuple(records.IMAGE_SIZE.convert([int(props.shape[1]), int(props.shape[0])], str(files[0])))
+    if scene is not None and scene.im_ids:
+        # The first image's own files by their BOP names: a folder's first file may be a
+        # stray one (.DS_Store, a macOS ._ copy, a note).
+        im_id = scene.im_ids[0]
+        files = [paths.find_rgb(scene.path, im_id), paths.depth_path(scene.path, im_id)] + [
+            paths.mask_path(scene.path, im_id, ins.gt_id, kind)
+            for kind in paths.MASK_KINDS for ins in scene.frame(im_id).instances]
+        for path in (f for f in files if f is not None and f.is_file()):
+            try:
+                props = iio.improps(regular_file(path, "image", MAX_IMAGE_BYTES))
+            except SogtError:
+                raise
+            except Exception:
+                raise SogtError(f"cannot read image {path}") from None
+            return tuple(records.IMAGE_SIZE.convert([int(props.shape[1]), int(props.shape[0])], str(path)))
     raise SogtError(f"cannot tell the image size: no {cam} with width/height and no images")
 
 
@@ -234,10 +238,10 @@ def read_mask(path: Path, size: tuple[int, int] | None = None) -> np.ndarray:
             image = np.asarray(im)
     except Exception:
         raise SogtError(f"cannot read mask {path}") from None
-    if image.ndim == 3:
-        image = image[..., 0]
-    if size is not None and image.shape != (size[1], size[0]):
+    if size is not None and image.shape[:2] != (size[1], size[0]):
         raise SogtError(f"mask {path} is {image.shape[1]}x{image.shape[0]}, the images are {size[0]}x{size[1]}")
+    if image.ndim == 3:  # colour: a pixel is inside when any colour channel is (alpha aside)
+        return (image[..., :3 if image.shape[2] >= 3 else 1] > 0).any(axis=2)
     return image > 0
 
 

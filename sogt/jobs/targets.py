@@ -72,6 +72,16 @@ def frame_targets(caster, frame, obj_ids, width, height, visib_masks=None, full_
     return list(zip(chosen, gt.targets))
 
 
+# How an error that is a file's, not a pose's, begins (`file_errors`).
+UNREADABLE = "unreadable: "
+
+
+def file_errors(errors: list) -> list:
+    """The report's error entries of images with a mask that cannot be read (the others are
+    poses that contradict the masks)."""
+    return [e for e in errors if e["problem"].startswith(UNREADABLE)]
+
+
 def judge(instance, target, visib_mask) -> str | None:
     """Why a target must not be kept (the pose contradicts the dataset's visible mask), or None.
 
@@ -180,17 +190,18 @@ def _process(task: TargetTask) -> TargetResult:
     known = set(_worker["caster"].obj_ids)
     sel = [i for i in frame.instances if i.obj_id in known and (task.obj_ids is None or i.obj_id in task.obj_ids)]
     result = TargetResult(frame.scene_id, im_id)
-    masks = {}
-    try:
-        for kind in task.mask_kinds:
-            masks[kind] = {i.gt_id: read_mask(paths.mask_path(task.scene_dir, im_id, i.gt_id, kind), task.image_wh)
-                           for i in sel}
-    except SogtError as exc:
-        # A mask whose header read well but whose data is broken: the image's instances
-        # are errors, the run goes on (their targets are left as they were).
-        result.errors = [{"scene_id": frame.scene_id, "im_id": im_id, "gt_id": i.gt_id, "obj_id": i.obj_id,
-                          "problem": str(exc)} for i in sel]
-        return result
+    masks = {kind: {} for kind in task.mask_kinds}
+    for kind, ins in ((kind, ins) for kind in task.mask_kinds for ins in sel):
+        path = paths.mask_path(task.scene_dir, im_id, ins.gt_id, kind)
+        try:
+            masks[kind][ins.gt_id] = read_mask(path, task.image_wh)
+        except SogtError as exc:
+            # A mask whose header read well but whose data is broken: no instance of the image
+            # gets a target (their earlier ones stay), the run goes on, --resume redoes it.
+            result.errors = [{"scene_id": frame.scene_id, "im_id": im_id, "gt_id": i.gt_id, "obj_id": i.obj_id,
+                              "problem": UNREADABLE + (str(exc) if i is ins else f"another mask of its image, {path.name}")}
+                             for i in sel]
+            return result
     visib, full = masks.get(paths.MASK_VISIB), masks.get(paths.MASK_FULL)
     keep = []
     for ins, tg in frame_targets(_worker["caster"], frame, task.obj_ids, *task.image_wh, visib, full):
@@ -347,7 +358,13 @@ def _plan(dataset_dir: Path, split: str, cfg: TargetsSettings, workers: int, sho
     missing = sorted((used if wanted is None else used & wanted) - available)
     if missing:
         raise SogtError(f"scene_gt references obj_id {', '.join(map(str, missing))} with no model in {models_dir}")
-    use_masks = all(s.has_masks(paths.MASK_VISIB) for s in scenes.values())
+    with_masks = [s for s in scenes.values() if s.has_masks(paths.MASK_VISIB)]
+    if with_masks and len(with_masks) < len(scenes):
+        lacking = next(s for s in scenes.values() if not s.has_masks(paths.MASK_VISIB))
+        raise SogtError(f"scene {lacking.path} has no {paths.MASK_VISIB}/ but {len(with_masks)} other scenes have one "
+                        f"(an unfinished download or extraction?): visibility would come from the masks in some "
+                        f"scenes and from the first hit among the GT instances in others; complete it, or move it out")
+    use_masks = bool(with_masks)
     # Without masks all GT objects occlude, so all their models are needed.
     model_ids = sorted(used & available) if not use_masks or wanted is None else sorted(used & wanted)
     if not model_ids:

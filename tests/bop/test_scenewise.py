@@ -148,6 +148,22 @@ def test_masks_of_another_size_or_not_images_are_refused(tmp_path):
     np.testing.assert_array_equal(read_mask(bmp), mask[..., 0] > 0)
 
 
+def test_a_colour_mask_is_inside_where_any_colour_channel_is(tmp_path):
+    """Against a per-pixel rule: inside where R, G or B is non-zero, whatever the alpha (a
+    mask drawn in green alone read as empty when only the first channel counted)."""
+    rng = np.random.default_rng(0)
+    pixels = rng.integers(0, 2, (6, 7, 4), dtype=np.uint8) * rng.integers(1, 256, (6, 7, 4), dtype=np.uint8)
+    for channels in (3, 4):
+        path = tmp_path / f"m{channels}.png"
+        iio.imwrite(path, pixels[..., :channels])
+        want = np.array([[any(pixels[y, x, c] for c in range(3)) for x in range(7)] for y in range(6)])
+        np.testing.assert_array_equal(read_mask(path), want)
+    green = np.zeros((6, 7, 3), np.uint8)
+    green[2:4, 1:5, 1] = 255
+    iio.imwrite(tmp_path / "g.png", green)
+    assert read_mask(tmp_path / "g.png").sum() == 8
+
+
 @pytest.mark.filterwarnings("ignore::DeprecationWarning")  # imageio's plugins, tried on the garbage bytes
 def test_read_rgb_grey_alpha_and_sixteen_bit(tmp_path):
     grey = np.arange(12, dtype=np.uint8).reshape(3, 4) * 20
@@ -174,6 +190,9 @@ def test_rgb_file_and_image_size(tmp_path):
     assert rgb_file(sdir, 2) == paths.rgb_path(sdir, 2, "png")
     ds = tmp_path / "ds"
     assert image_size(ds, scene) == (W, H)  # from the first image: no camera.json
+    for stray in (".DS_Store", "._000002.png", "0_notes.txt"):  # sorted before the image
+        (paths.rgb_path(sdir, 2, "png").parent / stray).write_bytes(b"\0\5Mac OS X junk")
+    assert image_size(ds, scene) == (W, H)
     with pytest.raises(SogtError, match="cannot tell the image size"):
         image_size(ds)
     records.CAMERA.write(ds / paths.CAMERA, records.camera_file(K, 640, 480, 1.0))

@@ -19,6 +19,7 @@ from sogt.bop.paths import q0_pkl_path, target_exr_path, xyz_pkl_path
 from sogt.bop.sopose import read_pickle
 from sogt.bop.targets_exr import read_target_exr
 from sogt.catalog import load_object_set
+from sogt.errors import SogtError
 from sogt.jobs.check import run_check
 from sogt.jobs.targets import run_targets
 from sogt.testing import make_bop_dataset
@@ -226,9 +227,28 @@ def test_a_mask_broken_past_its_header_is_an_error_and_the_run_goes_on(demo_data
     with pytest.raises(SystemExit) as exc:
         main(["targets", str(root)])
     assert exc.value.code == 1
+    err = capsys.readouterr().err
+    assert f"a mask of their image cannot be read (first: cannot read mask {mask})" in err and "pose" not in err
     report = json.loads((root / "train_pbr" / "targets_report.json").read_text())
-    assert {e["im_id"] for e in report["errors"]} == {1} and "cannot read mask" in report["errors"][0]["problem"]
+    assert {e["im_id"] for e in report["errors"]} == {1}
+    problems = {e["gt_id"]: e["problem"] for e in report["errors"]}
+    assert problems.pop(0) == f"unreadable: cannot read mask {mask}"
+    assert set(problems.values()) == {"unreadable: another mask of its image, 000001_000000.png"}
     assert report["images"] == 6 and report["instances"] > 20
+
+
+def test_a_split_whose_scenes_disagree_on_having_masks_is_refused(demo_dataset, tmp_path):
+    """One scene without mask_visib/ (an unfinished extraction): the other scenes' visibility
+    must not silently fall back to the first hit, which misses the distractors' occlusion."""
+    root = tmp_path / "ds"
+    shutil.copytree(demo_dataset, root)
+    scenes = sorted(p for p in (root / "train_pbr").iterdir() if p.is_dir())
+    assert len(scenes) >= 2
+    shutil.rmtree(scenes[-1] / "mask_visib")
+    before = sorted(p.relative_to(root) for p in root.rglob("*"))
+    with pytest.raises(SogtError, match=f"scene {scenes[-1]} has no mask_visib/ but {len(scenes) - 1} other"):
+        run_targets(root, "train_pbr", show_progress=False)
+    assert sorted(p.relative_to(root) for p in root.rglob("*")) == before
 
 
 def test_silhouette_check_sampling(demo_dataset, tmp_path):
