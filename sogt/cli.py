@@ -236,12 +236,15 @@ def _per_preset(field: str) -> str:
     def shown(d):
         if field == "lr" and d.lr_long is not None:
             return f"{d.lr:g}, {d.lr_long:g} beyond {d.long_run:,} steps"
-        if field == "jitter_floor":
-            return "the augmentation's" if d.jitter_floor <= 0 else f"the augmentation's, at least {d.jitter_floor:g}"
         if field != "augment_full_at":
             return f"{getattr(d, field):g}"
         return "1" if d.augment_full_at <= 0 else f"steps/{d.augment_full_at:,}, at most 1"
-    return "; ".join(f"{name} {shown(d)}" for name, d in TRAIN_DEFAULTS.items())
+    return "; ".join(f"{name}: {shown(d)}" for name, d in TRAIN_DEFAULTS.items())
+
+
+def _jitter_default() -> str:
+    floors = [f"at least {d.jitter_floor:g} for {name}" for name, d in TRAIN_DEFAULTS.items() if d.jitter_floor > 0]
+    return "the augmentation strength" + (f" (without --augment, {', '.join(floors)})" if floors else "")
 
 
 @cli.command()
@@ -264,7 +267,7 @@ def _per_preset(field: str) -> str:
 @click.option("--augment", type=float, default=None, help="Augmentation strength from 0 (none) to 1 (GDR-Net's DZI jitter, "
               f"backgrounds, colour, inversion, dropout) [default: {_per_preset('augment_full_at')}].")
 @click.option("--jitter", type=float, default=None, help="Strength of DZI's box jitter alone, from 0 (centred crops) to 1 "
-              f"(GDR-Net's 25% shift and scale) [default: --augment's if given, else {_per_preset('jitter_floor')}].")
+              f"(GDR-Net's 25% shift and scale) [default: {_jitter_default()}].")
 @click.option("--loss-mask", type=click.Choice(LOSS_MASKS), default=DEFAULT_LOSS_MASK, show_default=True,
               help="The mask the xyz and region losses weigh: full (SO-Pose's, also behind occluders) or visible.")
 @click.option("--steps", type=int, default=10000, show_default=True,
@@ -312,7 +315,9 @@ def train(data, out, objects, split, scenes, val_scenes, layout, preset, batch, 
         click.echo(f"stopped by {report['stopped']} at step {report['steps']} of {cfg.steps}; {report['checkpoint']} "
                    f"holds it: add --resume to go on", err=True)
         sys.exit(128 + signal.Signals[report["stopped"]].value)
-    click.echo(f"{report['steps']} steps in {report['seconds']:.1f} s; last loss {report['last'].get('loss', float('nan')):.4f}; "
+    done = (f"{report['steps']} steps" if report["resumed_at"] is None else
+            f"steps {report['resumed_at']} to {report['steps']} ({report['steps'] - report['resumed_at']} in this run)")
+    click.echo(f"{done} in {report['seconds']:.1f} s; last loss {report['last'].get('loss', float('nan')):.4f}; "
                f"checkpoint {report['checkpoint']}")
     if report["best"]:
         b = report["best"]

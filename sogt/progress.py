@@ -10,11 +10,12 @@ import threading
 from tqdm import tqdm
 
 
-def progress(total: int, desc: str, enabled: bool = True, unit: str = "img"):
-    """A tqdm bar counting `unit`s, showing rate and ETA; silent when not enabled."""
+def progress(total: int, desc: str, enabled: bool = True, unit: str = "img", initial: int = 0):
+    """A tqdm bar counting `unit`s, showing rate and ETA; silent when not enabled. initial:
+    units done before (a resumed run), which count towards the total but not the rate."""
     return tqdm(
         total=total, desc=desc, unit=unit, disable=not enabled, file=sys.stderr,
-        dynamic_ncols=True, smoothing=0.1,
+        dynamic_ncols=True, smoothing=0.1, initial=initial,
     )
 
 

@@ -40,3 +40,14 @@ def test_without_a_count_follow_does_nothing_and_a_disabled_bar_is_silent(capsys
     shown.close()
     err = capsys.readouterr().err
     assert "shown" in err and "4/4" in err and "step/s" in err  # rate and count, per unit
+
+
+def test_a_resumed_bar_rates_only_the_units_of_this_run():
+    """100 steps done before, 2 now in 0.2 s: 10 steps/s and 0.8 s left, not the 510 steps/s
+    that counting the resumed steps as just done gives."""
+    bar = progress(110, "resumed", unit="step", initial=100)
+    bar.fp = io.StringIO()
+    bar.update(2)
+    shown = bar.format_meter(**{**bar.format_dict, "elapsed": 0.2, "rate": None})
+    assert bar.n == 102 and "10.00step/s" in shown and "<00:00" in shown, shown
+    bar.close()

@@ -83,6 +83,12 @@ def available_obj_ids(models_dir: str | Path) -> list[int]:
     return _ids_in_dir(models_dir)
 
 
+def models_listing(models_dir: str | Path) -> str:
+    """Where `available_obj_ids` reads a models folder's obj_ids from, for messages."""
+    info_path = Path(models_dir) / paths.MODELS_INFO
+    return str(info_path) if info_path.exists() else f"the obj_XXXXXX meshes in {models_dir}"
+
+
 def check_scale(scale: float) -> None:
     if not (isinstance(scale, (int, float)) and math.isfinite(scale) and scale > 0):
         raise SogtError(f"--scale must be a positive number, not {scale}")

@@ -24,7 +24,7 @@ from .. import locks, manifest
 from ..bop import paths, records
 from ..bop.scenewise import Frame, SceneReader, image_size, list_scene_dirs, mask_size, read_mask, split_dir
 from ..bop.targets_out import remove_targets, write_targets
-from ..catalog.objectset import available_obj_ids, load_models_dir
+from ..catalog.objectset import available_obj_ids, load_models_dir, models_listing
 from ..errors import SogtError, check_at_least
 from ..fileio import ensure_writable_dir, remove_stale_temporaries
 from ..gt.frame import frame_gt
@@ -265,6 +265,8 @@ def _previous_report(path: Path, settings: dict) -> tuple[dict, set]:
     """The entries of an earlier run's report, keyed by (scene_id, im_id), and the images it
     holds the outcome of, if its settings are this run's; SogtError if they are not."""
     recorded = records.TARGETS_REPORT.read(path)
+    if "layout" not in recorded.settings:  # reports before 2026-12-24 did not record it
+        settings = {k: v for k, v in settings.items() if k != "layout"}
     found = manifest.differences(recorded.settings, settings)
     if found:
         raise SogtError(f"{path.parent} holds targets made with other settings: {manifest.summary(found)}; "
@@ -357,7 +359,8 @@ def _plan(dataset_dir: Path, split: str, cfg: TargetsSettings, workers: int, sho
                             f"{', '.join(map(str, sorted(available)))})")
     missing = sorted((used if wanted is None else used & wanted) - available)
     if missing:
-        raise SogtError(f"scene_gt references obj_id {', '.join(map(str, missing))} with no model in {models_dir}")
+        raise SogtError(f"scene_gt references obj_id {', '.join(map(str, missing))}, which "
+                        f"{models_listing(models_dir)} does not list")
     with_masks = [s for s in scenes.values() if s.has_masks(paths.MASK_VISIB)]
     if with_masks and len(with_masks) < len(scenes):
         lacking = next(s for s in scenes.values() if not s.has_masks(paths.MASK_VISIB))
@@ -375,7 +378,7 @@ def _plan(dataset_dir: Path, split: str, cfg: TargetsSettings, workers: int, sho
     image_wh = image_size(dataset_dir, next(iter(scenes.values())))
     visibility = "mask_visib files" if use_masks else "first hit among the GT instances (the split has no mask_visib)"
     settings = manifest.normalised({
-        "scale": float(scale), "visibility": paths.MASK_VISIB if use_masks else "first_hit",
+        "layout": layout, "scale": float(scale), "visibility": paths.MASK_VISIB if use_masks else "first_hit",
         "models": {str(i): objects[i].digest() for i in model_ids},
         **({"exr_dtype": dtype} if paths.has_exr(layout) else {}),
     })

@@ -391,7 +391,8 @@ def trim_log(log_path: Path, step: int) -> None:
 
 def train(cfg: TrainConfig, resume: bool = False, show_progress: bool = True, log_every: int = 10,
           held_out=None) -> dict:
-    """Train; returns {"steps", "seconds", "last": {term: value}, "checkpoint", "best",
+    """Train; returns {"steps", "resumed_at" (the step a resumed run went on from, else None),
+    "seconds" (this run's), "last": {term: value}, "checkpoint", "best",
     "stopped"}: the name of the signal (SIGINT, SIGTERM) that stopped the run at "steps" with a
     checkpoint there, else None (`stop`; one process only). A run
     folder that holds a checkpoint is continued only with resume=True, and by one process at a
@@ -491,8 +492,7 @@ def _train(cfg: TrainConfig, resume: bool, show_progress: bool, log_every: int, 
     log_file = open(log_path, "a", newline="") if rank == 0 else None
     events = EventLog(out, step + 1 if state is not None else None) if rank == 0 else None
     writer = None
-    bar = progress(cfg.steps, "train", show_progress and rank == 0, unit="step")
-    bar.update(step)
+    bar = progress(cfg.steps, "train", show_progress and rank == 0, unit="step", initial=step)
     t0, step0, last, stopped = time.perf_counter(), step, {}, None
 
     def checkpoint() -> None:
@@ -602,7 +602,8 @@ def _train(cfg: TrainConfig, resume: bool, show_progress: bool, log_every: int, 
             log_file.close()
         if events is not None:
             events.close()
-    return {"steps": step, "seconds": time.perf_counter() - t0, "last": last, "checkpoint": str(ckpt_path),
+    return {"steps": step, "resumed_at": step0 if state is not None else None, "seconds": time.perf_counter() - t0,
+            "last": last, "checkpoint": str(ckpt_path),
             "best": best, "stopped": stopped}
 
 

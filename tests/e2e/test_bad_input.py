@@ -283,7 +283,7 @@ CASES = [
     ("models_info lacks size_x", ["targets", DS], set_info(lambda e: e.pop("size_x")), r"models_info\.json obj 5: lacks size_x"),
     ("models_info bad symmetry", ["targets", DS], set_info(lambda e: e.__setitem__("symmetries_discrete", [[1, 0, 0]])), r"models_info\.json obj 5 symmetries_discrete"),
     ("unknown obj_id", ["targets", DS, "--objects", "99"], None, r"unknown obj_id 99"),
-    ("obj_id without model", ["targets", DS], set_gt("obj_id", 77), r"obj_id 77 with no model in .*models"),
+    ("obj_id without model", ["targets", DS], set_gt("obj_id", 77), r"obj_id 77, which .*models/models_info.json does not list"),
     # --- scene_gt / scene_camera / camera.json ----------------------------------------
     ("singular K", ["targets", DS], set_cam("cam_K", [0.0] * 9), r"scene_camera\.json image 1: camera K is singular"),
     ("cam_K as a string", ["targets", DS], set_cam("cam_K", "572 0 325 0 573 242 0 0 1"), r"scene_camera\.json image 1 cam_K: expected a list, got a string"),
@@ -318,6 +318,7 @@ CASES = [
     ("targets --variant bogus", ["targets", DS, "--variant", "bogus"], None, r"unknown variant 'bogus'"),
     ("targets --silhouette-every -1", ["targets", DS, "--silhouette-every", "-1"], None, r"--silhouette-every"),
     ("targets --resume with another dtype", ["targets", DS, "--resume", "--dtype", "float16"], targets_then(None), r"other settings: exr_dtype: 'float32' there, 'float16' now"),
+    ("targets --resume with another layout", ["targets", DS, "--resume", "--layout", "sopose"], targets_then(None), r"other settings: .*layout: 'sogt' there, 'sopose' now"),
     ("targets --resume, report truncated", ["targets", DS, "--resume"], targets_then(lambda t: (t / "ds/train_pbr/targets_report.json").write_text("{")), r"malformed JSON in .*targets_report\.json"),
     # --- render ------------------------------------------------------------------------------
     ("render --variant bogus", ["render", "--out", OUT, "--variant", "bogus"], None, r"unknown variant 'bogus'"),

@@ -167,3 +167,4 @@ def test_ctrl_c_on_the_cli_with_loader_workers(rendered, tmp_path):
     done = subprocess.run(args[:-6] + ["--steps", str(step + 2), "--resume"], capture_output=True, text=True, timeout=240)
     assert done.returncode == 0, done.stderr[-2000:]
     assert torch.load(run / "last.pt", weights_only=True)["step"] == step + 2
+    assert done.stdout.startswith(f"steps {step} to {step + 2} (2 in this run) in ")
