@@ -53,7 +53,7 @@ def main():
         if data is None:  # the command of docs/training.md: the default render, duck only
             data = tmp / "duck"
             run_render(data, objects="demo", obj_ids=[1], n=25, seed=2, show_progress=False)
-        print(f"{'steps':>6} {'minutes':>8} {'median rot':>11} {'median trans':>13} {'ADD(-S) 0.1d':>13} {'AR':>6}"
+        print(f"{'steps':>6} {'minutes':>8} {'median rot':>11} {'median trans':>13} {'ADD(-S) 0.1d':>13} {'MSSD, MSPD AR':>14}"
               "   in exact boxes (gate 2's protocol)", flush=True)
         for steps in args.steps:
             run = tmp / f"run{steps}{arm}"
@@ -65,7 +65,7 @@ def main():
             s = score_results(estimates, data, "train_pbr", use_vsd=False)["overall"]
             exact = pose_figures(gt_box_pose_errors(run / "last.pt", data, "train_pbr", [0]))
             print(f"{steps:>6} {minutes:>8.1f} {s['median_re_deg']:>10.1f}° {s['median_te_mm']:>10.1f} mm "
-                  f"{100 * s['ADD(-S)_0.1d']:>12.1f}% {100 * s['AR']:>6.1f}   {exact['rot_deg']:.1f}°, "
+                  f"{100 * s['ADD(-S)_0.1d']:>12.1f}% {50 * (s['AR_MSSD'] + s['AR_MSPD']):>14.1f}   {exact['rot_deg']:.1f}°, "
                   f"{exact['t_mm']:.1f} mm, {100 * exact['add_01d']:.1f}%", flush=True)
 
 

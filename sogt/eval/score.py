@@ -196,8 +196,8 @@ def summarise(flags: dict, add_s: list, add_ms: list, has_vsd: bool, re_deg: lis
     out["AR_VSD"] = mean("vsd@") if has_vsd else float("nan")
     out["AR_MSSD"] = mean("mssd@")
     out["AR_MSPD"] = mean("mspd@")
-    parts = [out["AR_MSSD"], out["AR_MSPD"]] + ([out["AR_VSD"]] if has_vsd else [])
-    out["AR"] = float(np.mean(parts))
+    # BOP's AR is the mean of all three: without VSD there is none to compare with.
+    out["AR"] = float(np.mean([out["AR_VSD"], out["AR_MSSD"], out["AR_MSPD"]])) if has_vsd else float("nan")
     out["instances"] = len(add_s)
     out["estimated"] = int(np.isfinite(add_ms).sum())
     out["median_re_deg"] = float(np.median(re_deg)) if re_deg else float("nan")
@@ -311,8 +311,8 @@ n: the GT instances scored (visib_fract >= 0.1, as BOP scores them); est: how ma
 ADD(-S) 0.02d 0.05d 0.1d: % of instances within that fraction of the object's diameter (ADD-S
   for objects with symmetries); 2°2cm, 5°5cm: % within both the angle and the distance.
 AUC-S, AUC: area under the accuracy curve of ADD-S and ADD(-S) from 0 to 10 cm, in %.
-VSD, MSSD, MSPD: the BOP challenge's average recalls of each error, in % (VSD - when skipped);
-  AR: their mean.
+VSD, MSSD, MSPD: the BOP challenge's average recalls of each error, in %; AR: their mean, the
+  BOP challenge's score (VSD and AR - when VSD is skipped).
 rot °, trans mm: median rotation and translation errors of the matched estimates (inf when
   most instances have none); chance is {M.RANDOM_ROTATION_MEDIAN_DEG:.0f}°, the median angle of a random rotation."""
 

@@ -35,7 +35,7 @@ def test_gt_poses_in_the_gt_boxes_score_every_recall_at_100_percent(tmp_path):
     assert faint_beside_seen, "the case needs faint instances beside seen ones of their object"
     scores = score_results(estimates, root, "train_pbr", use_vsd=False)
     recalls = {k: v for k, v in scores["overall"].items()
-               if k not in ("instances", "estimated", "median_re_deg", "median_te_mm", "AR_VSD")}
+               if k not in ("instances", "estimated", "median_re_deg", "median_te_mm", "AR_VSD", "AR")}
     assert scores["overall"]["estimated"] == scores["overall"]["instances"]
     assert scores["overall"]["median_re_deg"] < 1e-3 and scores["overall"]["median_te_mm"] < 1e-3
     assert recalls and all(v == 1.0 for v in recalls.values()), recalls

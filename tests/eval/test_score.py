@@ -124,7 +124,7 @@ def test_recalls_equal_bop_toolkit_s_definitions(tiny):
         for key, value in want.items():
             assert got[key] == pytest.approx(value, abs=1e-12), key
         assert 0 < want["AR_MSSD"] < 1 and 0 < want["AR_MSPD"] < 1 and 0 < want["5deg5cm"] < 1
-        assert got["AR"] == pytest.approx((want["AR_MSSD"] + want["AR_MSPD"]) / 2) and np.isnan(got["AR_VSD"])
+        assert np.isnan(got["AR"]) and np.isnan(got["AR_VSD"])  # BOP's AR needs all three
 
 
 def test_perfect_estimates_score_1_and_shifted_ones_less(tiny):
