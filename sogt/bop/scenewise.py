@@ -11,6 +11,7 @@ writes anything.
 from __future__ import annotations
 
 import io
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -19,7 +20,7 @@ import numpy as np
 from PIL import Image
 
 from ..camera import check_intrinsics, check_pose, check_poses
-from ..errors import SogtError
+from ..errors import SogtError, SogtWarning
 from ..fileio import MAX_IMAGE_BYTES, read_bytes, regular_file
 from . import paths, records
 from .records import GtInfo
@@ -83,6 +84,31 @@ def list_scene_dirs(split_path: str | Path) -> list[Path]:
         p for p in split_path.iterdir()
         if p.is_dir() and paths.is_scene_name(p.name) and (p / paths.SCENE_GT).exists()
     )
+
+
+def scene_dirs(split_path: str | Path, wanted: list[int] | None = None, option: str = "--scenes") -> list[Path]:
+    """The scene folders a job reads: `list_scene_dirs`, only those whose ids are in `wanted`
+    (None: all). SogtError, naming `option`, for a wanted scene the split lacks; a SogtWarning
+    names the folders that look like scenes but are not read (a name of other than six digits,
+    or no scene_gt.json), which a job would otherwise leave out without a word."""
+    split_path = Path(split_path)
+    found = list_scene_dirs(split_path)
+    read = set(found)
+    skipped = sorted(p.name + (" (no scene_gt.json)" if paths.is_scene_name(p.name) else " (not six digits)")
+                     for p in split_path.iterdir()
+                     if p.is_dir() and p not in read and (p.name.isdigit() or (p / paths.SCENE_GT).exists()))
+    if skipped:
+        more = f" and {len(skipped) - 3} more" if len(skipped) > 3 else ""
+        warnings.warn(f"{split_path}: not read as scene folders: {', '.join(skipped[:3])}{more}", SogtWarning,
+                      stacklevel=2)
+    if wanted is None:
+        return found
+    ids = [int(p.name) for p in found]
+    missing = sorted(set(wanted) - set(ids))
+    if missing:
+        shown = ", ".join(map(str, ids[:8])) + (", ..." if len(ids) > 8 else "")
+        raise SogtError(f"{option} {missing[0]}: no scene {missing[0]:06d} in {split_path} (found: {shown or 'none'})")
+    return [p for p, i in zip(found, ids) if i in set(wanted)]
 
 
 def image_size(dataset_dir: str | Path, scene: "SceneReader | None" = None) -> tuple[int, int]:

@@ -14,7 +14,7 @@ import time
 import numpy as np
 import torch
 
-from ..bop.scenewise import SceneReader, list_scene_dirs, read_rgb, rgb_file, split_dir
+from ..bop.scenewise import SceneReader, scene_dirs, read_rgb, rgb_file, split_dir
 from ..errors import SogtError
 from ..schema import Finite, Id, OpenRecord, Schema, numbers
 from ..gt.dzi import zoom_box
@@ -113,8 +113,7 @@ def predict_net(net, obj_ids: list[int], data_dir, split: str, listed=None, seed
     training = net.training
     net.eval()
     split_path = split_dir(data_dir, split)
-    scenes = {int(p.name): SceneReader(p) for p in list_scene_dirs(split_path)
-              if scenes is None or int(p.name) in scenes}
+    scenes = {int(p.name): SceneReader(p) for p in scene_dirs(split_path, scenes)}
     boxes = detection_boxes(scenes, obj_ids, listed, seed)
     res_in, res_out = net.cfg.in_res, net.cfg.out_res
     out: list[Estimate] = []

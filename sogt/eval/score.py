@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from ..bop import paths
-from ..bop.scenewise import SceneReader, image_size, list_scene_dirs, split_dir
+from ..bop.scenewise import SceneReader, image_size, scene_dirs, split_dir
 from ..catalog.objectset import load_models_dir
 from ..errors import SogtError, SogtWarning
 from ..camera import project, transform
@@ -233,9 +233,7 @@ def score_results(estimates: list[Estimate], data_dir, split: str, **options) ->
     present = set()  # (scene_id, im_id, obj_id) of every GT instance, however little seen
     cameras = {}  # (scene_id, im_id) -> K
     wanted_scenes, scenes = scenes, {}
-    for scene_dir in list_scene_dirs(split_path):
-        if wanted_scenes is not None and int(scene_dir.name) not in wanted_scenes:
-            continue
+    for scene_dir in scene_dirs(split_path, wanted_scenes):
         scene = SceneReader(scene_dir)
         if scene.scene_gt_info is None:
             raise SogtError(f"{scene_dir} has no scene_gt_info.json: cannot tell visible instances")

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from ..bop import paths
-from ..bop.scenewise import SceneReader, image_size, list_scene_dirs, split_dir
+from ..bop.scenewise import SceneReader, image_size, scene_dirs, split_dir
 from ..bop.targets_exr import read_target_exr
 from ..camera import camera_center_in_model
 from ..catalog.objectset import available_obj_ids, load_models_dir
@@ -109,7 +109,7 @@ def run_check(
     split_path = split_dir(dataset_dir, split)
     models_dir = Path(models_dir) if models_dir else dataset_dir / paths.MODELS
     report = CheckReport()
-    scenes = [SceneReader(p) for p in list_scene_dirs(split_path)]
+    scenes = [SceneReader(p) for p in scene_dirs(split_path)]
     if not scenes:
         raise SogtError(f"split {split_path} holds no scene folders with {paths.SCENE_GT}")
     available = set(available_obj_ids(models_dir))

@@ -53,7 +53,7 @@ def sheet(scene: SceneReader, im_id: int, objset) -> Image.Image:
     p_img = np.zeros((H, W, 3), np.uint8)
     qx_img = np.zeros((H, W, 3), np.uint8)
     qz_img = np.zeros((H, W, 3), np.uint8)
-    boxes = []
+    boxes, drawn = [], 0
     for ins in frame.instances:
         color = _PALETTE[ins.gt_id % len(_PALETTE)]
         if scene.has_masks(paths.MASK_VISIB):
@@ -67,6 +67,7 @@ def sheet(scene: SceneReader, im_id: int, objset) -> Image.Image:
         path = paths.target_exr_path(scene.path, im_id, ins.gt_id)
         if path.exists() and ins.obj_id in objset.objects:
             tg = read_target_exr(path)
+            drawn += 1
             if tg.image_size != (W, H):
                 raise SogtError(f"target {path} is for {tg.image_size[0]}x{tg.image_size[1]} images, not {W}x{H}")
             obj = objset[ins.obj_id]
@@ -81,9 +82,15 @@ def sheet(scene: SceneReader, im_id: int, objset) -> Image.Image:
                               (tg.q6[..., 2 * a + 1] - obj.box_min[c]) / size[c],
                               np.full(vis.shape, 0.35)], axis=-1)
                 img[y1:y2 + 1, x1:x2 + 1][ok] = (np.clip(q[ok], 0, 1) * 255).astype(np.uint8)
-    depth = scene.depth(im_id, size=(W, H)) if (scene.path / paths.DEPTH_DIR).is_dir() else np.zeros((H, W))
+    has_depth = (scene.path / paths.DEPTH_DIR).is_dir()
+    depth = scene.depth(im_id, size=(W, H)) if has_depth else np.zeros((H, W))
     panels = [rgb, overlay.astype(np.uint8), depth_colors(depth), p_img, qx_img, qz_img]
     titles = ["RGB", "mask_visib + cuboids", "depth", "P0 (xyz in the cuboid)", "Q0 plane x (y, z)", "Q0 plane z (x, y)"]
+    # An empty panel says why: a blank one reads as broken targets.
+    if not has_depth:
+        titles[2] += ": no depth/"
+    if not drawn:
+        titles[3:] = [t + ": no sogt-layout targets" for t in titles[3:]]
     canvas = Image.new("RGB", (3 * W, 2 * H))
     for k, (panel, title) in enumerate(zip(panels, titles)):
         tile = Image.fromarray(panel)

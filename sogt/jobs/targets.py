@@ -22,7 +22,7 @@ import numpy as np
 
 from .. import locks, manifest
 from ..bop import paths, records
-from ..bop.scenewise import Frame, SceneReader, image_size, list_scene_dirs, mask_size, read_mask, split_dir
+from ..bop.scenewise import Frame, SceneReader, image_size, scene_dirs, mask_size, read_mask, split_dir
 from ..bop.targets_out import remove_targets, write_targets
 from ..catalog.objectset import available_obj_ids, load_models_dir, models_listing
 from ..errors import SogtError, check_at_least
@@ -343,13 +343,13 @@ def _plan(dataset_dir: Path, split: str, cfg: TargetsSettings, workers: int, sho
     report): bad input fails here, before anything is written. models_checked(objects) runs
     as soon as the models are (the workers can build their casters meanwhile)."""
     split_path = split_dir(dataset_dir, split)
-    scene_dirs = list_scene_dirs(split_path)
-    if not scene_dirs:
+    listed = scene_dirs(split_path)
+    if not listed:
         raise SogtError(f"split {split_path} holds no scene folders with {paths.SCENE_GT}")
     models_dir = Path(cfg.models_dir) if cfg.models_dir else dataset_dir / paths.MODELS
     wanted = None if cfg.obj_ids is None else frozenset(int(i) for i in cfg.obj_ids)
     layout, scale, dtype, max_images, silhouette_every = cfg.layout, cfg.scale, cfg.dtype, cfg.max_images, cfg.silhouette_every
-    scenes = {str(p): SceneReader(p) for p in scene_dirs}
+    scenes = {str(p): SceneReader(p) for p in listed}
     used = set().union(*(s.obj_ids for s in scenes.values()))
     available = set(available_obj_ids(models_dir))
     if wanted is not None:

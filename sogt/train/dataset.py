@@ -17,7 +17,7 @@ import numpy as np
 import torch
 
 from ..bop import paths, records
-from ..bop.scenewise import SceneReader, image_frame, list_scene_dirs, read_rgb, rgb_file, split_dir
+from ..bop.scenewise import SceneReader, image_frame, scene_dirs, read_rgb, rgb_file, split_dir
 from ..bop.sopose import pickle_targets, sopose_target
 from ..bop.targets_exr import read_target_exr
 from ..bop.wds import check_shard, read_shard
@@ -108,9 +108,7 @@ class SceneDataset(torch.utils.data.Dataset):
         self.table, self.cfg, self.layout, self.seed = table, cfg, layout, seed
         self.epoch = 0
         self.images = []  # (scene_dir, im_id, [(gt_id, obj_id, bbox_visib), ...])
-        for scene_dir in list_scene_dirs(self.split_path):
-            if scenes is not None and int(scene_dir.name) not in scenes:
-                continue
+        for scene_dir in scene_dirs(self.split_path, scenes):
             scene = SceneReader(scene_dir)
             for im_id in scene.im_ids:
                 chosen = [(ins.gt_id, ins.obj_id, info.bbox_visib)

@@ -22,7 +22,7 @@ import torch
 
 from .. import locks
 from ..bop import paths
-from ..bop.scenewise import existing_dataset, list_scene_dirs, split_dir
+from ..bop.scenewise import existing_dataset, list_scene_dirs, scene_dirs, split_dir
 from ..errors import SogtError, SogtWarning, check_at_least
 from ..fileio import atomic_path, ensure_writable_dir, keep_copy, write_bytes, write_json
 from ..progress import progress
@@ -305,10 +305,8 @@ def training_scenes(cfg: TrainConfig) -> list[int] | None:
     if not cfg.val_scenes:
         return cfg.scenes
     split_path = split_dir(cfg.data, cfg.split)
+    scene_dirs(split_path, cfg.val_scenes, "--val-scenes")  # each held-out scene is there
     found = [int(p.name) for p in list_scene_dirs(split_path)]
-    missing = sorted(set(cfg.val_scenes) - set(found))
-    if missing:
-        raise SogtError(f"--val-scenes {missing[0]}: no such scene in {split_path}")
     shared = sorted(set(cfg.val_scenes) & set(cfg.scenes or ()))
     if shared:
         raise SogtError(f"--scenes and --val-scenes share scene {shared[0]}: a held-out scene is not trained on")

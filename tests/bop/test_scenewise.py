@@ -10,8 +10,8 @@ from scipy.spatial.transform import Rotation
 
 from sogt.bop import paths, records
 from sogt.bop.scenewise import (SceneReader, existing_dataset, image_frame, image_size, list_scene_dirs, mask_size, read_mask,
-                                read_rgb, rgb_file, split_dir)
-from sogt.errors import SogtError
+                                read_rgb, rgb_file, scene_dirs, split_dir)
+from sogt.errors import SogtError, SogtWarning
 
 W, H = 8, 6
 K = np.array([[50.0, 0.0, 4.0], [0.0, 50.0, 3.0], [0.0, 0.0, 1.0]])
@@ -220,6 +220,13 @@ def test_split_dir_and_scene_listing(tmp_path):
     with pytest.raises(SogtError, match="is a file, not a dataset folder"):
         split_dir(ds / "train_pbr" / "000001" / paths.SCENE_GT, "train_pbr")
     assert existing_dataset(ds) == ds
+    (ds / "train_pbr" / "000001" / "scene_gt.json").rename(ds / "train_pbr" / "12345" / "scene_gt.json")
+    (ds / "train_pbr" / "notes").mkdir()  # neither digits nor a scene_gt.json: no word about it
+    with pytest.warns(SogtWarning, match=r"not read as scene folders: 000001 \(no scene_gt.json\), "
+                                         r"000002 \(no scene_gt.json\), 12345 \(not six digits\)$"):
+        assert [p.name for p in scene_dirs(split)] == ["000003"]
+    with pytest.warns(SogtWarning), pytest.raises(SogtError, match=r"--scenes 1: no scene 000001 in .* \(found: 3\)"):
+        scene_dirs(split, [3, 1])
 
 
 def test_one_image_s_decoded_entries_make_the_frame_a_scene_reader_makes():

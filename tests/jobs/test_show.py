@@ -40,3 +40,21 @@ def test_depth_colours_are_bright_near_dark_far_and_black_without_depth():
     c = depth_colors(depth).astype(int)
     assert (c[0, 0] == 0).all()
     assert c[0, 1].sum() > c[0, 2].sum() > c[0, 3].sum()
+
+
+def test_panels_without_their_data_say_so(rendered, tmp_path):
+    """Without targets/ and depth/ those panels are black below their title, and the title
+    goes on past its usual end to say what is missing."""
+    import shutil
+
+    root = tmp_path / "ds"
+    shutil.copytree(rendered, root)
+    for scene in (root / "train_pbr").iterdir():
+        for sub in ("targets", paths.DEPTH_DIR):
+            shutil.rmtree(scene / sub, ignore_errors=True)
+    sheet = iio.imread(run_show(root, "train_pbr", n=1, out=tmp_path / "sheets")[0])
+    H, W = sheet.shape[0] // 2, sheet.shape[1] // 3
+    for k, title in ((2, "depth"), (3, "P0 (xyz in the cuboid)"), (4, "Q0 plane x (y, z)")):
+        tile = sheet[(k // 3) * H:(k // 3 + 1) * H, (k % 3) * W:(k % 3 + 1) * W]
+        assert not tile[TITLE_ROWS:].any()
+        assert tile[:TITLE_ROWS, 8 * len(title) + 12:].max() > 128, title  # the note's text
