@@ -359,13 +359,15 @@ def evaluate(data, split, checkpoint, detections, results, csv_out, objects, sce
                 raise SogtError(f"{target} is a folder; name a file")
     if checkpoint is not None:
         _torch_or_exit()
-        from .eval.predict import predict
+        from .eval.predict import BOX_NOISE, predict
 
         estimates = predict(checkpoint, data, split, detections, seed, scenes=_scene_ids(scenes))
         csv_out = csv_out or str(Path(checkpoint).with_name(f"results_{split}.csv"))
         write_results(csv_out, estimates)
-        click.echo(f"wrote {len(estimates)} estimates to {csv_out}, one per box; the table scores those of the "
-                   f"instances BOP scores (n)")
+        boxes = f"the boxes of {detections}" if detections else (
+            f"the GT visible boxes with {BOX_NOISE:.0%} noise (seed {seed}; --detections for a detector's)")
+        click.echo(f"wrote {len(estimates)} estimates to {csv_out}, one per box, from {boxes}; the table scores "
+                   f"those of the instances BOP scores (n)")
     else:
         estimates = read_results(results)
     scores = score_results(estimates, data, split, obj_ids=_ids(objects), use_vsd=not no_vsd, scenes=_scene_ids(scenes),

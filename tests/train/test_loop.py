@@ -364,6 +364,7 @@ def test_render_train_eval_end_to_end(tmp_path):
     out = tmp_path / "scores.json"
     r = run_cli("eval", "--checkpoint", run / "last.pt", "--data", data, "--split", "train_pbr", "--out", out)
     assert r.returncode == 0, r.stderr
+    assert "from the GT visible boxes with 10% noise (seed 0;" in r.stdout  # what was scored
     scores = json.loads(out.read_text())
     keys = {"ADD(-S)_0.02d", "ADD(-S)_0.05d", "ADD(-S)_0.1d", "2deg2cm", "5deg5cm", "AUC_ADD-S", "AUC_ADD(-S)",
             "AR_VSD", "AR_MSSD", "AR_MSPD", "AR"}
