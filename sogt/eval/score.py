@@ -247,7 +247,9 @@ def score_results(estimates: list[Estimate], data_dir, split: str, **options) ->
                     gts_by_image[(scene.scene_id, im_id, ins.obj_id)].append(
                         GroundTruth(scene.scene_id, im_id, ins.gt_id, ins.obj_id, ins.R, ins.t))
     if not gts_by_image:
-        raise SogtError(f"no GT instance with visib_fract >= {visib_min} in {split_path} (scenes {wanted_scenes or 'all'})")
+        of = f" of obj_id {', '.join(map(str, sorted(obj_ids)))}" if obj_ids is not None else ""
+        where = f" scenes {', '.join(map(str, wanted_scenes))} of" if wanted_scenes is not None else ""
+        raise SogtError(f"no GT instance{of} with visib_fract >= {visib_min} in{where} {split_path}")
     unmatched = [e for e in estimates if (e.scene_id, e.im_id, e.obj_id) not in present
                  and (obj_ids is None or e.obj_id in obj_ids) and (wanted_scenes is None or e.scene_id in wanted_scenes)]
     if unmatched:  # BOP ignores them; so many at once is a wrong split or id mapping

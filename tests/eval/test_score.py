@@ -158,9 +158,11 @@ def test_options_select_instances_objects_and_scenes(tiny):
     cubes = score_results(exact, tiny, "train_pbr", use_vsd=False, obj_ids=[1])
     assert list(cubes["per_object"]) == ["1"]
     assert cubes["overall"]["instances"] == sum(g[2] == 1 and g[5] >= 0.1 for g in gts)
-    with pytest.raises(SogtError, match=r"no GT instance with visib_fract >= 1.5"):
+    with pytest.raises(SogtError, match=r"no GT instance with visib_fract >= 1.5 in /"):
         score_results(exact, tiny, "train_pbr", visib_min=1.5)
-    with pytest.raises(SogtError, match=r"scenes \[7\]"):
+    with pytest.raises(SogtError, match=r"no GT instance of obj_id 9 with visib_fract >= 0.1 in scenes 0 of /"):
+        score_results(exact, tiny, "train_pbr", obj_ids=[9], scenes=[0])
+    with pytest.raises(SogtError, match=r"--scenes 7: no scene 000007 in .* \(found: 0\)"):
         score_results(exact, tiny, "train_pbr", scenes=[7])
 
 
