@@ -568,7 +568,11 @@ def _train(cfg: TrainConfig, resume: bool, show_progress: bool, log_every: int, 
                 bar.update(1)
                 bar.set_postfix(loss=f"{last['loss']:.3f}", samples_s=f"{(step - step0) * cfg.batch / (time.perf_counter() - t0):.1f}", refresh=False)
                 if rank == 0 and (step % cfg.checkpoint_every == 0 or step == cfg.steps):
-                    scores = held_out(net, table.obj_ids) if held_out is not None else None
+                    try:
+                        scores = held_out(net, table.obj_ids) if held_out is not None else None
+                    except BaseException:  # the steps since the last checkpoint are not lost with it
+                        checkpoint()
+                        raise
                     improved = scores is not None and better(scores, best)
                     if scores is not None:
                         events.add({"step": step, **{f"val_{k}": v for k, v in scores.items()}})

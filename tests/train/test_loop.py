@@ -465,6 +465,24 @@ def test_val_scenes_are_held_out_scored_and_the_best_kept(rendered, tmp_path, ca
     assert scores["median_re_deg"] == pytest.approx(rot[4], rel=1e-5)
 
 
+def test_a_held_out_score_that_fails_keeps_the_steps_before_it(rendered, tmp_path):
+    """The scorer failing at step 4 (of checkpoints every 2): the error goes up, and last.pt
+    holds step 4, not step 2 (a long run lost 1,845 steps so, to an import error in its scorer)."""
+    calls = []
+
+    def scorer(net, obj_ids):
+        calls.append(1)
+        if len(calls) == 2:
+            raise OSError("the held-out scene went away")
+        return {"ADD(-S)_0.1d": 0.0, "median_re_deg": 90.0}
+
+    cfg = TrainConfig(data=str(rendered), out=str(tmp_path / "run"), scenes=[0], steps=6,
+                      **{**MINI, "batch": 2, "checkpoint_every": 2})
+    with pytest.raises(OSError, match="went away"):
+        train(cfg, show_progress=False, held_out=scorer)
+    assert torch.load(tmp_path / "run" / "last.pt", weights_only=True)["step"] == 4
+
+
 def test_each_preset_fills_in_its_own_defaults():
     """Options left out take the preset's TRAIN_DEFAULTS; cpu-mini's augmentation grows with
     the run's length up to full strength; what is given is kept."""
