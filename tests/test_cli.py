@@ -58,20 +58,23 @@ def test_train_defaults_shown_are_the_presets():
     text = help_of("train")
     full, mini = TRAIN_DEFAULTS["full"], TRAIN_DEFAULTS["cpu-mini"]
     _, lr, _ = option(text, "--lr")
-    numbers = re.fullmatch(r"full ([\d.e-]+); cpu-mini ([\d.e-]+), ([\d.e-]+) beyond ([\d,]+) steps", lr)
+    numbers = re.fullmatch(r"full: ([\d.e-]+); cpu-mini: ([\d.e-]+), ([\d.e-]+) beyond ([\d,]+) steps", lr)
     assert numbers, lr
     assert float(numbers[1]) == full.lr_for(10**9) and float(numbers[2]) == mini.lr
     assert float(numbers[3]) == mini.lr_long and int(numbers[4].replace(",", "")) == mini.long_run
     assert mini.lr_for(mini.long_run) == mini.lr and mini.lr_for(mini.long_run + 1) == mini.lr_long
     _, batch, _ = option(text, "--batch")
-    assert batch == f"full {full.batch}; cpu-mini {mini.batch}"
+    assert batch == f"full: {full.batch}; cpu-mini: {mini.batch}"
     _, augment, _ = option(text, "--augment")
-    shown = re.fullmatch(r"full 1; cpu-mini steps/([\d,]+), at most 1", augment)
+    shown = re.fullmatch(r"full: 1; cpu-mini: steps/([\d,]+), at most 1", augment)
     assert shown, augment
     full_at = int(shown[1].replace(",", ""))
     for steps in (1, full_at // 3, full_at, 5 * full_at):  # what the help says is what it does
         assert augment_strength("cpu-mini", steps) == min(1.0, steps / full_at)
         assert augment_strength("full", steps) == 1.0
+    _, jitter, _ = option(text, "--jitter")
+    assert full.jitter_floor <= 0 < mini.jitter_floor
+    assert jitter == f"the augmentation strength (without --augment, at least {mini.jitter_floor:g} for cpu-mini)"
     assert option(text, "--loss-mask")[:2] == (list(LOSS_MASKS), DEFAULT_LOSS_MASK)
     assert option(text, "--layout")[:2] == (list(paths.TRAIN_LAYOUTS), paths.LAYOUT_SOGT)
     assert option(text, "--preset")[0] == list(TRAIN_DEFAULTS)
