@@ -5,9 +5,12 @@ from __future__ import annotations
 import collections
 import itertools
 import multiprocessing as mp
+import os
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from typing import Callable, Iterable, Iterator
+
+from ..orphans import end_with
 
 
 # What the fork server imports once for all the workers it forks (never drjit or Mitsuba:
@@ -66,8 +69,8 @@ def ordered_map(func: Callable, tasks: Iterable, workers: int, init: Callable, i
         init(*initargs, *shared)
         yield from map(func, tasks)
         return
-    executor = ProcessPoolExecutor(max(workers, 1), mp_context=pool_context(), initializer=init,
-                                   initargs=(*initargs, *shared),
+    executor = ProcessPoolExecutor(max(workers, 1), mp_context=pool_context(), initializer=_start_worker,
+                                   initargs=(os.getpid(), init, *initargs, *shared),
                                    max_tasks_per_child=tasks_per_process if recycle else None)
     yield from _in_order(executor, func, tasks, workers, chunksize)
 
@@ -103,7 +106,14 @@ def _ready() -> None:
     """A task that does nothing: submitted to start a worker process at once."""
 
 
-def _boot(handoff, boot: Callable, bootargs: tuple) -> None:
+def _start_worker(run_pid: int, init: Callable, *initargs) -> None:
+    """A pool worker's first act: end with the run (`orphans.end_with`), then init."""
+    end_with(run_pid)
+    init(*initargs)
+
+
+def _boot(handoff, run_pid: int, boot: Callable, bootargs: tuple) -> None:
+    end_with(run_pid)
     boot(*bootargs)
     init, initargs = handoff.get()
     init(*initargs)
@@ -135,7 +145,7 @@ class EarlyPool:
             ctx = pool_context(preload)
             self._handoff = ctx.Queue()
             self._executor = ProcessPoolExecutor(workers, mp_context=ctx, initializer=_boot,
-                                                 initargs=(self._handoff, boot, bootargs))
+                                                 initargs=(self._handoff, os.getpid(), boot, bootargs))
             for _ in range(workers):  # the executor starts a process per task waiting
                 self._executor.submit(_ready)
 

@@ -8,8 +8,9 @@ import contextlib
 import multiprocessing
 import os
 import signal
-import sys
 import threading
+
+from ..orphans import end_with
 
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
@@ -64,9 +65,7 @@ class LoaderWorkers:
     def init_worker(self, worker_id: int = 0) -> None:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         signal.signal(signal.SIGTERM, self._on_sigterm)
-        _die_with_parent()
-        if os.getppid() != self._run_pid:  # the run died before the line above
-            os._exit(1)
+        end_with(self._run_pid)
 
     def _on_sigterm(self, signum, frame) -> None:
         if self._released.is_set():
@@ -76,14 +75,3 @@ class LoaderWorkers:
     def release(self) -> None:
         self._released.set()
 
-
-def _die_with_parent() -> None:
-    """SIGKILL this process when its parent dies (Linux's PR_SET_PDEATHSIG; elsewhere nothing)."""
-    if not sys.platform.startswith("linux"):
-        return
-    import ctypes
-
-    try:
-        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        pass

@@ -144,3 +144,66 @@ def test_ray_map_without_ray_says_how_to_get_it(monkeypatch):
     monkeypatch.setitem(sys.modules, "ray", None)  # import ray fails
     with pytest.raises(SogtError, match=r"--executor ray needs Ray: pip install 'sogt\[ray\]'"):
         list(ray_map(_pid, range(3), _mark_here, ("x",)))
+
+
+KILLED_RUN = """
+import os, sys, time
+sys.path.insert(0, {root!r})
+from sogt.jobs.pool import EarlyPool, ordered_map
+
+def note_pid(folder):
+    open(os.path.join(folder, str(os.getpid())), "w").close()
+
+def sleep(_):
+    time.sleep(600)
+
+if __name__ == "__main__":
+    folder = sys.argv[1]
+    with EarlyPool(2, note_pid, (folder,)) as early:  # sogt targets' pool
+        early.start(note_pid, (folder,))
+        for _ in ordered_map(sleep, range(4), 2, note_pid, (folder,)):  # sogt render's
+            pass
+"""
+
+
+@pytest.mark.skipif(not hasattr(os, "pidfd_open"), reason="without pidfds the workers poll once a second")
+def test_the_workers_of_a_run_killed_outright_end_with_it(tmp_path):
+    """kill -9 of the run: both kinds of pool's workers end too (they had gone on with their
+    drops beside the resumed run, their fork server kept alive by them)."""
+    import signal
+    import subprocess
+    import time
+
+    from conftest import ROOT
+
+    script, pids = tmp_path / "run.py", tmp_path / "pids"
+    pids.mkdir()
+    script.write_text(KILLED_RUN.format(root=str(ROOT)))
+    run = subprocess.Popen([sys.executable, str(script), str(pids)])
+    workers = set()
+    try:
+        deadline = time.monotonic() + 120
+        while len(workers) < 4 and time.monotonic() < deadline:  # 2 early ones, 2 of ordered_map
+            workers = {int(p.name) for p in pids.iterdir()}
+            time.sleep(0.1)
+        assert len(workers) == 4 and run.poll() is None
+        os.kill(run.pid, signal.SIGKILL)
+        run.wait(30)
+        deadline = time.monotonic() + 30
+        while any(_alive(p) for p in workers) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not any(_alive(p) for p in workers)
+    finally:
+        run.kill()
+        for pid in workers:
+            if _alive(pid):
+                os.kill(pid, signal.SIGKILL)
+
+
+def _alive(pid: int) -> bool:
+    """Whether pid runs (a zombie does not)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
