@@ -13,6 +13,7 @@ import click
 from . import __version__
 from .bop import paths
 from .errors import SogtError, SogtWarning
+from .interrupts import hold_back_while_importing
 from .scene.recipe import CROP_REGIONS, DENOISE_QUALITIES
 from .train.defaults import DEFAULT_LOSS_MASK, LOSS_MASKS, TRAIN_DEFAULTS
 
@@ -428,6 +429,7 @@ def main(argv=None):
     ValueError that reading their input raised) prints one line and exits 2; anything else is
     a bug, logged with its traceback, and exits INTERNAL_ERROR. Warnings print one line."""
     warnings.showwarning = _show_warning
+    hold_back_while_importing("trimesh")  # so that a Ctrl-C during its import is not swallowed
     try:
         cli.main(args=argv, prog_name="sogt", standalone_mode=False)
     except (SogtError, OSError, ValueError) as exc:

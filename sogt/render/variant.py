@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import SogtError, SogtWarning
+from ..interrupts import held_back
 
 MIN_LLVM = 16
 VARIANTS = ("cuda_ad_rgb", "llvm_ad_rgb", "scalar_rgb")
@@ -78,7 +79,6 @@ _active: str | None = None
 
 def set_variant(prefer: str | None = None) -> str:
     """Select and activate a Mitsuba variant once per process; returns its name."""
-    global _active
     explicit = prefer or os.environ.get("SOGT_VARIANT") or None
     wanted = choose_variant(explicit)
     if _active == wanted:
@@ -86,6 +86,12 @@ def set_variant(prefer: str | None = None) -> str:
     libllvm = find_libllvm()
     if libllvm:
         os.environ.setdefault("DRJIT_LIBLLVM_PATH", libllvm)
+    with held_back():  # a Ctrl-C in the middle leaves drjit's native modules half made
+        return _start_variant(wanted, explicit, libllvm)
+
+
+def _start_variant(wanted: str, explicit: str | None, libllvm: str | None) -> str:
+    global _active
     import mitsuba as mi
 
     tried = [wanted] + [v for v in VARIANTS[VARIANTS.index(wanted) + 1:]]
@@ -103,7 +109,7 @@ def set_variant(prefer: str | None = None) -> str:
         if variant != wanted or (variant == "scalar_rgb" and not explicit):
             warnings.warn(
                 f"Mitsuba runs the slow '{variant}' variant; install libLLVM >= {MIN_LLVM} "
-                "(apt-get install libllvm19) for the fast CPU backend", SogtWarning, stacklevel=2,
+                "(apt-get install libllvm19) for the fast CPU backend", SogtWarning, stacklevel=3,
             )
         _active = variant
         return variant
