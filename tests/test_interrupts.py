@@ -1,6 +1,7 @@
 """sogt.interrupts: a Ctrl-C that lands in code that swallows it (trimesh's imports) still
 stops the command, just after that code."""
 
+import importlib
 import os
 import signal
 import sys
@@ -43,11 +44,11 @@ def test_a_ctrl_c_while_a_held_package_imports_is_not_swallowed(tmp_path, monkey
     monkeypatch.setattr(sys, "meta_path", [f for f in sys.meta_path if not isinstance(f, _HeldImport)])
     hold_back_while_importing("swallower")
     with pytest.raises(KeyboardInterrupt):  # once it has run whole (so the import fails with it)
-        import swallower  # noqa: F401
+        importlib.import_module("swallower")
     assert "swallower" not in sys.modules
     # Without the hold, the package swallows it and the import goes on as if nothing came.
     monkeypatch.setattr(sys, "meta_path", [f for f in sys.meta_path if not isinstance(f, _HeldImport)])
-    import swallower  # noqa: F401, F811
+    importlib.import_module("swallower")
     assert isinstance(sys.modules.pop("swallower").swallowed, KeyboardInterrupt)
 
 
