@@ -7,14 +7,21 @@ from pathlib import Path
 
 import numpy as np
 
-from ..bop import paths
-from ..bop.scenewise import SceneReader, image_size, scene_dirs, split_dir
+from ..bop import paths, records
+from ..bop.scenewise import SceneReader, image_size, read_rgb, scene_dirs, split_dir
+from ..bop.sopose import read_pickle
 from ..bop.targets_exr import read_target_exr
 from ..camera import camera_center_in_model
 from ..catalog.objectset import available_obj_ids, load_models_dir
+from ..gt.info import NO_BOX, bbox_xywh
 from ..gt.targets import InstanceTargets
 from ..errors import SogtError, check_at_least
 from ..progress import progress
+
+
+# How far gt_info's bbox_obj may lie from the cast silhouette's box: BOP's renderer rasterises
+# where sogt casts rays through pixel centres.
+BOX_TOLERANCE_PX = 2
 
 
 @dataclass
@@ -30,7 +37,7 @@ class CheckReport:
 
     @property
     def ok(self) -> bool:
-        return not self.errors
+        return not self.errors and not (self.targets and self.targets_missing)
 
     def _without_targets(self) -> str:
         if not self.targets:
@@ -53,7 +60,9 @@ class CheckReport:
         lines += [f"warning: {w}" for w in self.warnings[:10]]
         if len(self.warnings) > 10:
             lines.append(f"... and {len(self.warnings) - 10} more warnings")
-        lines.append("OK" if self.ok else f"FAILED: {len(self.errors)} errors")
+        if self.targets and self.targets_missing:
+            lines.append(f"error: {self.targets_missing} instances with pixels lack the target file the others have")
+        lines.append("OK" if self.ok else f"FAILED: {len(self.errors) + bool(self.targets and self.targets_missing)} errors")
         return "\n".join(lines)
 
 
@@ -123,6 +132,8 @@ def run_check(
     objset = load_models_dir(models_dir, sorted(used & available), scale)
     caster = RayCaster(objset.objects, variant)
     W, H = image_size(dataset_dir, scenes[0])
+    size_from = paths.CAMERA if (dataset_dir / paths.CAMERA).exists() and records.CAMERA.read(
+        dataset_dir / paths.CAMERA).width is not None else "the first image"
     total = sum(len(s.im_ids) for s in scenes)
     if max_images is not None:
         total = min(total, max_images)
@@ -135,7 +146,7 @@ def run_check(
             for im_id in scene.im_ids:
                 if report.images >= total:
                     break
-                _check_image(report, scene, im_id, caster, objset, W, H, iou_min)
+                _check_image(report, scene, im_id, caster, objset, W, H, iou_min, size_from)
                 report.images += 1
                 bar.update(1)
     finally:
@@ -143,11 +154,25 @@ def run_check(
     return report
 
 
-def _check_image(report, scene, im_id, caster, objset, W, H, iou_min):
+def _check_image(report, scene, im_id, caster, objset, W, H, iou_min, size_from):
     where = f"scene {scene.scene_id} image {im_id}"
     frame = scene.frame(im_id)
-    if paths.find_rgb(scene.path, im_id) is None:
+    rgb_path = paths.find_rgb(scene.path, im_id)
+    if rgb_path is None:
         report.errors.append(f"{where}: no rgb/gray image")
+    else:
+        try:  # decoded whole: a truncated file has a sound header
+            rgb = read_rgb(rgb_path)
+            if rgb.shape[:2] != (H, W):
+                report.errors.append(f"{where}: {rgb_path.name} is {rgb.shape[1]}x{rgb.shape[0]}, but {size_from} "
+                                     f"says {W}x{H}")
+        except SogtError as exc:
+            report.errors.append(f"{where}: {exc}")
+    if (scene.path / paths.DEPTH_DIR).is_dir():
+        try:
+            scene.depth(im_id, size=(W, H))
+        except SogtError as exc:
+            report.errors.append(f"{where}: {exc}")
     # A scene whose gt_info does not match its GT has one error for it (run_check).
     info = scene.gt_info(im_id) if scene.scene_gt_info is not None and not scene.gt_info_problem else None
     known = [k for k, ins in enumerate(frame.instances) if ins.obj_id in caster.obj_ids]
@@ -172,7 +197,8 @@ def _check_image(report, scene, im_id, caster, objset, W, H, iou_min):
             iou = np.count_nonzero(mask & cast) / union if union else 1.0
             report.iou.append(iou)
             if iou < iou_min:
-                report.errors.append(f"{here}: mask disagrees with the pose (IoU {iou:.3f}); wrong pose, model or units?")
+                report.errors.append(f"{here}: mask disagrees with the pose (IoU {iou:.3f}); wrong pose, camera K, "
+                                     f"model or units?")
             if visib is not None:
                 outside = np.count_nonzero(visib & ~mask)
                 if outside:
@@ -185,16 +211,35 @@ def _check_image(report, scene, im_id, caster, objset, W, H, iou_min):
                 report.errors.append(f"{here}: visib_fract {entry.visib_fract} != px_count_visib/px_count_all {fract:.6f}")
             if visib is not None and abs(np.count_nonzero(visib) - vis) > max(2, 0.01 * vis):
                 report.errors.append(f"{here}: px_count_visib {vis} but mask_visib has {np.count_nonzero(visib)} pixels")
+            if visib is not None:
+                ys, xs = np.nonzero(visib)
+                want = bbox_xywh(xs, ys) if len(xs) else NO_BOX
+                if list(entry.bbox_visib) != want:
+                    report.errors.append(f"{here}: bbox_visib {list(entry.bbox_visib)} but mask_visib's box is {want}")
             margin = hits.margin_of(slot)
-            cast_all = len(u) + margin.stop - margin.start
-            if all_ > 0 and abs(cast_all - all_) > max(10, 0.05 * all_):
-                report.warnings.append(f"{here}: px_count_all {all_} but the cast silhouette has {cast_all} pixels")
+            all_u = np.concatenate([u, hits.margin_u[margin]])
+            all_v = np.concatenate([v, hits.margin_v[margin]])
+            if all_ > 0 and abs(len(all_u) - all_) > max(10, 0.05 * all_):
+                report.errors.append(f"{here}: px_count_all {all_} but the cast silhouette has {len(all_u)} pixels")
+            # As bop_toolkit: no box for an instance with no visible pixel.
+            want = bbox_xywh(all_u, all_v) if vis > 0 and len(all_u) else NO_BOX
+            if np.abs(np.subtract(entry.bbox_obj, want)).max() > (BOX_TOLERANCE_PX if want != NO_BOX else 0):
+                report.errors.append(f"{here}: bbox_obj {list(entry.bbox_obj)} but the cast silhouette's box is {want}")
+        pickles = paths.target_paths(scene.path.parent, scene.scene_id, im_id, ins.gt_id, paths.LAYOUT_SOPOSE)
+        if any(p.exists() for p in pickles):
+            report.targets += 1
+            for pkl in pickles:
+                try:
+                    read_pickle(pkl)
+                except SogtError as exc:
+                    report.errors.append(f"{here}: {exc}")
         path = paths.target_exr_path(scene.path, im_id, ins.gt_id)
         if not path.exists():
-            if len(u):
-                report.targets_missing += 1
-            else:
-                report.no_pixels += 1
+            if not any(p.exists() for p in pickles):
+                if len(u):
+                    report.targets_missing += 1
+                else:
+                    report.no_pixels += 1
         else:
             report.targets += 1
             try:

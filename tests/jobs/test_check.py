@@ -188,7 +188,9 @@ def test_the_summary_shows_twenty_errors_and_ten_warnings():
     assert lines[2:22] == [f"error: e{k}" for k in range(20)]
     assert lines[22] == "... and 5 more errors"
     assert lines[23:33] == [f"warning: w{k}" for k in range(10)] and lines[33] == "... and 2 more warnings"
-    assert lines[-1] == "FAILED: 25 errors" and not report.ok
+    # Some targets there and one missing: the split is not whole.
+    assert lines[-2] == "error: 1 instances with pixels lack the target file the others have"
+    assert lines[-1] == "FAILED: 26 errors" and not report.ok
     assert CheckReport(images=1, instances=1, targets=1).summary().splitlines()[0] == \
         "checked 1 images, 1 instances, 1 target files"
 
@@ -217,4 +219,41 @@ def test_check_counts_the_silhouette_beyond_the_image(tmp_path):
     assert cut >= 2, "the dataset must hold objects cut by the image border"
     write_json(scene.path / "scene_gt_info.json", infos)
     report = run_check(root, "train_pbr", show_progress=False)
-    assert sum("px_count_all" in w for w in report.warnings) == cut, report.summary()
+    assert sum("px_count_all" in e for e in report.errors) == cut and not report.ok, report.summary()
+
+
+def test_truncated_images_and_boxes_that_disagree_with_the_masks(dataset):
+    """Files whose headers read but whose pixels do not, and gt_info boxes that are not the
+    masks' or the silhouette's (all of them passed as OK)."""
+    for name in ("rgb/000000.png", "depth/000001.png"):
+        path = dataset.joinpath(*SCENE, *name.split("/"))
+        data = path.read_bytes()
+        path.write_bytes(data[:len(data) // 2])
+
+    def boxes(info):
+        info["0"][0]["bbox_visib"] = [0, 0, 5, 5]
+        info["1"][0]["bbox_obj"] = [600, 400, 10, 10]
+
+    edit_json(dataset, "scene_gt_info.json", boxes)
+    errors = run_check(dataset, "train_pbr", show_progress=False).errors
+    assert any(e.startswith("scene 0 image 0: cannot read image") for e in errors), errors
+    assert any(e.startswith("scene 0 image 1: cannot read depth image") for e in errors), errors
+    assert any("image 0 gt 0" in e and "bbox_visib [0, 0, 5, 5] but mask_visib's box is" in e for e in errors)
+    assert any("image 1 gt 0" in e and "bbox_obj [600, 400, 10, 10] but the cast silhouette's box" in e for e in errors)
+
+
+def test_a_missing_target_among_others_fails_and_pickles_count(dataset):
+    from sogt.jobs.targets import run_targets
+
+    first = sorted(dataset.joinpath(*SCENE, "targets").glob("*.exr"))[0]
+    first.unlink()
+    report = run_check(dataset, "train_pbr", show_progress=False)
+    assert report.targets_missing == 1 and not report.ok, report.summary()
+    # SO-Pose's pickles alone are targets too.
+    shutil.rmtree(dataset.joinpath(*SCENE, "targets"))
+    run_targets(dataset, "train_pbr", layout="sopose", show_progress=False)
+    report = run_check(dataset, "train_pbr", show_progress=False)
+    assert report.ok and report.targets + report.no_pixels == 6 and report.targets > 0, report.summary()
+    pkl = sorted(dataset.joinpath("train_pbr", "Q0").rglob("*.pkl"))[0]
+    pkl.write_bytes(pkl.read_bytes()[:20])
+    assert any(pkl.name in e for e in run_check(dataset, "train_pbr", show_progress=False).errors)
