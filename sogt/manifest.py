@@ -30,15 +30,18 @@ def _is_digest(value) -> bool:
 
 def differences(recorded: dict, wanted: dict) -> list[str]:
     """'key: recorded there, wanted now' for every setting (dotted key) in which they differ
-    ('key: changed' for two content digests)."""
+    ('key: changed' for two content digests); those of options first, then those of digests,
+    which follow from them (the objects' digests change with --obj-ids)."""
     a = dict(_flat(recorded)) if isinstance(recorded, dict) else {}
     b = dict(_flat(wanted))
     out = []
     for key in sorted(set(a) | set(b)):
         if a.get(key) != b.get(key):
             digests = _is_digest(a.get(key)) and _is_digest(b.get(key))
-            out.append(f"{key}: changed" if digests else f"{key}: {_short(a.get(key))} there, {_short(b.get(key))} now")
-    return out
+            derived = _is_digest(a.get(key)) or _is_digest(b.get(key))
+            text = f"{key}: changed" if digests else f"{key}: {_short(a.get(key))} there, {_short(b.get(key))} now"
+            out.append((derived, text))
+    return [text for _, text in sorted(out, key=lambda item: item[0])]
 
 
 def summary(found: list[str], most: int = 3) -> str:

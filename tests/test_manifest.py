@@ -16,10 +16,14 @@ def test_differences_name_each_dotted_key_once():
     wanted = {"n": 10, "recipe": {"render": {"spp": 16, "denoise": True}}, "objects": {"digest": "b" * 64},
               "split": "train_pbr"}
     assert differences(recorded, wanted) == [
-        "objects.digest: changed",  # two content digests: not printed in full
         "recipe.render.spp: 64 there, 16 now",
         "split: None there, 'train_pbr' now",
+        "objects.digest: changed",  # two content digests: not printed in full, and last
     ]
+    # The option a user changed comes before the digests that changed with it.
+    fewer = differences({"objects": {"obj_ids": [1, 2, 3], "digest": {str(i): "c" * 64 for i in (1, 2, 3)}}},
+                        {"objects": {"obj_ids": [1, 2], "digest": {str(i): "c" * 64 for i in (1, 2)}}})
+    assert fewer[0] == "objects.obj_ids: [1, 2, 3] there, [1, 2] now" and fewer[1].startswith("objects.digest.3: ")
     assert differences(wanted, wanted) == []
     assert differences("not a dict", {"n": 1}) == ["n: None there, 1 now"]
 

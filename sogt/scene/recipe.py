@@ -169,4 +169,12 @@ def load_recipe(name_or_path: str = "bop", overrides: dict | None = None) -> dic
         section, _, field = key.partition(".")
         recipe.setdefault(section, {})[field] = value
     _unknown_key(recipe, path)
-    return plain(RECIPE.convert(recipe, f"recipe {path}"))
+    try:
+        return plain(RECIPE.convert(recipe, f"recipe {path}"))
+    except SogtError as exc:
+        # A value given over the recipe (a command-line option) is named as such.
+        for key, value in (overrides or {}).items():
+            if str(exc).startswith(f"recipe {path} {key}:"):
+                raise SogtError(f"{key} = {value!r}, given over recipe {path}:"
+                                f"{str(exc)[len(f'recipe {path} {key}:'):]}") from None
+        raise

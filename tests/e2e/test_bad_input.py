@@ -325,6 +325,7 @@ CASES = [
     ("render --n 10**12", ["render", "--out", OUT, "--n", str(10**12)], None, r"--n 1,000,000,000,000 needs .* scene folders"),
     ("render --images-per-scene too many", ["render", "--out", OUT, "--images-per-scene", "2000000"], None, r"--images-per-scene 2000000: at most"),
     ("render --spp 0", ["render", "--out", OUT, "--spp", "0"], None, r"--spp must be at least 1"),
+    ("render --guide-spp -1", ["render", "--out", OUT, "--guide-spp", "-1"], None, r"render\.guide_spp = -1, given over recipe .*bop\.toml: expected a whole number >= 0"),
     ("render --workers 0", ["render", "--out", OUT, "--workers", "0"], None, r"--workers must be at least 1"),
     ("render --seed -1", ["render", "--out", OUT, "--seed", "-1"], None, r"--seed must be at least 0"),
     ("render --shard 3/2", ["render", "--out", OUT, "--shard", "3/2"], None, r"--shard 3/2: need 0 <= k < N"),
