@@ -131,7 +131,8 @@ def check(dataset_dir, split, models_dir, scale, max_images, iou_min, variant):
 @click.option("--crop-spp", type=int, default=None,
               help="At least this many samples per pixel in --crop-region (default: the recipe's).")
 @click.option("--format", "fmt", type=click.Choice(paths.OUTPUT_FORMATS), default=paths.FORMAT_BOP, show_default=True,
-              help="BOP scene-wise folders, webdataset shards too (wds, both).")
+              help="BOP scene-wise folders (bop), or those and the webdataset shards made from them (wds, or "
+                   "its other name both: the shards are built from the folders, which stay).")
 @click.option("--layout", type=click.Choice(paths.LAYOUTS), default=paths.LAYOUT_SOGT, show_default=True,
               help="Layout of the P/Q targets, as in `sogt targets`.")
 @click.option("--workers", type=int, default=1, show_default=True, help="Local worker processes.")
@@ -183,7 +184,9 @@ def render(objects, n, out, seed, recipe, spp, crop_spp, fmt, layout, workers, s
                                                                         ("render.crop_region", crop_region))
                                           if value is not None})
     if report.images == 0 and report.skipped_drops:
-        click.echo(f"the render in {out} is complete ({report.skipped_drops} drops): nothing left to do")
+        k, n_shards = parse_shard(shard)
+        which = f"shard {k}/{n_shards} of the render" if n_shards > 1 else "the render"
+        click.echo(f"{which} in {out} is complete ({report.skipped_drops} drops): nothing left to do")
         return
     stages = ", ".join(f"{k} {v / max(report.images, 1):.2f}" for k, v in report.stage_seconds.items())
     click.echo(f"{report.images} images ({report.skipped_drops} drops already done), "
