@@ -140,6 +140,7 @@ def run_check(
     for scene in scenes:
         if scene.gt_info_problem:
             report.errors.append(scene.gt_info_problem)
+    _unfinished_render(report, dataset_dir, split, scenes)
     bar = progress(total, f"check {split}", show_progress)
     try:
         for scene in scenes:
@@ -152,6 +153,21 @@ def run_check(
     finally:
         bar.close()
     return report
+
+
+def _unfinished_render(report: CheckReport, dataset_dir: Path, split: str, scenes: list) -> None:
+    """A warning for a sogt render with images still to come: shards not run yet, or a killed
+    run (its drops' fragments still in .parts/) that --resume finishes."""
+    manifest_path = dataset_dir / paths.RENDER_MANIFEST
+    if not manifest_path.is_file():
+        return
+    recorded = records.RENDER_MANIFEST.read(manifest_path)
+    present = sum(len(s.im_ids) for s in scenes)
+    parts = [s.path.name for s in scenes if any((s.path / paths.PARTS).glob("*.json"))]
+    if recorded.get("split") == split and isinstance(recorded.get("n"), int) and present < recorded["n"] or parts:
+        report.warnings.append(f"{present} of the render's {recorded.get('n')} images are here"
+                               + (f", and scenes {', '.join(parts[:3])} hold unmerged drops" if parts else "")
+                               + ": shards still to run, or a killed run that `sogt render --resume` finishes")
 
 
 def _check_image(report, scene, im_id, caster, objset, W, H, iou_min, size_from):

@@ -257,3 +257,14 @@ def test_a_missing_target_among_others_fails_and_pickles_count(dataset):
     pkl = sorted(dataset.joinpath("train_pbr", "Q0").rglob("*.pkl"))[0]
     pkl.write_bytes(pkl.read_bytes()[:20])
     assert any(pkl.name in e for e in run_check(dataset, "train_pbr", show_progress=False).errors)
+
+
+def test_a_render_with_images_still_to_come_is_named(dataset):
+    """A sogt render's manifest says how many images the run makes: fewer here (a shard not
+    run yet, a killed run) is a warning that names --resume."""
+    (dataset / "sogt_render.json").write_text(json.dumps({"split": "train_pbr", "n": 10}))
+    report = run_check(dataset, "train_pbr", show_progress=False)
+    assert report.ok and report.warnings == [
+        "2 of the render's 10 images are here: shards still to run, or a killed run that `sogt render --resume` finishes"]
+    (dataset / "sogt_render.json").write_text(json.dumps({"split": "train_pbr", "n": 2}))
+    assert not run_check(dataset, "train_pbr", show_progress=False).warnings
