@@ -26,3 +26,12 @@ def count_changes(kill_at: int = 0) -> list:
     for name in CHANGES:
         setattr(os, name, counted(name, getattr(os, name)))
     return changes
+
+
+def alive(pid: int) -> bool:
+    """Whether process pid runs (a zombie, dead but not yet reaped, does not)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False

@@ -175,6 +175,7 @@ def test_the_workers_of_a_run_killed_outright_end_with_it(tmp_path):
     import time
 
     from conftest import ROOT
+    from killpoints import alive
 
     script, pids = tmp_path / "run.py", tmp_path / "pids"
     pids.mkdir()
@@ -190,20 +191,11 @@ def test_the_workers_of_a_run_killed_outright_end_with_it(tmp_path):
         os.kill(run.pid, signal.SIGKILL)
         run.wait(30)
         deadline = time.monotonic() + 30
-        while any(_alive(p) for p in workers) and time.monotonic() < deadline:
+        while any(alive(p) for p in workers) and time.monotonic() < deadline:
             time.sleep(0.05)
-        assert not any(_alive(p) for p in workers)
+        assert not any(alive(p) for p in workers)
     finally:
         run.kill()
         for pid in workers:
-            if _alive(pid):
+            if alive(pid):
                 os.kill(pid, signal.SIGKILL)
-
-
-def _alive(pid: int) -> bool:
-    """Whether pid runs (a zombie does not)."""
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except FileNotFoundError:
-        return False

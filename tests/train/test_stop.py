@@ -13,6 +13,7 @@ torch = pytest.importorskip("torch")
 
 from conftest import ROOT  # noqa: E402
 from sogt.train.loop import TrainConfig, train  # noqa: E402
+from killpoints import alive  # noqa: E402
 from sogt.train.stop import LoaderWorkers, stop_requests  # noqa: E402
 
 MINI = dict(preset="cpu-mini", batch=2, workers=0, augment=False, checkpoint_every=3, net={"in_res": 64})
@@ -51,13 +52,13 @@ def test_loader_workers_outlive_stop_signals_until_the_run_has_ended():
         for s in (signal.SIGINT, signal.SIGTERM):
             os.kill(worker.pid, s)
         worker.join(1.0)
-        assert worker.is_alive()
+        assert worker.isalive()
         workers.release()
         worker.terminate()
         worker.join(30)
         assert worker.exitcode == -signal.SIGTERM
     finally:
-        if worker.is_alive():
+        if worker.isalive():
             worker.kill()
 
 
@@ -93,22 +94,14 @@ def test_a_worker_dies_with_its_run_killed_outright(tmp_path):
         os.kill(run.pid, signal.SIGKILL)
         run.wait(30)
         deadline = time.monotonic() + 30
-        while _alive(worker_pid) and time.monotonic() < deadline:
+        while alive(worker_pid) and time.monotonic() < deadline:
             time.sleep(0.05)
-        assert not _alive(worker_pid)
+        assert not alive(worker_pid)
     finally:
         run.kill()
-        if worker_pid is not None and _alive(worker_pid):
+        if worker_pid is not None and alive(worker_pid):
             os.kill(worker_pid, signal.SIGKILL)
 
-
-def _alive(pid: int) -> bool:
-    """Whether pid runs (a zombie, dead but not yet reaped by init, does not)."""
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except FileNotFoundError:
-        return False
 
 
 def test_a_run_stopped_by_sigterm_checkpoints_its_step_and_resumes_exactly(rendered, tmp_path, monkeypatch):
