@@ -147,7 +147,7 @@ def run_check(
             for im_id in scene.im_ids:
                 if report.images >= total:
                     break
-                _check_image(report, scene, im_id, caster, objset, W, H, iou_min, size_from)
+                _check_image(report, scene, im_id, caster, objset, (W, H), iou_min, size_from)
                 report.images += 1
                 bar.update(1)
     finally:
@@ -170,7 +170,8 @@ def _unfinished_render(report: CheckReport, dataset_dir: Path, split: str, scene
                                + ": shards still to run, or a killed run that `sogt render --resume` finishes")
 
 
-def _check_image(report, scene, im_id, caster, objset, W, H, iou_min, size_from):
+def _check_image(report, scene, im_id, caster, objset, image_wh, iou_min, size_from):
+    W, H = image_wh
     where = f"scene {scene.scene_id} image {im_id}"
     frame = scene.frame(im_id)
     rgb_path = paths.find_rgb(scene.path, im_id)
@@ -242,22 +243,20 @@ def _check_image(report, scene, im_id, caster, objset, W, H, iou_min, size_from)
             if np.abs(np.subtract(entry.bbox_obj, want)).max() > (BOX_TOLERANCE_PX if want != NO_BOX else 0):
                 report.errors.append(f"{here}: bbox_obj {list(entry.bbox_obj)} but the cast silhouette's box is {want}")
         pickles = paths.target_paths(scene.path.parent, scene.scene_id, im_id, ins.gt_id, paths.LAYOUT_SOPOSE)
-        if any(p.exists() for p in pickles):
-            report.targets += 1
-            for pkl in pickles:
-                try:
-                    read_pickle(pkl)
-                except SogtError as exc:
-                    report.errors.append(f"{here}: {exc}")
         path = paths.target_exr_path(scene.path, im_id, ins.gt_id)
-        if not path.exists():
-            if not any(p.exists() for p in pickles):
-                if len(u):
-                    report.targets_missing += 1
-                else:
-                    report.no_pixels += 1
-        else:
+        with_pickles = any(p.exists() for p in pickles)
+        if with_pickles or path.exists():  # an instance counts once, whichever layouts it has
             report.targets += 1
+        elif len(u):
+            report.targets_missing += 1
+        else:
+            report.no_pixels += 1
+        for pkl in pickles if with_pickles else ():
+            try:
+                read_pickle(pkl)
+            except SogtError as exc:
+                report.errors.append(f"{here}: {exc}")
+        if path.exists():
             try:
                 target = read_target_exr(path)
             except SogtError as exc:
