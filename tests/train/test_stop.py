@@ -52,13 +52,13 @@ def test_loader_workers_outlive_stop_signals_until_the_run_has_ended():
         for s in (signal.SIGINT, signal.SIGTERM):
             os.kill(worker.pid, s)
         worker.join(1.0)
-        assert worker.isalive()
+        assert worker.is_alive()
         workers.release()
         worker.terminate()
         worker.join(30)
         assert worker.exitcode == -signal.SIGTERM
     finally:
-        if worker.isalive():
+        if worker.is_alive():
             worker.kill()
 
 
