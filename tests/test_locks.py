@@ -98,6 +98,7 @@ from sogt.locks import hold
 with hold(sys.argv[1]):
     child = os.fork()
     if child == 0:
+        print("forked", flush=True)  # after its fork hooks have run
         time.sleep(60)
         os._exit(0)
     print(child, flush=True)
@@ -110,7 +111,9 @@ def test_a_forked_child_does_not_keep_the_lock_of_its_killed_parent(tmp_path):
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     proc = subprocess.Popen([sys.executable, "-c", FORKING_HOLDER, str(path)], stdin=subprocess.PIPE,
                             stdout=subprocess.PIPE, env=env, text=True)
-    child = int(proc.stdout.readline())
+    lines = {proc.stdout.readline().strip() for _ in range(2)}  # the two processes, in either order
+    assert "forked" in lines
+    child = int(next(line for line in lines if line != "forked"))
     try:
         assert locks.holder(path) == str(proc.pid)
         proc.kill()
