@@ -37,7 +37,7 @@ class CheckReport:
 
     @property
     def ok(self) -> bool:
-        return not self.errors and not (self.targets and self.targets_missing)
+        return not self.errors
 
     def _without_targets(self) -> str:
         if not self.targets:
@@ -60,9 +60,7 @@ class CheckReport:
         lines += [f"warning: {w}" for w in self.warnings[:10]]
         if len(self.warnings) > 10:
             lines.append(f"... and {len(self.warnings) - 10} more warnings")
-        if self.targets and self.targets_missing:
-            lines.append(f"error: {self.targets_missing} instances with pixels lack the target file the others have")
-        lines.append("OK" if self.ok else f"FAILED: {len(self.errors) + bool(self.targets and self.targets_missing)} errors")
+        lines.append("OK" if self.ok else f"FAILED: {len(self.errors)} errors")
         return "\n".join(lines)
 
 
@@ -152,6 +150,8 @@ def run_check(
                 bar.update(1)
     finally:
         bar.close()
+    if report.targets and report.targets_missing:  # some targets there: the split is not whole
+        report.errors.append(f"{report.targets_missing} instances with pixels lack the target file the others have")
     return report
 
 
@@ -164,7 +164,8 @@ def _unfinished_render(report: CheckReport, dataset_dir: Path, split: str, scene
     recorded = records.RENDER_MANIFEST.read(manifest_path)
     present = sum(len(s.im_ids) for s in scenes)
     parts = [s.path.name for s in scenes if any((s.path / paths.PARTS).glob("*.json"))]
-    if recorded.get("split") == split and isinstance(recorded.get("n"), int) and present < recorded["n"] or parts:
+    short = recorded.get("split") == split and isinstance(recorded.get("n"), int) and present < recorded["n"]
+    if short or parts:
         report.warnings.append(f"{present} of the render's {recorded.get('n')} images are here"
                                + (f", and scenes {', '.join(parts[:3])} hold unmerged drops" if parts else "")
                                + ": shards still to run, or a killed run that `sogt render --resume` finishes")

@@ -188,9 +188,7 @@ def test_the_summary_shows_twenty_errors_and_ten_warnings():
     assert lines[2:22] == [f"error: e{k}" for k in range(20)]
     assert lines[22] == "... and 5 more errors"
     assert lines[23:33] == [f"warning: w{k}" for k in range(10)] and lines[33] == "... and 2 more warnings"
-    # Some targets there and one missing: the split is not whole.
-    assert lines[-2] == "error: 1 instances with pixels lack the target file the others have"
-    assert lines[-1] == "FAILED: 26 errors" and not report.ok
+    assert lines[-1] == "FAILED: 25 errors" and not report.ok
     assert CheckReport(images=1, instances=1, targets=1).summary().splitlines()[0] == \
         "checked 1 images, 1 instances, 1 target files"
 
@@ -249,6 +247,7 @@ def test_a_missing_target_among_others_fails_and_pickles_count(dataset):
     first.unlink()
     report = run_check(dataset, "train_pbr", show_progress=False)
     assert report.targets_missing == 1 and not report.ok, report.summary()
+    assert "1 instances with pixels lack the target file the others have" in report.errors
     # SO-Pose's pickles alone are targets too.
     shutil.rmtree(dataset.joinpath(*SCENE, "targets"))
     run_targets(dataset, "train_pbr", layout="sopose", show_progress=False)
