@@ -92,7 +92,8 @@ def test_the_drop_that_drew_the_broken_mesh_renders(tmp_path):
     """The issue's reproduction: drop 156 of `sogt render --objects demo --n 10000` (seed 0)."""
     out = tmp_path / "x"
     cmd = [sys.executable, str(ROOT / "cli.py"), "render", "--objects", "demo", "--n", "3925",
-           "--images-per-scene", "25", "--shard", "156/157", "--spp", "1", "--out", str(out)]
+           "--images-per-scene", "25", "--shard", "156/157", "--spp", "1", "--out", str(out),
+           "--crop-spp", "1", "--guide-spp", "0", "--no-denoise"]  # the draw, not the sampling, is tested
     env = dict(os.environ, PYTHONPATH=str(ROOT), XDG_CACHE_HOME=str(tmp_path / "cache"))  # a first check
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr[-2000:]

@@ -13,8 +13,17 @@ from conftest import LM_K  # noqa: E402
 from sogt.train import losses  # noqa: E402
 from sogt.train.objective import LossWeights, crop_coords, decode_pose, gt_pose_params, pose_terms, total_loss  # noqa: E402
 
-torch.set_num_threads(1)
 B, S, REGIONS = 3, 4, 5
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    """One torch thread for these tiny tensors, given back after the module: set at import,
+    it held for the whole session and ran every later training test on one core."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
 
 
 def synthetic_batch(seed=0, dtype=torch.float64) -> dict:
