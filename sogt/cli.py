@@ -18,6 +18,8 @@ from .scene.recipe import CROP_REGIONS, DENOISE_QUALITIES
 from .train.defaults import DEFAULT_LOSS_MASK, LOSS_MASKS, TRAIN_DEFAULTS
 
 SPLIT_HELP = f"{', '.join(paths.SPLITS[:-1])} or {paths.SPLITS[-1]}."  # BOP's split folders
+FORMAT_HELP = ("BOP scene-wise folders (bop), or those and the webdataset shards made from them in "
+               "DATASET/wds/ (wds, or its other name both: the shards are built from the folders, which stay).")
 
 
 def _ids(text: str | None, option: str = "--objects") -> list[int] | None:
@@ -52,6 +54,8 @@ def info(bop_root):
 @click.option("--objects", default=None, help="Comma-separated obj_ids (default: all).")
 @click.option("--layout", type=click.Choice(paths.LAYOUTS), default=paths.LAYOUT_SOGT, show_default=True,
               help="sogt: one EXR per instance; sopose: SO-Pose/GDR-Net pickles; both.")
+@click.option("--format", "fmt", type=click.Choice(paths.OUTPUT_FORMATS), default=paths.FORMAT_BOP, show_default=True,
+              help=FORMAT_HELP)
 @click.option("--workers", type=int, default=1, show_default=True, help="Local worker processes.")
 @click.option("--resume", is_flag=True, help="Skip images whose targets all exist.")
 @click.option("--models", "models_dir", type=click.Path(), default=None,
@@ -65,7 +69,7 @@ def info(bop_root):
 @click.option("--silhouette-every", type=click.IntRange(min=0), default=10, show_default=True,
               help="Check the cast silhouettes against the dataset's masks on every N-th image "
                    "of a scene (1: all, 0: never).")
-def targets(dataset_dir, split, objects, layout, workers, resume, models_dir, scale, dtype, variant, max_images,
+def targets(dataset_dir, split, objects, layout, fmt, workers, resume, models_dir, scale, dtype, variant, max_images,
             silhouette_every):
     """Write exact P0 and SO-Pose Q0 targets for a BOP scene-wise dataset."""
     from .jobs.pool import targets_pool
@@ -76,10 +80,12 @@ def targets(dataset_dir, split, objects, layout, workers, resume, models_dir, sc
 
         report = run_targets(dataset_dir, split, workers, pool=pool, obj_ids=_ids(objects), layout=layout, resume=resume,
                              models_dir=models_dir, scale=scale, variant=variant, dtype=dtype, max_images=max_images,
-                             silhouette_every=silhouette_every)
+                             silhouette_every=silhouette_every, fmt=fmt)
     click.echo(f"{report.images} images ({report.skipped} already done), {report.instances} instances, "
                f"{report.steady_images_per_s:.1f} images/s ({report.seconds:.1f} s in all); "
                f"visibility from {report.visibility}")
+    if report.shards_written:
+        click.echo(f"wrote {report.shards_written} shards in {Path(dataset_dir) / paths.WDS_DIR}")
     if report.low_iou:
         click.echo(f"warning: {len(report.low_iou)} instances whose cast silhouette disagrees with the "
                    f"dataset's mask (IoU < 0.9): wrong poses, models or units? See targets_report.json", err=True)
@@ -131,8 +137,7 @@ def check(dataset_dir, split, models_dir, scale, max_images, iou_min, variant):
 @click.option("--crop-spp", type=int, default=None,
               help="At least this many samples per pixel in --crop-region (default: the recipe's).")
 @click.option("--format", "fmt", type=click.Choice(paths.OUTPUT_FORMATS), default=paths.FORMAT_BOP, show_default=True,
-              help="BOP scene-wise folders (bop), or those and the webdataset shards made from them (wds, or "
-                   "its other name both: the shards are built from the folders, which stay).")
+              help=FORMAT_HELP)
 @click.option("--layout", type=click.Choice(paths.LAYOUTS), default=paths.LAYOUT_SOGT, show_default=True,
               help="Layout of the P/Q targets, as in `sogt targets`.")
 @click.option("--workers", type=int, default=1, show_default=True, help="Local worker processes.")

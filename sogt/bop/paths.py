@@ -257,6 +257,12 @@ def q0_member(gt_id: int) -> str:
     return f"q0_{int(gt_id):06d}.pkl"
 
 
+def is_target_member(suffix: str) -> bool:
+    """Whether a member suffix is one of an instance's targets (either layout)."""
+    digits = suffix.partition(".")[0].partition("_")[2]
+    return digits.isdigit() and suffix in (target_member(int(digits)), xyz_member(int(digits)), q0_member(int(digits)))
+
+
 def member_name(key: str, suffix: str) -> str:
     return f"{key}.{suffix}"
 

@@ -224,6 +224,7 @@ class TargetsReport(Record):
 
 TARGETS_REPORT = Schema(paths.TARGETS_REPORT, TargetsReport)
 RENDER_MANIFEST = Schema(paths.RENDER_MANIFEST, dict[str, Any])
+KEY_TO_SHARD = Schema(paths.KEY_TO_SHARD, dict[str, Id])  # {KEY: the scene id of its shard}
 
 
 

@@ -35,40 +35,53 @@ def _add(tar: tarfile.TarFile, name: str, data: bytes) -> None:
 
 def write_scene_shard(split_path: Path, scene_dir: Path, shard_path: Path, layout: str) -> list[str]:
     """Write one scene folder as a shard, atomically; returns the keys it holds."""
-    scene_id = int(scene_dir.name)
-    gt = records.SCENE_GT.read(scene_dir / paths.SCENE_GT, plain=True)
-    cam = records.SCENE_CAMERA.read(scene_dir / paths.SCENE_CAMERA, plain=True)
-    info = records.SCENE_GT_INFO.read(scene_dir / paths.SCENE_GT_INFO, plain=True)
+    scene = scene_entries(scene_dir)
     keys = []
     with atomic_path(shard_path) as tmp:
         with tarfile.open(tmp, "w", format=tarfile.USTAR_FORMAT) as tar:
-            for im in sorted(gt, key=int):
-                im_id = int(im)
-                key = paths.image_key(scene_id, im_id)
+            for im in sorted(scene[0], key=int):
+                key = paths.image_key(int(scene_dir.name), int(im))
                 keys.append(key)
-                rgb = paths.find_rgb(scene_dir, im_id)
-                if rgb is None:
-                    raise SogtError(f"no image {im_id} in {scene_dir} for its shard")
-                _add(tar, paths.member_name(key, f"{paths.RGB_MEMBER}{rgb.suffix}"), rgb.read_bytes())
-                _add(tar, paths.member_name(key, paths.DEPTH_MEMBER), paths.depth_path(scene_dir, im_id).read_bytes())
-                _add(tar, paths.member_name(key, paths.CAMERA_MEMBER), _json(cam[im]))
-                _add(tar, paths.member_name(key, paths.GT_MEMBER), _json(gt[im]))
-                _add(tar, paths.member_name(key, paths.GT_INFO_MEMBER), _json(info[im]))
-                for kind, suffix in paths.MASK_MEMBERS.items():
-                    rles = {str(g): binary_mask_to_rle(read_mask(paths.mask_path(scene_dir, im_id, g, kind)))
-                            for g in range(len(gt[im]))}
-                    _add(tar, paths.member_name(key, suffix), _json(rles))
-                for g in range(len(gt[im])):
-                    extra = []
-                    if paths.has_exr(layout):
-                        extra.append((paths.target_member(g), paths.target_exr_path(scene_dir, im_id, g)))
-                    if paths.has_pickles(layout):
-                        extra += [(paths.xyz_member(g), paths.xyz_pkl_path(split_path, scene_id, im_id, g)),
-                                  (paths.q0_member(g), paths.q0_pkl_path(split_path, scene_id, im_id, g))]
-                    for suffix, path in extra:
-                        if path.exists():
-                            _add(tar, paths.member_name(key, suffix), path.read_bytes())
+                for suffix, data in image_members(split_path, scene_dir, int(im), scene, layout):
+                    _add(tar, paths.member_name(key, suffix), data)
     return keys
+
+
+def scene_entries(scene_dir: Path) -> tuple[dict, dict, dict]:
+    """A scene's scene_gt, scene_camera and scene_gt_info, as plain JSON keyed by image id."""
+    return (records.SCENE_GT.read(scene_dir / paths.SCENE_GT, plain=True),
+            records.SCENE_CAMERA.read(scene_dir / paths.SCENE_CAMERA, plain=True),
+            records.SCENE_GT_INFO.read(scene_dir / paths.SCENE_GT_INFO, plain=True))
+
+
+def image_members(split_path: Path, scene_dir: Path, im_id: int, scene: tuple[dict, dict, dict],
+                  layout: str) -> Iterator[tuple[str, bytes]]:
+    """(member suffix, bytes) of one image's members, in shard order, from its folder's files
+    and `scene_entries`; the targets of `layout` that exist."""
+    gt, cam, info = scene
+    im, scene_id = str(im_id), int(scene_dir.name)
+    rgb = paths.find_rgb(scene_dir, im_id)
+    if rgb is None:
+        raise SogtError(f"no image {im_id} in {scene_dir} for its shard")
+    yield f"{paths.RGB_MEMBER}{rgb.suffix}", rgb.read_bytes()
+    yield paths.DEPTH_MEMBER, paths.depth_path(scene_dir, im_id).read_bytes()
+    yield paths.CAMERA_MEMBER, _json(cam[im])
+    yield paths.GT_MEMBER, _json(gt[im])
+    yield paths.GT_INFO_MEMBER, _json(info[im])
+    for kind, suffix in paths.MASK_MEMBERS.items():
+        rles = {str(g): binary_mask_to_rle(read_mask(paths.mask_path(scene_dir, im_id, g, kind)))
+                for g in range(len(gt[im]))}
+        yield suffix, _json(rles)
+    for g in range(len(gt[im])):
+        extra = []
+        if paths.has_exr(layout):
+            extra.append((paths.target_member(g), paths.target_exr_path(scene_dir, im_id, g)))
+        if paths.has_pickles(layout):
+            extra += [(paths.xyz_member(g), paths.xyz_pkl_path(split_path, scene_id, im_id, g)),
+                      (paths.q0_member(g), paths.q0_pkl_path(split_path, scene_id, im_id, g))]
+        for suffix, path in extra:
+            if path.exists():
+                yield suffix, path.read_bytes()
 
 
 def write_key_to_shard(path: Path, scenes: range, keys_of) -> None:

@@ -11,6 +11,7 @@ from ..bop import paths, records
 from ..bop.scenewise import SceneReader, image_size, read_rgb, scene_dirs, split_dir
 from ..bop.sopose import read_pickle
 from ..bop.targets_exr import read_target_exr
+from ..bop.wds import image_members, read_shard, scene_entries
 from ..camera import camera_center_in_model
 from ..catalog.objectset import available_obj_ids, load_models_dir
 from ..gt.info import NO_BOX, bbox_xywh
@@ -34,6 +35,7 @@ class CheckReport:
     errors: list = field(default_factory=list)
     warnings: list = field(default_factory=list)
     iou: list = field(default_factory=list)
+    shards: int = 0  # webdataset shards compared with their scene folders
 
     @property
     def ok(self) -> bool:
@@ -50,7 +52,7 @@ class CheckReport:
 
     def summary(self) -> str:
         lines = [f"checked {self.images} images, {self.instances} instances, {self.targets} target files"
-                 + self._without_targets()]
+                 + (f", {self.shards} shards" if self.shards else "") + self._without_targets()]
         if self.iou:
             iou = np.array(self.iou)
             lines.append(f"silhouette IoU (cast vs mask): min {iou.min():.4f}, median {np.median(iou):.4f}")
@@ -140,16 +142,19 @@ def run_check(
             report.errors.append(scene.gt_info_problem)
     _unfinished_render(report, dataset_dir, split, scenes)
     bar = progress(total, f"check {split}", show_progress)
+    checked: dict = {}
     try:
         for scene in scenes:
             for im_id in scene.im_ids:
                 if report.images >= total:
                     break
                 _check_image(report, scene, im_id, caster, objset, (W, H), iou_min, size_from)
+                checked.setdefault(scene.scene_id, []).append(im_id)
                 report.images += 1
                 bar.update(1)
     finally:
         bar.close()
+    _check_shards(report, dataset_dir, split, scenes, checked, show_progress)
     if report.targets and report.targets_missing:  # some targets there: the split is not whole
         report.errors.append(f"{report.targets_missing} instances with pixels lack the target file the others have")
     return report
@@ -169,6 +174,87 @@ def _unfinished_render(report: CheckReport, dataset_dir: Path, split: str, scene
         report.warnings.append(f"{present} of the render's {recorded.get('n')} images are here"
                                + (f", and scenes {', '.join(parts[:3])} hold unmerged drops" if parts else "")
                                + ": shards still to run, or a killed run that `sogt render --resume` finishes")
+
+
+def _check_shards(report: CheckReport, dataset_dir: Path, split: str, scenes: list, checked: dict,
+                  show_progress: bool) -> None:
+    """Compare DATASET/wds/'s shards of the split with the scene folders they are copies of:
+    each checked image once in its scene's shard, every member equal to the folder's file
+    (JSON, masks as RLE), and key_to_shard.json naming it. A target the folder has and its
+    shard lacks is a warning: the shards predate it (`sogt targets --format wds` remakes them)."""
+    wds = dataset_dir / paths.WDS_DIR
+    present = {p.name for p in wds.glob(paths.SHARD_GLOB)} if wds.is_dir() else set()
+    manifest_path = dataset_dir / paths.RENDER_MANIFEST
+    rendered = records.RENDER_MANIFEST.read(manifest_path).get("split") if manifest_path.is_file() else None
+    if not present or rendered not in (None, split):
+        return
+    index_path = wds / paths.KEY_TO_SHARD
+    try:
+        index = records.KEY_TO_SHARD.read(index_path) if index_path.is_file() else None
+    except SogtError as exc:
+        report.errors.append(str(exc))
+        index = {}
+    if index is None:
+        report.errors.append(f"{wds} holds shards but no {paths.KEY_TO_SHARD}")
+        index = {}
+    for name in sorted(present - {paths.shard_name(s.scene_id) for s in scenes}):
+        report.errors.append(f"{wds / name} is the shard of no scene of the split (a trainer given the folder "
+                             f"reads it too)")
+    scenes = [s for s in scenes if s.scene_id in checked]
+    predate = 0
+    bar = progress(len(scenes), f"check {paths.WDS_DIR}", show_progress, unit="shard")
+    try:
+        for scene in scenes:
+            shard = wds / paths.shard_name(scene.scene_id)
+            bar.update(1)
+            if shard.name not in present:
+                report.errors.append(f"{shard} is missing (other scenes have shards)")
+                continue
+            report.shards += 1
+            try:
+                predate += _check_shard(report, shard, scene, set(checked[scene.scene_id]), index)
+            except SogtError as exc:
+                report.errors.append(str(exc))
+    finally:
+        bar.close()
+    if predate:
+        report.warnings.append(f"{predate} target files in the scene folders are not in their shards (made after "
+                               f"them?): `sogt targets --format {paths.FORMAT_WDS}` writes the shards again")
+
+
+def _check_shard(report: CheckReport, shard: Path, scene, wanted: set, index: dict) -> int:
+    """Errors of one shard against its folder; returns how many of the folder's targets it lacks."""
+    entries = scene_entries(scene.path)
+    split_path, seen, lacking = scene.path.parent, set(), 0
+    for key, record in read_shard(shard):
+        ids = paths.parse_key(key)
+        where = f"{shard.name} {key}"
+        if ids[0] != scene.scene_id or ids[1] not in scene.im_ids:
+            report.errors.append(f"{where}: an image that scene {scene.path.name} does not have")
+            continue
+        if key in seen:
+            report.errors.append(f"{where}: the image is in the shard twice")
+            continue
+        seen.add(key)
+        if ids[1] not in wanted:
+            continue
+        if index.get(key) != scene.scene_id:
+            report.errors.append(f"{where}: {paths.KEY_TO_SHARD} names shard {index.get(key)} for it")
+        expected = dict(image_members(split_path, scene.path, ids[1], entries, paths.BOTH))
+        for suffix in sorted(record.keys() | expected.keys()):
+            if suffix not in expected:
+                report.errors.append(f"{where}: member {suffix} has no file in the scene folder")
+            elif suffix not in record:
+                if paths.is_target_member(suffix):
+                    lacking += 1
+                else:
+                    report.errors.append(f"{where}: lacks the member {suffix}")
+            elif record[suffix] != expected[suffix]:
+                report.errors.append(f"{where}: member {suffix} differs from the scene folder's file")
+    for im_id in sorted(wanted):
+        if paths.image_key(scene.scene_id, im_id) not in seen:
+            report.errors.append(f"{shard.name}: image {im_id} of scene {scene.path.name} is not in it")
+    return lacking
 
 
 def _check_image(report, scene, im_id, caster, objset, image_wh, iou_min, size_from):

@@ -75,9 +75,11 @@ def ordered_map(func: Callable, tasks: Iterable, workers: int, init: Callable, i
     yield from _in_order(executor, func, tasks, workers, chunksize)
 
 
-def _in_order(executor: ProcessPoolExecutor, func: Callable, tasks: Iterator, workers: int, chunksize: int) -> Iterator:
+def _in_order(executor: ProcessPoolExecutor, func: Callable, tasks: Iterator, workers: int, chunksize: int,
+              shutdown: bool = True) -> Iterator:
     """func over tasks in the executor's processes, yielded in order; stops the processes
-    when the map ends early (an error, or a caller that stops taking)."""
+    when the map ends early (an error, or a caller that stops taking), and shuts the executor
+    down when it ends (unless not `shutdown`: its owner maps again)."""
     pending: collections.deque = collections.deque()
     finished = False
     try:
@@ -91,7 +93,8 @@ def _in_order(executor: ProcessPoolExecutor, func: Callable, tasks: Iterator, wo
     finally:
         if not finished:
             _stop(executor, pending)
-        executor.shutdown(wait=True, cancel_futures=True)
+        if shutdown or not finished:
+            executor.shutdown(wait=True, cancel_futures=True)
 
 
 def _stop(executor: ProcessPoolExecutor, pending=()) -> None:
@@ -133,14 +136,16 @@ class EarlyPool:
 
     Each runs boot(*bootargs) as it starts, then waits for `start(init, initargs)` to hand
     it init's arguments (large objects too: each worker receives them once). `map` then
-    runs func over tasks as `ordered_map` does. With workers <= 1 all runs in this process.
-    Leaving the `with` block before the map has ended stops the processes.
+    runs func over tasks as `ordered_map` does, as many times as needed. With workers <= 1
+    all runs in this process. Leaving the `with` block before a map has ended, or after one
+    ended in an error, stops the processes.
     """
 
     def __init__(self, workers: int, boot: Callable, bootargs: tuple = (), preload: tuple = RENDER_PRELOAD):
         self.workers = workers
         self._boot = (boot, bootargs)
         self._executor = None
+        self._mapped = False
         if workers > 1:
             ctx = pool_context(preload)
             self._handoff = ctx.Queue()
@@ -162,15 +167,22 @@ class EarlyPool:
         if self._executor is None:
             yield from map(func, tasks)
             return
-        executor, self._executor = self._executor, None
-        yield from _in_order(executor, func, iter(tasks), self.workers, chunksize)
+        self._mapped = True
+        finished = False
+        try:
+            yield from _in_order(self._executor, func, iter(tasks), self.workers, chunksize, shutdown=False)
+            finished = True
+        finally:
+            if not finished:  # _in_order has shut it down
+                self._executor = None
 
     def __enter__(self) -> "EarlyPool":
         return self
 
     def __exit__(self, *exc) -> None:
-        if self._executor is not None:  # never mapped: the workers may wait for start()
-            _stop(self._executor)
+        if self._executor is not None:
+            if not self._mapped:  # the workers may wait for start()
+                _stop(self._executor)
             self._executor.shutdown(wait=True, cancel_futures=True)
             self._executor = None
 

@@ -24,6 +24,7 @@ from .. import locks, manifest
 from ..bop import paths, records
 from ..bop.scenewise import Frame, SceneReader, image_size, scene_dirs, mask_size, read_mask, split_dir
 from ..bop.targets_out import remove_targets, write_targets
+from ..bop.wds import write_key_to_shard, write_scene_shard
 from ..catalog.objectset import available_obj_ids, load_models_dir, models_listing
 from ..errors import SogtError, check_at_least
 from ..fileio import ensure_writable_dir, remove_stale_temporaries
@@ -118,6 +119,7 @@ class TargetsReport:
     low_iou: list = field(default_factory=list)
     no_pixels: list = field(default_factory=list)
     done: set = field(default_factory=set)  # (scene_id, im_id) whose outcome the report holds
+    shards_written: int = 0  # this run's (not in the report's file: shards are the folders' copies)
 
     @property
     def images_per_s(self) -> float:
@@ -286,7 +288,8 @@ class TargetsSettings:
     exist (or that an earlier run found to have none), keeping the earlier report's entries
     for them; models_dir: default DATASET/models; silhouette_every: compare the cast
     silhouettes with the dataset's `mask` files on every N-th image of each scene (1: every
-    image, 0: never)."""
+    image, 0: never); fmt: BOP folders alone ('bop'), or with DATASET/wds/'s webdataset shards
+    of the split made from them ('wds', 'both'), as `sogt render --format` writes."""
 
     obj_ids: list[int] | None = None
     layout: str = paths.LAYOUT_SOGT
@@ -297,6 +300,7 @@ class TargetsSettings:
     dtype: str = "float32"
     max_images: int | None = None
     silhouette_every: int = SILHOUETTE_EVERY
+    fmt: str = paths.FORMAT_BOP
 
 
 def run_targets(dataset_dir: str | Path, split: str = paths.DEFAULT_SPLIT, workers: int = 1, show_progress: bool = True,
@@ -314,6 +318,8 @@ def run_targets(dataset_dir: str | Path, split: str = paths.DEFAULT_SPLIT, worke
     check_at_least(workers=(workers, 1), max_images=(cfg.max_images, 1))
     if cfg.layout not in paths.LAYOUTS:
         raise SogtError(f"unknown layout '{cfg.layout}' (choose from {', '.join(paths.LAYOUTS)})")
+    if cfg.fmt not in paths.OUTPUT_FORMATS:
+        raise SogtError(f"unknown format '{cfg.fmt}' (choose from {', '.join(paths.OUTPUT_FORMATS)})")
     if cfg.dtype not in FLOAT_TYPES:
         raise SogtError(f"unknown --dtype '{cfg.dtype}' (choose from {', '.join(FLOAT_TYPES)})")
     choose_variant(cfg.variant)
@@ -335,6 +341,7 @@ class TargetsPlan:
     layout: str
     tasks: list
     report: TargetsReport
+    shards_dir: Path | None = None  # where the split's shards go (None: no shards)
 
 
 def _plan(dataset_dir: Path, split: str, cfg: TargetsSettings, workers: int, show_progress: bool,
@@ -410,8 +417,46 @@ def _plan(dataset_dir: Path, split: str, cfg: TargetsSettings, workers: int, sho
                 getattr(report, kind).extend(entries)
     report.done = earlier_done - processed
     _check_masks(tasks, image_wh, workers, show_progress)
+    shards_dir = None
+    if paths.has_shards(cfg.fmt):
+        shards_dir = dataset_dir / paths.WDS_DIR
+        _check_shard_sources(shards_dir, dataset_dir, split, list(scenes.values()))
+        ensure_writable_dir(shards_dir)
     ensure_writable_dir(split_path)
-    return TargetsPlan(split_path, scenes, objects, layout, tasks, report)
+    return TargetsPlan(split_path, scenes, objects, layout, tasks, report, shards_dir)
+
+
+def _check_shard_sources(shards_dir: Path, dataset_dir: Path, split: str, scenes: list[SceneReader]) -> None:
+    """SogtError unless every image has what its shard holds (colour, depth, gt_info, both
+    masks) and `shards_dir` holds no shards of another split: DATASET/wds/ holds one split's."""
+    import os
+
+    manifest_path = dataset_dir / paths.RENDER_MANIFEST
+    rendered = records.RENDER_MANIFEST.read(manifest_path).get("split") if manifest_path.is_file() else None
+    if rendered not in (None, split):
+        raise SogtError(f"{shards_dir} is for the shards of the render's split '{rendered}', not of '{split}'")
+    index = shards_dir / paths.KEY_TO_SHARD
+    if index.is_file():
+        keys = {paths.image_key(s.scene_id, i) for s in scenes for i in s.im_ids}
+        other = next((k for k in records.KEY_TO_SHARD.read(index) if k not in keys), None)
+        if other is not None:
+            raise SogtError(f"{index} lists image {other}, which split '{split}' lacks: {shards_dir} holds the "
+                            f"shards of another split or dataset; move it away, or write these targets without "
+                            f"--format {paths.FORMAT_WDS}")
+    for scene in scenes:
+        if scene.gt_info_problem or scene.scene_gt_info is None:
+            scene.gt_info(scene.im_ids[0] if scene.im_ids else 0)  # raises its problem
+        listing = {d: set(os.listdir(scene.path / d)) if (scene.path / d).is_dir() else set()
+                   for d in (*paths.RGB_DIRS, paths.DEPTH_DIR, *paths.MASK_KINDS)}
+        for im_id in scene.im_ids:
+            if paths.find_rgb(scene.path, im_id) is None:
+                raise SogtError(f"no RGB image for image {im_id} in {scene.path / paths.RGB_DIRS[0]} (its shard holds one)")
+            needed = [(paths.DEPTH_DIR, paths.depth_path(scene.path, im_id).name)]
+            needed += [(kind, paths.mask_name(im_id, g)) for kind in paths.MASK_KINDS for g in range(scene.n_instances(im_id))]
+            for folder, name in needed:
+                if name not in listing[folder]:
+                    raise SogtError(f"missing {scene.path / folder / name}: the shards hold every image's depth "
+                                    f"and both masks")
 
 
 def _run(plan: TargetsPlan, split: str, show_progress: bool, pool: EarlyPool) -> TargetsReport:
@@ -437,7 +482,36 @@ def _run(plan: TargetsPlan, split: str, show_progress: bool, pool: EarlyPool) ->
             bar.close()
         report.seconds = time.perf_counter() - start
         records.TARGETS_REPORT.write(report_path, report.as_dict())
+        if plan.shards_dir is not None:
+            _write_shards(plan, split, show_progress, pool)
     return report
+
+
+def _write_shard(task: tuple) -> None:
+    write_scene_shard(*task)
+
+
+def _write_shards(plan: TargetsPlan, split: str, show_progress: bool, pool: EarlyPool) -> None:
+    """Each scene's shard, from its folder as it now is, and key_to_shard.json. Scenes with no
+    image done by this run keep their shard, if they have one."""
+    wds = plan.shards_dir
+    remove_stale_temporaries(wds, paths.KEY_TO_SHARD)
+    touched = {task.frame.scene_id for task in plan.tasks}
+    scenes = sorted(plan.scenes.values(), key=lambda s: s.scene_id)
+    todo = [(plan.split_path, s.path, wds / paths.shard_name(s.scene_id), plan.layout) for s in scenes
+            if s.scene_id in touched or not (wds / paths.shard_name(s.scene_id)).is_file()]
+    for task in todo:
+        remove_stale_temporaries(wds, task[2].name)
+    bar = progress(len(todo), f"shards {split}", show_progress and bool(todo), unit="shard")
+    try:
+        for _ in pool.map(_write_shard, todo, chunksize=1):
+            plan.report.shards_written += 1
+            bar.update(1)
+    finally:
+        bar.close()
+    by_id = {s.scene_id: s for s in scenes}
+    write_key_to_shard(wds / paths.KEY_TO_SHARD, sorted(by_id),
+                       lambda scene: [paths.image_key(scene, i) for i in by_id[scene].im_ids])
 
 
 def _done(split_path, scene, im_id, layout, wanted, earlier: dict | None) -> bool:

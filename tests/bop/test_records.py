@@ -133,6 +133,9 @@ def test_sogts_own_records_refuse_unknown_keys():
     _refused(records.TARGETS_REPORT, {**report, "imgaes": 3}, "unknown key imgaes")
     entry = {"scene_id": 0, "im_id": 1, "gt_id": 2, "obj_id": 3, "iou": 1.2}
     _refused(records.TARGETS_REPORT, {**report, "low_iou": [entry]}, "iou")
+    assert records.KEY_TO_SHARD.decode('{"000003_000001": 3}', "k") == {"000003_000001": 3}
+    _refused(records.KEY_TO_SHARD, {"000003_000001": -3}, "000003_000001")
+    _refused(records.KEY_TO_SHARD, {"000003_000001": "3"}, "expected a whole number")
 
 
 def test_write_checks_before_writing(tmp_path):

@@ -267,3 +267,64 @@ def test_a_render_with_images_still_to_come_is_named(dataset):
         "2 of the render's 10 images are here: shards still to run, or a killed run that `sogt render --resume` finishes"]
     (dataset / "sogt_render.json").write_text(json.dumps({"split": "train_pbr", "n": 2}))
     assert not run_check(dataset, "train_pbr", show_progress=False).warnings
+
+
+def test_shards_are_checked_against_their_scene_folders(dataset):
+    """The webdataset shards of `sogt targets --format wds` pass; a truncated shard, a member
+    that differs from its file, an image or a shard that is missing, and a key_to_shard.json
+    that disagrees each fail, by name; targets made after the shards are a warning."""
+    import io
+    import tarfile
+
+    from sogt.bop.wds import read_shard
+    from sogt.jobs.targets import run_targets
+
+    run_targets(dataset, "train_pbr", fmt="wds", show_progress=False)
+    shard = dataset / "wds" / "shard-000000.tar"
+    good = shard.read_bytes()
+    report = run_check(dataset, "train_pbr", show_progress=False)
+    assert report.ok and report.shards == 1 and not report.warnings, report.summary()
+    assert "2 images, 6 instances, " in report.summary() and ", 1 shards" in report.summary()
+
+    def rewrite(change):
+        records = [(key, dict(record)) for key, record in read_shard(shard)]
+        with tarfile.open(shard, "w") as tar:
+            for key, record in change(records):
+                for suffix, data in record.items():
+                    info = tarfile.TarInfo(f"{key}.{suffix}")
+                    info.size = len(data)
+                    tar.addfile(info, io.BytesIO(data))
+        return run_check(dataset, "train_pbr", show_progress=False)
+
+    shard.write_bytes(good[:len(good) // 2])
+    assert run_check(dataset, "train_pbr", show_progress=False).errors == [
+        f"{shard} is truncated or not a tar file (unexpected end of data)"]
+    shard.write_bytes(good)
+
+    def depth_of_the_other(records):
+        records[0][1]["depth.png"] = records[1][1]["depth.png"]
+        return records
+    assert rewrite(depth_of_the_other).errors == [
+        "shard-000000.tar 000000_000000: member depth.png differs from the scene folder's file"]
+    shard.write_bytes(good)
+    assert rewrite(lambda records: records[:1]).errors == ["shard-000000.tar: image 1 of scene 000000 is not in it"]
+    shard.write_bytes(good)
+
+    def without_a_target(records):
+        name = next(s for s in records[0][1] if s.startswith("target_"))
+        del records[0][1][name]
+        return records
+    report = rewrite(without_a_target)
+    assert report.ok and report.warnings == [
+        "1 target files in the scene folders are not in their shards (made after them?): "
+        "`sogt targets --format wds` writes the shards again"], report.summary()
+    shard.write_bytes(good)
+    index = dataset / "wds" / "key_to_shard.json"
+    index.write_text('{"000000_000000": 0, "000000_000001": 3}\n')
+    assert run_check(dataset, "train_pbr", show_progress=False).errors == [
+        "shard-000000.tar 000000_000001: key_to_shard.json names shard 3 for it"]
+    shard.unlink()
+    (dataset / "wds" / "shard-000001.tar").write_bytes(good)  # another scene's name: this one's is missing
+    errors = run_check(dataset, "train_pbr", show_progress=False).errors
+    assert errors == [f"{dataset / 'wds' / 'shard-000001.tar'} is the shard of no scene of the split (a trainer "
+                      f"given the folder reads it too)", f"{shard} is missing (other scenes have shards)"]

@@ -81,6 +81,8 @@ def test_an_early_pool_boots_before_its_work_and_gets_the_payload_once():
         with EarlyPool(workers, _early_boot, ("booted",)) as pool:
             pool.start(_early_init, (list(range(1000)),))
             assert list(pool.map(_early_task, range(20), chunksize=2)) == [(x + 499500, "booted") for x in range(20)]
+            # Mapped again (sogt targets' shards after its images), by the same booted workers.
+            assert list(pool.map(_early_task, range(3))) == [(x + 499500, "booted") for x in range(3)]
     import time
 
     start = time.perf_counter()

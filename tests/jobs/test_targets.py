@@ -251,6 +251,70 @@ def test_a_split_whose_scenes_disagree_on_having_masks_is_refused(demo_dataset, 
     assert sorted(p.relative_to(root) for p in root.rglob("*")) == before
 
 
+def test_shards_hold_the_folders_and_train_as_they_do(demo_dataset, tmp_path):
+    """--format wds: a shard per scene whose members are the folder's files (targets, colour,
+    depth byte for byte; JSON entry for entry), key_to_shard.json naming every image, and the
+    trainer's samples from the shards equal to those from the folders."""
+    pytest.importorskip("torch")
+    from sogt.bop import records
+    from sogt.bop.wds import read_shard
+    from sogt.train.dataset import ObjectTable, SceneDataset, ShardDataset
+    from sogt.train.sample import SampleConfig
+
+    root = tmp_path / "ds"
+    shutil.copytree(demo_dataset, root)
+    report = run_targets(root, "train_pbr", workers=2, fmt="wds", show_progress=False)
+    split, wds = root / "train_pbr", root / "wds"
+    shards = sorted(wds.glob("shard-*.tar"))
+    assert report.shards_written == 2 and [p.name for p in shards] == ["shard-000000.tar", "shard-000001.tar"]
+    index = records.KEY_TO_SHARD.read(wds / "key_to_shard.json")
+    assert index == {f"{s:06d}_{i:06d}": s for s in (0, 1) for i in range(3)}
+    members = 0
+    for shard in shards:
+        scene_dir = split / shard.stem.split("-")[1]
+        gt = json.loads((scene_dir / "scene_gt.json").read_text())
+        for key, record in read_shard(shard):
+            im_id = int(key.split("_")[1])
+            assert record["rgb.png"] == (scene_dir / "rgb" / f"{im_id:06d}.png").read_bytes()
+            assert record["depth.png"] == (scene_dir / "depth" / f"{im_id:06d}.png").read_bytes()
+            assert json.loads(record["gt.json"]) == gt[str(im_id)]
+            for target in sorted((scene_dir / "targets").glob(f"{im_id:06d}_*.exr")):
+                assert record[f"target_{target.stem.split('_')[1]}.exr"] == target.read_bytes()
+                members += 1
+    assert members == report.instances
+    table = ObjectTable.from_models(root / "models", n_regions=4)
+    cfg = SampleConfig(in_res=64, out_res=16, augment=False)
+    folder = [s for item in SceneDataset(root, "train_pbr", table, cfg, seed=1) for s in item]
+    sharded = {tuple(s["ids"]): s for item in ShardDataset([str(p) for p in shards], table, cfg, seed=1) for s in item}
+    assert len(folder) == len(sharded) > 10
+    for s in folder:
+        t = sharded[tuple(s["ids"])]
+        assert all(np.array_equal(s[k], t[k]) for k in ("rgb", "xyz", "q", "mask_visib"))
+    # --resume with nothing to do keeps the shards; a lost one is written again, the same.
+    before = {p.name: p.read_bytes() for p in shards}
+    shards[1].unlink()
+    again = run_targets(root, "train_pbr", fmt="wds", resume=True, show_progress=False)
+    assert again.images == 0 and again.shards_written == 1
+    assert {p.name: p.read_bytes() for p in sorted(wds.glob("shard-*.tar"))} == before
+
+
+def test_shards_of_another_split_or_an_image_without_depth_are_refused_before_any_write(demo_dataset, tmp_path):
+    root = tmp_path / "ds"
+    shutil.copytree(demo_dataset, root)
+    (root / "wds").mkdir()
+    (root / "wds" / "key_to_shard.json").write_text('{"000007_000000": 7}\n')
+    with pytest.raises(SogtError, match="lists image 000007_000000, which split 'train_pbr' lacks"):
+        run_targets(root, "train_pbr", fmt="wds", show_progress=False)
+    (root / "wds" / "key_to_shard.json").unlink()
+    (root / "train_pbr" / "000001" / "depth" / "000002.png").unlink()
+    with pytest.raises(SogtError, match=r"missing .*000001/depth/000002.png: the shards hold every image's depth"):
+        run_targets(root, "train_pbr", fmt="wds", show_progress=False)
+    assert not list(root.rglob("*.exr")) and not list((root / "wds").iterdir())
+    assert not (root / "train_pbr" / "targets_report.json").exists()
+    # Without shards the depth is not needed.
+    assert run_targets(root, "train_pbr", show_progress=False).instances > 0
+
+
 def test_silhouette_check_sampling(demo_dataset, tmp_path):
     every = {}
     for n in (0, 1, 10):
