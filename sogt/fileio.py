@@ -172,15 +172,22 @@ def read_bytes(path: str | os.PathLike, what: str = "file", most_bytes: int = MA
     except (OSError, ValueError) as exc:
         raise _read_error(path, what, exc) from None
     try:
-        _check_stat(path, os.fstat(fd), what, most_bytes)  # before fdopen, which refuses a folder itself
-    except SogtError:
+        st = os.fstat(fd)
+        _check_stat(path, st, what, most_bytes)
+        # os.read, not a file object: a job reads a million mask headers before it starts.
+        want = most_bytes + 1 if head is None else head
+        chunks, got = [], 0
+        while got < want:
+            chunk = os.read(fd, min(want - got, max(st.st_size + 1, 1 << 16)))
+            if not chunk:
+                break
+            chunks.append(chunk)
+            got += len(chunk)
+        return chunks[0] if len(chunks) == 1 else b"".join(chunks)
+    except OSError as exc:
+        raise _read_error(path, what, exc) from None
+    finally:
         os.close(fd)
-        raise
-    with os.fdopen(fd, "rb") as f:
-        try:
-            return f.read(most_bytes + 1 if head is None else head)
-        except OSError as exc:
-            raise _read_error(path, what, exc) from None
 
 
 def read_text(path: str | os.PathLike, what: str = "file", most_bytes: int = MAX_JSON_BYTES) -> str:

@@ -78,6 +78,12 @@ def test_reads_refuse_missing_folders_fifos_and_oversized_files(tmp_path):
         regular_file(big, "target", most_bytes=100)
     assert read_bytes(big, most_bytes=101) == b"x" * 101  # the limit itself is allowed
     assert read_bytes(big, head=3) == b"xxx"
+    assert read_bytes(big, head=500) == b"x" * 101
+    (tmp_path / "empty").write_bytes(b"")
+    assert read_bytes(tmp_path / "empty") == b"" and read_bytes(tmp_path / "empty", head=24) == b""
+    data = os.urandom(3 << 20)  # more than one read's worth
+    (tmp_path / "large").write_bytes(data)
+    assert read_bytes(tmp_path / "large", most_bytes=len(data)) == data
     link = tmp_path / "link"
     link.symlink_to(big)
     assert regular_file(link) == link  # through links

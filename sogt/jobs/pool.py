@@ -6,6 +6,7 @@ import collections
 import itertools
 import multiprocessing as mp
 import os
+import sys
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from typing import Callable, Iterable, Iterator
@@ -29,6 +30,30 @@ def pool_context(preload: tuple = RENDER_PRELOAD):
         ctx.set_forkserver_preload(list(preload))
         return ctx
     return mp.get_context("spawn")
+
+
+def _start_forkserver(ctx) -> None:
+    """Start ctx's fork server, if it has one and it is not running, on this process's
+    sys.path. Python 3.11's server imports its preloads on its own default path, with the
+    working directory first (it runs `python -c`): the workers of a checkout's cli.py beside
+    an installed sogt ran the installed one, and a `sogt/` folder in the working directory
+    would have won over both."""
+    from multiprocessing import forkserver
+
+    if ctx.get_start_method() != "forkserver":
+        return
+    wanted = {"PYTHONPATH": os.pathsep.join(os.path.abspath(p or os.curdir) for p in sys.path if isinstance(p, str)),
+              "PYTHONSAFEPATH": "1"}  # no working directory first (Python >= 3.11)
+    before = {k: os.environ.get(k) for k in wanted}
+    os.environ.update(wanted)
+    try:
+        forkserver.ensure_running()
+    finally:
+        for key, value in before.items():
+            if value is None:
+                del os.environ[key]
+            else:
+                os.environ[key] = value
 
 
 class SharedCount:
@@ -69,7 +94,9 @@ def ordered_map(func: Callable, tasks: Iterable, workers: int, init: Callable, i
         init(*initargs, *shared)
         yield from map(func, tasks)
         return
-    executor = ProcessPoolExecutor(max(workers, 1), mp_context=pool_context(), initializer=_start_worker,
+    ctx = pool_context()
+    _start_forkserver(ctx)
+    executor = ProcessPoolExecutor(max(workers, 1), mp_context=ctx, initializer=_start_worker,
                                    initargs=(os.getpid(), init, *initargs, *shared),
                                    max_tasks_per_child=tasks_per_process if recycle else None)
     yield from _in_order(executor, func, tasks, workers, chunksize)
@@ -148,6 +175,7 @@ class EarlyPool:
         self._mapped = False
         if workers > 1:
             ctx = pool_context(preload)
+            _start_forkserver(ctx)
             self._handoff = ctx.Queue()
             self._executor = ProcessPoolExecutor(workers, mp_context=ctx, initializer=_boot,
                                                  initargs=(self._handoff, os.getpid(), boot, bootargs))

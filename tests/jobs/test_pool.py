@@ -201,3 +201,41 @@ def test_the_workers_of_a_run_killed_outright_end_with_it(tmp_path):
         for pid in workers:
             if alive(pid):
                 os.kill(pid, signal.SIGKILL)
+
+
+def test_workers_import_the_parents_sogt_not_one_in_the_working_directory(tmp_path):
+    """The fork server starts on the parent's sys.path: before, it imported a `sogt/` folder
+    of the working directory (or an installed sogt beside a checkout's cli.py) for the workers."""
+    import subprocess
+    import sys
+
+    from conftest import ROOT
+
+    decoy = tmp_path / "work" / "sogt"
+    decoy.mkdir(parents=True)
+    (decoy / "__init__.py").write_text("# a decoy: no sogt.jobs\n")
+    script = tmp_path / "run.py"
+    script.write_text(f"""import sys
+sys.path.insert(0, {str(ROOT)!r})
+import sogt
+from sogt.jobs.pool import TARGETS_PRELOAD, EarlyPool
+
+
+def noop(*args):
+    pass
+
+
+def where(_):
+    import sogt
+    return sogt.__file__
+
+
+if __name__ == "__main__":
+    with EarlyPool(2, noop, (), TARGETS_PRELOAD) as pool:
+        pool.start(noop, ())
+        print(sorted(set(pool.map(where, range(4)))) == [sogt.__file__], sogt.__file__)
+""")
+    proc = subprocess.run([sys.executable, str(script)], cwd=tmp_path / "work", capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert proc.stdout.split() == ["True", str(ROOT / "sogt" / "__init__.py")], proc.stdout
