@@ -18,8 +18,8 @@ from .scene.recipe import CROP_REGIONS, DENOISE_QUALITIES
 from .train.defaults import DEFAULT_LOSS_MASK, LOSS_MASKS, TRAIN_DEFAULTS
 
 SPLIT_HELP = f"{', '.join(paths.SPLITS[:-1])} or {paths.SPLITS[-1]}."  # BOP's split folders
-FORMAT_HELP = ("BOP scene-wise folders (bop), or those and the webdataset shards made from them in "
-               "DATASET/wds/ (wds, or its other name both: the shards are built from the folders, which stay).")
+FORMAT_HELP = ("BOP scene-wise folders (bop), or those and the webdataset shards made from them in the "
+               "dataset's wds/ (wds, or its other name both: the shards are built from the folders, which stay).")
 
 
 def _ids(text: str | None, option: str = "--objects") -> list[int] | None:
@@ -84,8 +84,14 @@ def targets(dataset_dir, split, objects, layout, fmt, workers, resume, models_di
     click.echo(f"{report.images} images ({report.skipped} already done), {report.instances} instances, "
                f"{report.steady_images_per_s:.1f} images/s ({report.seconds:.1f} s in all); "
                f"visibility from {report.visibility}")
+    wds = Path(dataset_dir) / paths.WDS_DIR
     if report.shards_written:
-        click.echo(f"wrote {report.shards_written} shards in {Path(dataset_dir) / paths.WDS_DIR}")
+        click.echo(f"wrote {report.shards_written} shard{'s' if report.shards_written > 1 else ''} in {wds}")
+    elif report.shards_removed:
+        click.echo(f"warning: removed the shards of {report.shards_removed} scenes in {wds}, which these targets "
+                   f"made stale; `sogt targets --format {paths.FORMAT_WDS} --resume` writes them again", err=True)
+    for problem in report.shard_errors[:5]:
+        click.echo(f"error: {problem}", err=True)
     if report.low_iou:
         click.echo(f"warning: {len(report.low_iou)} instances whose cast silhouette disagrees with the "
                    f"dataset's mask (IoU < 0.9): wrong poses, models or units? See targets_report.json", err=True)
@@ -101,7 +107,7 @@ def targets(dataset_dir, split, objects, layout, fmt, workers, resume, models_di
         click.echo(f"error: {len(contradicted)} instances got no target because their pose contradicts the "
                    f"dataset's mask_visib (first: scene {e['scene_id']} image {e['im_id']} gt {e['gt_id']}: "
                    f"{e['problem']}); see targets_report.json", err=True)
-    if report.errors:
+    if report.errors or report.shard_errors:
         sys.exit(1)
 
 

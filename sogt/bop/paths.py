@@ -45,6 +45,8 @@ PARTS = ".parts"
 
 WDS_DIR = "wds"
 KEY_TO_SHARD = "key_to_shard.json"
+SHARDS_INFO = "shards.json"  # wds/'s owner: the split its shards copy, and their targets' layout
+SHARDS_LOCK = ".sogt-shards.lock"  # in wds/, held by whatever writes or removes shards
 # OUT/sogt_render.json: the settings that decide a render's bytes (docs/reliability.md).
 RENDER_MANIFEST = "sogt_render.json"
 _RENDER_LOCK = ".sogt-render-{k}-of-{n}.lock"
@@ -260,7 +262,7 @@ def q0_member(gt_id: int) -> str:
 def is_target_member(suffix: str) -> bool:
     """Whether a member suffix is one of an instance's targets (either layout)."""
     digits = suffix.partition(".")[0].partition("_")[2]
-    return digits.isdigit() and suffix in (target_member(int(digits)), xyz_member(int(digits)), q0_member(int(digits)))
+    return _ascii_digits(digits) and suffix in (target_member(int(digits)), xyz_member(int(digits)), q0_member(int(digits)))
 
 
 def member_name(key: str, suffix: str) -> str:

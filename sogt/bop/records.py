@@ -227,6 +227,17 @@ RENDER_MANIFEST = Schema(paths.RENDER_MANIFEST, dict[str, Any])
 KEY_TO_SHARD = Schema(paths.KEY_TO_SHARD, dict[str, Id])  # {KEY: the scene id of its shard}
 
 
+class ShardsInfo(Record):
+    """DATASET/wds/shards.json (sogt's): the split whose scene folders the shards are copies
+    of, and the layout of the targets they hold."""
+
+    split: str
+    layout: str
+
+
+SHARDS_INFO = Schema(paths.SHARDS_INFO, ShardsInfo)
+
+
 
 # The builders of the entries above, for every writer (the renderer, the test-data builder).
 

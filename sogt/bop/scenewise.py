@@ -90,7 +90,8 @@ def scene_dirs(split_path: str | Path, wanted: list[int] | None = None, option: 
     """The scene folders a job reads: `list_scene_dirs`, only those whose ids are in `wanted`
     (None: all). SogtError, naming `option`, for a wanted scene the split lacks; a SogtWarning
     names the folders that look like scenes but are not read (a name of other than six digits,
-    or no scene_gt.json), which a job would otherwise leave out without a word."""
+    or no scene_gt.json), which a job would otherwise leave out without a word; when they are
+    all there is, that is the SogtError."""
     split_path = Path(split_path)
     found = list_scene_dirs(split_path)
     read = set(found)
@@ -99,6 +100,9 @@ def scene_dirs(split_path: str | Path, wanted: list[int] | None = None, option: 
                      if p.is_dir() and p not in read and (p.name.isdigit() or (p / paths.SCENE_GT).exists()))
     if skipped:
         more = f" and {len(skipped) - 3} more" if len(skipped) > 3 else ""
+        if not found:  # the one line of the error its callers raise says it all
+            raise SogtError(f"split {split_path} holds no scene folders with {paths.SCENE_GT} "
+                            f"(not read: {', '.join(skipped[:3])}{more})")
         warnings.warn(f"{split_path}: not read as scene folders: {', '.join(skipped[:3])}{more}", SogtWarning,
                       stacklevel=2)
     if wanted is None:

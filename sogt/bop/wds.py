@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Iterator
 
 from ..errors import SogtError
-from ..fileio import atomic_path, json_text, regular_file
+from ..fileio import MAX_IMAGE_BYTES, MAX_TARGET_BYTES, atomic_path, json_text, read_bytes, regular_file
 from . import paths, records
 from .rle import binary_mask_to_rle
 from .scenewise import read_mask
@@ -63,8 +63,8 @@ def image_members(split_path: Path, scene_dir: Path, im_id: int, scene: tuple[di
     rgb = paths.find_rgb(scene_dir, im_id)
     if rgb is None:
         raise SogtError(f"no image {im_id} in {scene_dir} for its shard")
-    yield f"{paths.RGB_MEMBER}{rgb.suffix}", rgb.read_bytes()
-    yield paths.DEPTH_MEMBER, paths.depth_path(scene_dir, im_id).read_bytes()
+    yield f"{paths.RGB_MEMBER}{rgb.suffix}", read_bytes(rgb, "RGB image", MAX_IMAGE_BYTES)
+    yield paths.DEPTH_MEMBER, read_bytes(paths.depth_path(scene_dir, im_id), "depth image", MAX_IMAGE_BYTES)
     yield paths.CAMERA_MEMBER, _json(cam[im])
     yield paths.GT_MEMBER, _json(gt[im])
     yield paths.GT_INFO_MEMBER, _json(info[im])
@@ -81,10 +81,29 @@ def image_members(split_path: Path, scene_dir: Path, im_id: int, scene: tuple[di
                       (paths.q0_member(g), paths.q0_pkl_path(split_path, scene_id, im_id, g))]
         for suffix, path in extra:
             if path.exists():
-                yield suffix, path.read_bytes()
+                yield suffix, read_bytes(path, "target", MAX_TARGET_BYTES)
 
 
-def write_key_to_shard(path: Path, scenes: range, keys_of) -> None:
+def shards_owner(dataset_dir: Path) -> tuple[str | None, str | None]:
+    """(split, layout) of DATASET/wds/'s shards: its shards.json, else a sogt render's
+    manifest (renders before shards.json), else (None, None)."""
+    info = dataset_dir / paths.WDS_DIR / paths.SHARDS_INFO
+    if info.is_file():
+        recorded = records.SHARDS_INFO.read(info)
+        return recorded.split, recorded.layout
+    manifest = dataset_dir / paths.RENDER_MANIFEST
+    if manifest.is_file():
+        recorded = records.RENDER_MANIFEST.read(manifest)
+        if paths.has_shards(str(recorded.get("format", ""))) or (dataset_dir / paths.WDS_DIR).is_dir():
+            return recorded.get("split"), recorded.get("layout")
+    return None, None
+
+
+def write_shards_info(wds: Path, split: str, layout: str) -> None:
+    records.SHARDS_INFO.write(wds / paths.SHARDS_INFO, {"split": split, "layout": layout})
+
+
+def write_key_to_shard(path: Path, scenes, keys_of) -> None:
     """key_to_shard.json: {KEY: shard index} for the scenes (keys_of(scene) lists a scene's
     keys), streamed so that a plan of millions of images needs no dict of them. The bytes are
     those of `write_json` with sorted keys (KEYs sort by scene, then image)."""

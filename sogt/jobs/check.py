@@ -11,7 +11,7 @@ from ..bop import paths, records
 from ..bop.scenewise import SceneReader, image_size, read_rgb, scene_dirs, split_dir
 from ..bop.sopose import read_pickle
 from ..bop.targets_exr import read_target_exr
-from ..bop.wds import image_members, read_shard, scene_entries
+from ..bop.wds import image_members, read_shard, scene_entries, shards_owner
 from ..camera import camera_center_in_model
 from ..catalog.objectset import available_obj_ids, load_models_dir
 from ..gt.info import NO_BOX, bbox_xywh
@@ -181,22 +181,25 @@ def _check_shards(report: CheckReport, dataset_dir: Path, split: str, scenes: li
     """Compare DATASET/wds/'s shards of the split with the scene folders they are copies of:
     each checked image once in its scene's shard, every member equal to the folder's file
     (JSON, masks as RLE), and key_to_shard.json naming it. A target the folder has and its
-    shard lacks is a warning: the shards predate it (`sogt targets --format wds` remakes them)."""
+    shard lacks is a warning: the shards predate it. Another split's shards are not judged."""
     wds = dataset_dir / paths.WDS_DIR
     present = {p.name for p in wds.glob(paths.SHARD_GLOB)} if wds.is_dir() else set()
-    manifest_path = dataset_dir / paths.RENDER_MANIFEST
-    rendered = records.RENDER_MANIFEST.read(manifest_path).get("split") if manifest_path.is_file() else None
-    if not present or rendered not in (None, split):
+    owner, layout = shards_owner(dataset_dir)
+    if not present or owner not in (None, split):  # no shards, or another split's
         return
     index_path = wds / paths.KEY_TO_SHARD
+    index = None
     try:
         index = records.KEY_TO_SHARD.read(index_path) if index_path.is_file() else None
     except SogtError as exc:
         report.errors.append(str(exc))
-        index = {}
-    if index is None:
+    if not index_path.is_file():
         report.errors.append(f"{wds} holds shards but no {paths.KEY_TO_SHARD}")
-        index = {}
+    if index is not None:
+        keys = {paths.image_key(s.scene_id, i) for s in scenes for i in s.im_ids}
+        extra = sorted(k for k in index if k not in keys)
+        if extra:
+            report.errors.append(f"{index_path} lists {len(extra)} images the split lacks (first: {extra[0]})")
     for name in sorted(present - {paths.shard_name(s.scene_id) for s in scenes}):
         report.errors.append(f"{wds / name} is the shard of no scene of the split (a trainer given the folder "
                              f"reads it too)")
@@ -212,18 +215,20 @@ def _check_shards(report: CheckReport, dataset_dir: Path, split: str, scenes: li
                 continue
             report.shards += 1
             try:
-                predate += _check_shard(report, shard, scene, set(checked[scene.scene_id]), index)
+                predate += _check_shard(report, shard, scene, set(checked[scene.scene_id]), index, layout or paths.BOTH)
             except SogtError as exc:
                 report.errors.append(str(exc))
     finally:
         bar.close()
     if predate:
         report.warnings.append(f"{predate} target files in the scene folders are not in their shards (made after "
-                               f"them?): `sogt targets --format {paths.FORMAT_WDS}` writes the shards again")
+                               f"them?): remove those shards, and `sogt targets --format {paths.FORMAT_WDS} --resume` "
+                               f"writes them again")
 
 
-def _check_shard(report: CheckReport, shard: Path, scene, wanted: set, index: dict) -> int:
-    """Errors of one shard against its folder; returns how many of the folder's targets it lacks."""
+def _check_shard(report: CheckReport, shard: Path, scene, wanted: set, index: dict | None, layout: str) -> int:
+    """Errors of one shard against its folder (index: key_to_shard.json's, if readable);
+    returns how many of the folder's targets of `layout` it lacks."""
     entries = scene_entries(scene.path)
     split_path, seen, lacking = scene.path.parent, set(), 0
     for key, record in read_shard(shard):
@@ -238,9 +243,9 @@ def _check_shard(report: CheckReport, shard: Path, scene, wanted: set, index: di
         seen.add(key)
         if ids[1] not in wanted:
             continue
-        if index.get(key) != scene.scene_id:
+        if index is not None and index.get(key) != scene.scene_id:
             report.errors.append(f"{where}: {paths.KEY_TO_SHARD} names shard {index.get(key)} for it")
-        expected = dict(image_members(split_path, scene.path, ids[1], entries, paths.BOTH))
+        expected = dict(image_members(split_path, scene.path, ids[1], entries, layout))
         for suffix in sorted(record.keys() | expected.keys()):
             if suffix not in expected:
                 report.errors.append(f"{where}: member {suffix} has no file in the scene folder")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import collections
 import itertools
+import json
 import multiprocessing as mp
 import os
 import sys
@@ -27,7 +28,7 @@ def pool_context(preload: tuple = RENDER_PRELOAD):
     executor's replacement of workers needs a context that does not fork it."""
     if "forkserver" in mp.get_all_start_methods():
         ctx = mp.get_context("forkserver")
-        ctx.set_forkserver_preload(list(preload))
+        ctx.set_forkserver_preload([__name__, *preload])  # this module first: `_restore_environment`
         return ctx
     return mp.get_context("spawn")
 
@@ -45,15 +46,37 @@ def _start_forkserver(ctx) -> None:
     wanted = {"PYTHONPATH": os.pathsep.join(os.path.abspath(p or os.curdir) for p in sys.path if isinstance(p, str)),
               "PYTHONSAFEPATH": "1"}  # no working directory first (Python >= 3.11)
     before = {k: os.environ.get(k) for k in wanted}
+    # The server gives its environment back (`_restore_environment`) once its path is set.
+    wanted[_RESTORE] = json.dumps(before)
     os.environ.update(wanted)
     try:
         forkserver.ensure_running()
     finally:
-        for key, value in before.items():
-            if value is None:
-                del os.environ[key]
-            else:
-                os.environ[key] = value
+        _restore(before)
+        os.environ.pop(_RESTORE, None)
+
+
+_RESTORE = "SOGT_FORKSERVER_ENVIRONMENT"
+
+
+def _restore(values: dict) -> None:
+    for key, value in values.items():
+        if value is None:
+            os.environ.pop(key, None)
+        else:
+            os.environ[key] = value
+
+
+def _restore_environment() -> None:
+    """In the fork server, at the import of this module (the first of its preloads): the
+    parent's PYTHONPATH and PYTHONSAFEPATH again, so that the workers, and what they start,
+    run in the user's environment."""
+    saved = os.environ.pop(_RESTORE, None)
+    if saved is not None:
+        _restore(json.loads(saved))
+
+
+_restore_environment()
 
 
 class SharedCount:
@@ -193,6 +216,8 @@ class EarlyPool:
 
     def map(self, func: Callable, tasks: Iterable, chunksize: int = 1) -> Iterator:
         if self._executor is None:
+            if self.workers > 1:  # an earlier map ended in an error, which stopped the workers
+                raise RuntimeError("EarlyPool.map after a map that failed: its workers are gone")
             yield from map(func, tasks)
             return
         self._mapped = True

@@ -21,7 +21,7 @@ from pathlib import Path
 
 from .. import __version__, locks, manifest
 from ..bop import paths, records
-from ..bop.wds import write_key_to_shard, write_scene_shard
+from ..bop.wds import write_key_to_shard, write_scene_shard, write_shards_info
 from ..bop.writer import IMAGES_PER_SCENE, clear_killed_writes, merge_scene, missing_drops, retire_fragments, scene_complete, write_models
 from ..catalog.lookup import load_object_set
 from ..catalog.presets import PRESETS
@@ -262,7 +262,9 @@ def _write_shared(job: RenderJob) -> None:
         wds = out / paths.WDS_DIR
         if wds.is_dir():
             remove_stale_temporaries(wds, paths.KEY_TO_SHARD)
+            remove_stale_temporaries(wds, paths.SHARDS_INFO)
         write_key_to_shard(wds / paths.KEY_TO_SHARD, range(plan.n_scenes), plan.keys)
+        write_shards_info(wds, job.split_path.name, job.layout)
 
 
 def _render(job: RenderJob, workers: int, executor: str, address: str | None, show_progress: bool) -> RenderReport:

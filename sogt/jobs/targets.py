@@ -24,7 +24,7 @@ from .. import locks, manifest
 from ..bop import paths, records
 from ..bop.scenewise import Frame, SceneReader, image_size, scene_dirs, mask_size, read_mask, split_dir
 from ..bop.targets_out import remove_targets, write_targets
-from ..bop.wds import write_key_to_shard, write_scene_shard
+from ..bop.wds import shards_owner, write_key_to_shard, write_scene_shard, write_shards_info
 from ..catalog.objectset import available_obj_ids, load_models_dir, models_listing
 from ..errors import SogtError, check_at_least
 from ..fileio import ensure_writable_dir, remove_stale_temporaries
@@ -119,7 +119,10 @@ class TargetsReport:
     low_iou: list = field(default_factory=list)
     no_pixels: list = field(default_factory=list)
     done: set = field(default_factory=set)  # (scene_id, im_id) whose outcome the report holds
-    shards_written: int = 0  # this run's (not in the report's file: shards are the folders' copies)
+    # This run's shards, not kept in the report's file (shards are copies of the folders).
+    shards_written: int = 0
+    shards_removed: int = 0  # of scenes whose targets the run redid, written again by --format wds
+    shard_errors: list = field(default_factory=list)
 
     @property
     def images_per_s(self) -> float:
@@ -341,7 +344,9 @@ class TargetsPlan:
     layout: str
     tasks: list
     report: TargetsReport
-    shards_dir: Path | None = None  # where the split's shards go (None: no shards)
+    wds: Path | None = None  # DATASET/wds/ when it holds (or is to hold) this split's shards
+    write_shards: bool = False  # --format wds
+    max_images: int | None = None
 
 
 def _plan(dataset_dir: Path, split: str, cfg: TargetsSettings, workers: int, show_progress: bool,
@@ -417,39 +422,60 @@ def _plan(dataset_dir: Path, split: str, cfg: TargetsSettings, workers: int, sho
                 getattr(report, kind).extend(entries)
     report.done = earlier_done - processed
     _check_masks(tasks, image_wh, workers, show_progress)
-    shards_dir = None
+    wds = dataset_dir / paths.WDS_DIR
+    owner = _shards_of_split(wds, dataset_dir, split, list(scenes.values()), paths.has_shards(cfg.fmt))
     if paths.has_shards(cfg.fmt):
-        shards_dir = dataset_dir / paths.WDS_DIR
-        _check_shard_sources(shards_dir, dataset_dir, split, list(scenes.values()))
-        ensure_writable_dir(shards_dir)
+        _check_shard_sources(list(scenes.values()))
+        ensure_writable_dir(wds)
     ensure_writable_dir(split_path)
-    return TargetsPlan(split_path, scenes, objects, layout, tasks, report, shards_dir)
+    return TargetsPlan(split_path, scenes, objects, layout, tasks, report, wds if owner else None,
+                       paths.has_shards(cfg.fmt), max_images)
 
 
-def _check_shard_sources(shards_dir: Path, dataset_dir: Path, split: str, scenes: list[SceneReader]) -> None:
-    """SogtError unless every image has what its shard holds (colour, depth, gt_info, both
-    masks) and `shards_dir` holds no shards of another split: DATASET/wds/ holds one split's."""
+def _shards_of_split(wds: Path, dataset_dir: Path, split: str, scenes: list[SceneReader], writing: bool) -> bool:
+    """Whether DATASET/wds/ holds (or, `writing`, is to hold) this split's shards; SogtError
+    when `writing` and it holds another split's: one wds/ holds one split's shards."""
+    owner, _ = shards_owner(dataset_dir)
+    if owner is not None and owner != split:
+        if writing:
+            raise SogtError(f"{wds} holds the shards of split '{owner}' ({paths.SHARDS_INFO} or the render's "
+                            f"manifest says so), not of '{split}'; move it away to write these")
+        return False
+    present = sorted(wds.glob(paths.SHARD_GLOB)) if wds.is_dir() else []
+    index = wds / paths.KEY_TO_SHARD
+    if owner is None and (present or index.is_file()):  # shards that name no split: judged by their names
+        ours = {paths.shard_name(s.scene_id) for s in scenes}
+        stray = next((p.name for p in present if p.name not in ours), None)
+        keys = {paths.image_key(s.scene_id, i) for s in scenes for i in s.im_ids}
+        other = next((k for k in records.KEY_TO_SHARD.read(index) if k not in keys), None) if index.is_file() else None
+        if stray or other:
+            if not writing:
+                return False
+            what = f"{stray}, of no scene of the split" if stray else f"{index.name} lists image {other}, which the split lacks"
+            raise SogtError(f"{wds} holds shards that are not split '{split}''s ({what}): move it away, or the "
+                            f"shards of the scenes no longer here, to write these")
+    return writing or owner == split or bool(present)
+
+
+def _check_shard_sources(scenes: list[SceneReader]) -> None:
+    """SogtError unless every image has what its shard holds: colour, depth, gt_info and
+    both masks, all of them named in their folders."""
     import os
 
-    manifest_path = dataset_dir / paths.RENDER_MANIFEST
-    rendered = records.RENDER_MANIFEST.read(manifest_path).get("split") if manifest_path.is_file() else None
-    if rendered not in (None, split):
-        raise SogtError(f"{shards_dir} is for the shards of the render's split '{rendered}', not of '{split}'")
-    index = shards_dir / paths.KEY_TO_SHARD
-    if index.is_file():
-        keys = {paths.image_key(s.scene_id, i) for s in scenes for i in s.im_ids}
-        other = next((k for k in records.KEY_TO_SHARD.read(index) if k not in keys), None)
-        if other is not None:
-            raise SogtError(f"{index} lists image {other}, which split '{split}' lacks: {shards_dir} holds the "
-                            f"shards of another split or dataset; move it away, or write these targets without "
-                            f"--format {paths.FORMAT_WDS}")
     for scene in scenes:
-        if scene.gt_info_problem or scene.scene_gt_info is None:
-            scene.gt_info(scene.im_ids[0] if scene.im_ids else 0)  # raises its problem
-        listing = {d: set(os.listdir(scene.path / d)) if (scene.path / d).is_dir() else set()
-                   for d in (*paths.RGB_DIRS, paths.DEPTH_DIR, *paths.MASK_KINDS)}
+        if scene.scene_gt_info is None:
+            raise SogtError(f"{scene.path} has no {paths.SCENE_GT_INFO}, which its shard holds")
+        if scene.gt_info_problem:
+            raise SogtError(scene.gt_info_problem)
+        listing = {}
+        for folder in (*paths.RGB_DIRS, paths.DEPTH_DIR, *paths.MASK_KINDS):
+            listing[folder] = set(os.listdir(scene.path / folder)) if (scene.path / folder).is_dir() else set()
+        for folder in (paths.DEPTH_DIR, *paths.MASK_KINDS):
+            if scene.im_ids and not listing[folder]:
+                raise SogtError(f"{scene.path} has no {folder}/ (the shards hold every image's depth and both masks)")
         for im_id in scene.im_ids:
-            if paths.find_rgb(scene.path, im_id) is None:
+            names = [f"{im_id:06d}.{fmt}" for fmt in paths.RGB_FORMATS]
+            if not any(n in listing[d] for d in paths.RGB_DIRS for n in names):
                 raise SogtError(f"no RGB image for image {im_id} in {scene.path / paths.RGB_DIRS[0]} (its shard holds one)")
             needed = [(paths.DEPTH_DIR, paths.depth_path(scene.path, im_id).name)]
             needed += [(kind, paths.mask_name(im_id, g)) for kind in paths.MASK_KINDS for g in range(scene.n_instances(im_id))]
@@ -462,8 +488,16 @@ def _check_shard_sources(shards_dir: Path, dataset_dir: Path, split: str, scenes
 def _run(plan: TargetsPlan, split: str, show_progress: bool, pool: EarlyPool) -> TargetsReport:
     split_path, report = plan.split_path, plan.report
     report_path = split_path / paths.TARGETS_REPORT
-    with locks.hold(split_path / paths.TARGETS_LOCK,
-                    f"another `sogt targets` (pid {{pid}}) is writing targets in {split_path}; wait for it to end"):
+    with contextlib.ExitStack() as held:
+        held.enter_context(locks.hold(split_path / paths.TARGETS_LOCK, f"another `sogt targets` (pid {{pid}}) is "
+                                      f"writing targets in {split_path}; wait for it to end"))
+        if plan.wds is not None:  # wds/ is the dataset's, shared by its splits' runs
+            plan.wds.mkdir(exist_ok=True)
+            held.enter_context(locks.hold(plan.wds / paths.SHARDS_LOCK, f"another sogt run (pid {{pid}}) is writing "
+                                          f"the shards in {plan.wds}; wait for it to end"))
+            # Checked again now that no other run can change it.
+            _shards_of_split(plan.wds, split_path.parent, split, list(plan.scenes.values()), plan.write_shards)
+            report.shards_removed = _remove_stale_shards(plan)
         for scene in plan.scenes.values():
             for out_dir in paths.target_dirs(split_path, scene.scene_id, plan.layout):
                 ensure_writable_dir(out_dir)
@@ -482,36 +516,58 @@ def _run(plan: TargetsPlan, split: str, show_progress: bool, pool: EarlyPool) ->
             bar.close()
         report.seconds = time.perf_counter() - start
         records.TARGETS_REPORT.write(report_path, report.as_dict())
-        if plan.shards_dir is not None:
+        if plan.write_shards:
             _write_shards(plan, split, show_progress, pool)
     return report
 
 
-def _write_shard(task: tuple) -> None:
-    write_scene_shard(*task)
+def _write_shard(task: tuple) -> str | None:
+    """A scene's shard (`write_scene_shard`'s arguments); why it could not be written, or None."""
+    try:
+        write_scene_shard(*task)
+    except SogtError as exc:
+        return f"the shard of scene {task[1].name} was not written: {exc}"
+    return None
+
+
+def _remove_stale_shards(plan: TargetsPlan) -> int:
+    """Remove the shards of the scenes this run does images of, before their targets change:
+    a kill or a --format bop run then leaves them missing (`--format wds` writes missing
+    shards), never stale. Returns how many there were."""
+    removed = 0
+    for scene_id in sorted({task.frame.scene_id for task in plan.tasks}):
+        shard = plan.wds / paths.shard_name(scene_id)
+        if shard.is_file():
+            shard.unlink()
+            removed += 1
+    return removed
 
 
 def _write_shards(plan: TargetsPlan, split: str, show_progress: bool, pool: EarlyPool) -> None:
-    """Each scene's shard, from its folder as it now is, and key_to_shard.json. Scenes with no
-    image done by this run keep their shard, if they have one."""
-    wds = plan.shards_dir
-    remove_stale_temporaries(wds, paths.KEY_TO_SHARD)
+    """The missing shards of the split's scenes, from their folders as they now are (with
+    --max-images, those of the scenes it did images of), then shards.json and key_to_shard.json
+    for the scenes with a shard."""
+    wds = plan.wds
+    for name in (paths.KEY_TO_SHARD, paths.SHARDS_INFO, paths.SHARD_GLOB):
+        remove_stale_temporaries(wds, name)
+    write_shards_info(wds, split, plan.layout)
     touched = {task.frame.scene_id for task in plan.tasks}
     scenes = sorted(plan.scenes.values(), key=lambda s: s.scene_id)
     todo = [(plan.split_path, s.path, wds / paths.shard_name(s.scene_id), plan.layout) for s in scenes
-            if s.scene_id in touched or not (wds / paths.shard_name(s.scene_id)).is_file()]
-    for task in todo:
-        remove_stale_temporaries(wds, task[2].name)
+            if not (wds / paths.shard_name(s.scene_id)).is_file() and (plan.max_images is None or s.scene_id in touched)]
     bar = progress(len(todo), f"shards {split}", show_progress and bool(todo), unit="shard")
     try:
-        for _ in pool.map(_write_shard, todo, chunksize=1):
-            plan.report.shards_written += 1
+        for problem in pool.map(_write_shard, todo, chunksize=1):
+            if problem:
+                plan.report.shard_errors.append(problem)
+            else:
+                plan.report.shards_written += 1
             bar.update(1)
     finally:
         bar.close()
-    by_id = {s.scene_id: s for s in scenes}
-    write_key_to_shard(wds / paths.KEY_TO_SHARD, sorted(by_id),
-                       lambda scene: [paths.image_key(scene, i) for i in by_id[scene].im_ids])
+    kept = {s.scene_id: s for s in scenes if (wds / paths.shard_name(s.scene_id)).is_file()}
+    write_key_to_shard(wds / paths.KEY_TO_SHARD, sorted(kept),
+                       lambda scene: [paths.image_key(scene, i) for i in kept[scene].im_ids])
 
 
 def _done(split_path, scene, im_id, layout, wanted, earlier: dict | None) -> bool:

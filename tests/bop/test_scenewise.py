@@ -227,6 +227,9 @@ def test_split_dir_and_scene_listing(tmp_path):
         assert [p.name for p in scene_dirs(split)] == ["000003"]
     with pytest.warns(SogtWarning), pytest.raises(SogtError, match=r"--scenes 1: no scene 000001 in .* \(found: 3\)"):
         scene_dirs(split, [3, 1])
+    (ds / "train_pbr" / "000003" / "scene_gt.json").unlink()  # none read: one error, no warning before it
+    with pytest.raises(SogtError, match=r"holds no scene folders with scene_gt.json \(not read: 000001 \(no "):
+        scene_dirs(split)
 
 
 def test_one_image_s_decoded_entries_make_the_frame_a_scene_reader_makes():

@@ -407,7 +407,7 @@ CASES = [
     ("eval --scenes of a billion", ["eval", "--data", DS, "--split", "train_pbr", "--results", "{t}/r.csv", "--scenes", "0-1000000000"], write("r.csv", results_csv(f"0,0,1,1.0,{GOOD_R},0 0 500,-1")), r"--scenes takes scene ids"),
     ("eval --scenes 0- (no end)", ["eval", "--data", DS, "--split", "train_pbr", "--results", "{t}/r.csv", "--scenes", "0-"], write("r.csv", results_csv(f"0,0,1,1.0,{GOOD_R},0 0 500,-1")), r"--scenes takes scene ids"),
     ("eval results with a byte-order mark", ["eval", "--data", DS, "--split", "train_pbr", "--results", "{t}/r.csv"], write("r.csv", b"\xef\xbb\xbf" + results_csv(f"0,0,1,1.0,{GOOD_R},0 0 500,-1")), r"r\.csv starts with a UTF-8 byte-order mark"),
-    ("targets --format wds over another split's shards", ["targets", DS, "--format", "wds"], write("ds/wds/key_to_shard.json", '{"000009_000000": 9}'), r"key_to_shard\.json lists image 000009_000000, which split 'train_pbr' lacks"),
+    ("targets --format wds over another split's shards", ["targets", DS, "--format", "wds"], write("ds/wds/key_to_shard.json", '{"000009_000000": 9}'), r"key_to_shard\.json lists image 000009_000000, which the split lacks"),
     ("targets --format wds without a depth image", ["targets", DS, "--format", "wds"], lambda t: (t / SCENE / "depth" / "000000.png").unlink(), r"missing .*depth/000000\.png: the shards hold every image's depth"),
     ("targets --split as a path", ["targets", DS, "--split", "{t}/ds/train_pbr"], None, r"--split '.*train_pbr' must be a plain folder name"),
     ("show --split /etc", ["show", DS, "--split", "/etc"], None, r"--split '/etc' must be a plain folder name"),

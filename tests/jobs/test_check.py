@@ -316,13 +316,18 @@ def test_shards_are_checked_against_their_scene_folders(dataset):
         return records
     report = rewrite(without_a_target)
     assert report.ok and report.warnings == [
-        "1 target files in the scene folders are not in their shards (made after them?): "
-        "`sogt targets --format wds` writes the shards again"], report.summary()
+        "1 target files in the scene folders are not in their shards (made after them?): remove those shards, "
+        "and `sogt targets --format wds --resume` writes them again"], report.summary()
     shard.write_bytes(good)
     index = dataset / "wds" / "key_to_shard.json"
-    index.write_text('{"000000_000000": 0, "000000_000001": 3}\n')
+    index.write_text('{"000000_000000": 0, "000000_000001": 3, "000009_000000": 9}\n')
     assert run_check(dataset, "train_pbr", show_progress=False).errors == [
+        f"{index} lists 1 images the split lacks (first: 000009_000000)",
         "shard-000000.tar 000000_000001: key_to_shard.json names shard 3 for it"]
+    index.unlink()  # one error for the missing index, none per image
+    assert run_check(dataset, "train_pbr", show_progress=False).errors == [
+        f"{dataset / 'wds'} holds shards but no key_to_shard.json"]
+    index.write_text('{"000000_000000": 0, "000000_000001": 0}\n')
     shard.unlink()
     (dataset / "wds" / "shard-000001.tar").write_bytes(good)  # another scene's name: this one's is missing
     errors = run_check(dataset, "train_pbr", show_progress=False).errors

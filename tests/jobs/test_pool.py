@@ -83,6 +83,12 @@ def test_an_early_pool_boots_before_its_work_and_gets_the_payload_once():
             assert list(pool.map(_early_task, range(20), chunksize=2)) == [(x + 499500, "booted") for x in range(20)]
             # Mapped again (sogt targets' shards after its images), by the same booted workers.
             assert list(pool.map(_early_task, range(3))) == [(x + 499500, "booted") for x in range(3)]
+    with EarlyPool(2, _early_boot, ("booted",)) as pool:  # but not after a map that failed
+        pool.start(_early_init, ([1],))
+        with pytest.raises(TypeError):
+            list(pool.map(_early_task, ["not a number"]))
+        with pytest.raises(RuntimeError, match="after a map that failed"):
+            list(pool.map(_early_task, range(3)))
     import time
 
     start = time.perf_counter()
@@ -203,6 +209,8 @@ def test_the_workers_of_a_run_killed_outright_end_with_it(tmp_path):
                 os.kill(pid, signal.SIGKILL)
 
 
+@pytest.mark.skipif(sys.version_info < (3, 11), reason="Python 3.10 has no PYTHONSAFEPATH: its fork server puts "
+                                                          "the working directory first")
 def test_workers_import_the_parents_sogt_not_one_in_the_working_directory(tmp_path):
     """The fork server starts on the parent's sys.path: before, it imported a `sogt/` folder
     of the working directory (or an installed sogt beside a checkout's cli.py) for the workers."""
@@ -226,16 +234,19 @@ def noop(*args):
 
 
 def where(_):
+    import os
     import sogt
-    return sogt.__file__
+    return sogt.__file__, os.environ.get("PYTHONSAFEPATH"), os.environ.get("PYTHONPATH")
 
 
 if __name__ == "__main__":
     with EarlyPool(2, noop, (), TARGETS_PRELOAD) as pool:
         pool.start(noop, ())
-        print(sorted(set(pool.map(where, range(4)))) == [sogt.__file__], sogt.__file__)
+        # and the workers run in the parent's environment, not the one the server was started in
+        print(sorted(set(pool.map(where, range(4)))) == [(sogt.__file__, None, None)], sogt.__file__)
 """)
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONSAFEPATH")}
     proc = subprocess.run([sys.executable, str(script)], cwd=tmp_path / "work", capture_output=True, text=True,
-                          timeout=120)
+                          timeout=120, env=env)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert proc.stdout.split() == ["True", str(ROOT / "sogt" / "__init__.py")], proc.stdout

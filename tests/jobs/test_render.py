@@ -202,7 +202,7 @@ def gt_digest(root: Path) -> str:
     files = {}
     for p in sorted(root.rglob("*")):
         rel = str(p.relative_to(root))
-        if not p.is_file() or "/rgb/" in rel or rel.endswith("sogt_render.json"):
+        if not p.is_file() or "/rgb/" in rel or rel.endswith(("sogt_render.json", "wds/shards.json")):  # not GT
             continue
         if rel.endswith(".tar"):
             with tarfile.open(p) as tar:

@@ -298,12 +298,46 @@ def test_shards_hold_the_folders_and_train_as_they_do(demo_dataset, tmp_path):
     assert {p.name: p.read_bytes() for p in sorted(wds.glob("shard-*.tar"))} == before
 
 
+def test_targets_that_change_remove_their_shards_and_a_resume_writes_them_again(demo_dataset, tmp_path):
+    """A run that redoes a scene's targets removes its shard first (a kill or --format bop then
+    leaves it missing, never stale); --format wds --resume writes the missing ones. Another
+    split's shards are neither judged by `sogt check` nor written over."""
+    import os
+
+    from sogt.bop import records
+
+    root = tmp_path / "ds"
+    shutil.copytree(demo_dataset, root)
+    run_targets(root, "train_pbr", fmt="wds", show_progress=False)
+    wds = root / "wds"
+    assert records.SHARDS_INFO.read(wds / "shards.json").split == "train_pbr"
+    again = run_targets(root, "train_pbr", dtype="float16", show_progress=False)  # new targets, no shards
+    assert again.shards_removed == 2 and not list(wds.glob("shard-*.tar"))
+    resumed = run_targets(root, "train_pbr", dtype="float16", fmt="wds", resume=True, show_progress=False)
+    assert resumed.images == 0 and resumed.shards_written == 2
+    report = run_check(root, "train_pbr", show_progress=False)
+    assert report.ok and report.shards == 2 and not report.warnings, report.summary()
+    # Another split beside it: its check leaves train_pbr's shards alone, and its shards are refused.
+    shutil.copytree(root / "train_pbr" / "000001", root / "test" / "000005")
+    assert run_check(root, "test", show_progress=False).shards == 0
+    with pytest.raises(SogtError, match="holds the shards of split 'train_pbr'"):
+        run_targets(root, "test", fmt="wds", show_progress=False)
+    # A FIFO in a file's place is a shard's error, not a wait for ever.
+    shutil.rmtree(root / "test")
+    (wds / "shard-000001.tar").unlink()
+    depth = root / "train_pbr" / "000001" / "depth" / "000000.png"
+    depth.unlink()
+    os.mkfifo(depth)
+    report = run_targets(root, "train_pbr", dtype="float16", fmt="wds", resume=True, show_progress=False)
+    assert report.shard_errors == [f"the shard of scene 000001 was not written: {depth} is a FIFO, not a depth image"]
+
+
 def test_shards_of_another_split_or_an_image_without_depth_are_refused_before_any_write(demo_dataset, tmp_path):
     root = tmp_path / "ds"
     shutil.copytree(demo_dataset, root)
     (root / "wds").mkdir()
     (root / "wds" / "key_to_shard.json").write_text('{"000007_000000": 7}\n')
-    with pytest.raises(SogtError, match="lists image 000007_000000, which split 'train_pbr' lacks"):
+    with pytest.raises(SogtError, match="lists image 000007_000000, which the split lacks"):
         run_targets(root, "train_pbr", fmt="wds", show_progress=False)
     (root / "wds" / "key_to_shard.json").unlink()
     (root / "train_pbr" / "000001" / "depth" / "000002.png").unlink()
