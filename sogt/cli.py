@@ -87,11 +87,13 @@ def targets(dataset_dir, split, objects, layout, fmt, workers, resume, models_di
     wds = Path(dataset_dir) / paths.WDS_DIR
     if report.shards_written:
         click.echo(f"wrote {report.shards_written} shard{'s' if report.shards_written > 1 else ''} in {wds}")
-    elif report.shards_removed:
+    elif report.shards_removed and not report.shard_errors:
         click.echo(f"warning: removed the shards of {report.shards_removed} scenes in {wds}, which these targets "
                    f"made stale; `sogt targets --format {paths.FORMAT_WDS} --resume` writes them again", err=True)
     for problem in report.shard_errors[:5]:
         click.echo(f"error: {problem}", err=True)
+    if len(report.shard_errors) > 5:
+        click.echo(f"error: ... and {len(report.shard_errors) - 5} more shards not written", err=True)
     if report.low_iou:
         click.echo(f"warning: {len(report.low_iou)} instances whose cast silhouette disagrees with the "
                    f"dataset's mask (IoU < 0.9): wrong poses, models or units? See targets_report.json", err=True)

@@ -184,10 +184,14 @@ def _check_shards(report: CheckReport, dataset_dir: Path, split: str, scenes: li
     shard lacks is a warning: the shards predate it. Another split's shards are not judged."""
     wds = dataset_dir / paths.WDS_DIR
     present = {p.name for p in wds.glob(paths.SHARD_GLOB)} if wds.is_dir() else set()
-    owner, layout = shards_owner(dataset_dir)
-    if not present or owner not in (None, split):  # no shards, or another split's
-        return
     index_path = wds / paths.KEY_TO_SHARD
+    try:
+        owner, layout = shards_owner(dataset_dir)
+    except SogtError as exc:
+        report.errors.append(str(exc))
+        return
+    if owner not in (None, split) or not (present or index_path.is_file()):  # another split's, or none
+        return
     index = None
     try:
         index = records.KEY_TO_SHARD.read(index_path) if index_path.is_file() else None
@@ -211,7 +215,8 @@ def _check_shards(report: CheckReport, dataset_dir: Path, split: str, scenes: li
             shard = wds / paths.shard_name(scene.scene_id)
             bar.update(1)
             if shard.name not in present:
-                report.errors.append(f"{shard} is missing (other scenes have shards)")
+                why = "other scenes have shards" if present else f"{paths.KEY_TO_SHARD} is there"
+                report.errors.append(f"{shard} is missing ({why})")
                 continue
             report.shards += 1
             try:

@@ -435,7 +435,12 @@ def _plan(dataset_dir: Path, split: str, cfg: TargetsSettings, workers: int, sho
 def _shards_of_split(wds: Path, dataset_dir: Path, split: str, scenes: list[SceneReader], writing: bool) -> bool:
     """Whether DATASET/wds/ holds (or, `writing`, is to hold) this split's shards; SogtError
     when `writing` and it holds another split's: one wds/ holds one split's shards."""
-    owner, _ = shards_owner(dataset_dir)
+    try:
+        owner, _ = shards_owner(dataset_dir)
+    except SogtError as exc:
+        if not writing:  # leave them alone: this run writes none
+            return False
+        raise SogtError(f"{exc}; remove it (shards are copies of the folders: `--format wds` writes them again)") from None
     if owner is not None and owner != split:
         if writing:
             raise SogtError(f"{wds} holds the shards of split '{owner}' ({paths.SHARDS_INFO} or the render's "
@@ -496,8 +501,8 @@ def _run(plan: TargetsPlan, split: str, show_progress: bool, pool: EarlyPool) ->
             held.enter_context(locks.hold(plan.wds / paths.SHARDS_LOCK, f"another sogt run (pid {{pid}}) is writing "
                                           f"the shards in {plan.wds}; wait for it to end"))
             # Checked again now that no other run can change it.
-            _shards_of_split(plan.wds, split_path.parent, split, list(plan.scenes.values()), plan.write_shards)
-            report.shards_removed = _remove_stale_shards(plan)
+            if _shards_of_split(plan.wds, split_path.parent, split, list(plan.scenes.values()), plan.write_shards):
+                report.shards_removed = _remove_stale_shards(plan)
         for scene in plan.scenes.values():
             for out_dir in paths.target_dirs(split_path, scene.scene_id, plan.layout):
                 ensure_writable_dir(out_dir)
@@ -531,15 +536,35 @@ def _write_shard(task: tuple) -> str | None:
 
 
 def _remove_stale_shards(plan: TargetsPlan) -> int:
-    """Remove the shards of the scenes this run does images of, before their targets change:
-    a kill or a --format bop run then leaves them missing (`--format wds` writes missing
-    shards), never stale. Returns how many there were."""
+    """Remove the shards whose targets this run changes, before it does: those of the scenes
+    it does images of, when their targets' layout shares a kind with the run's (all of the
+    split's when --format wds writes another layout than theirs). A kill or a --format bop run
+    then leaves them missing, never stale; `--format wds` writes missing shards. The index
+    then lists the shards that remain (none left: no index, no shards.json). Returns how many
+    were removed."""
+    _, recorded = shards_owner(plan.split_path.parent)
+    theirs = recorded or paths.BOTH
+    shares = (paths.has_exr(theirs) and paths.has_exr(plan.layout)) or (paths.has_pickles(theirs) and paths.has_pickles(plan.layout))
+    scenes = sorted(plan.scenes.values(), key=lambda s: s.scene_id)
+    if plan.write_shards and recorded not in (None, plan.layout):
+        doomed = [s.scene_id for s in scenes]
+    else:
+        doomed = sorted({task.frame.scene_id for task in plan.tasks}) if shares else []
     removed = 0
-    for scene_id in sorted({task.frame.scene_id for task in plan.tasks}):
+    for scene_id in doomed:
         shard = plan.wds / paths.shard_name(scene_id)
         if shard.is_file():
             shard.unlink()
             removed += 1
+    if removed:
+        kept = {s.scene_id: s for s in scenes if (plan.wds / paths.shard_name(s.scene_id)).is_file()}
+        if kept:
+            write_key_to_shard(plan.wds / paths.KEY_TO_SHARD, sorted(kept),
+                               lambda scene: [paths.image_key(scene, i) for i in kept[scene].im_ids])
+        else:
+            for name in (paths.KEY_TO_SHARD, paths.SHARDS_INFO):
+                with contextlib.suppress(FileNotFoundError):
+                    (plan.wds / name).unlink()
     return removed
 
 

@@ -312,11 +312,21 @@ def test_targets_that_change_remove_their_shards_and_a_resume_writes_them_again(
     wds = root / "wds"
     assert records.SHARDS_INFO.read(wds / "shards.json").split == "train_pbr"
     again = run_targets(root, "train_pbr", dtype="float16", show_progress=False)  # new targets, no shards
-    assert again.shards_removed == 2 and not list(wds.glob("shard-*.tar"))
+    assert again.shards_removed == 2 and not list(wds.iterdir())  # nor an index of shards that are gone
     resumed = run_targets(root, "train_pbr", dtype="float16", fmt="wds", resume=True, show_progress=False)
     assert resumed.images == 0 and resumed.shards_written == 2
     report = run_check(root, "train_pbr", show_progress=False)
     assert report.ok and report.shards == 2 and not report.warnings, report.summary()
+    # SO-Pose's pickles leave shards of sogt's EXRs as they are (a layout of no target of theirs).
+    assert run_targets(root, "train_pbr", layout="sopose", show_progress=False).shards_removed == 0
+    assert run_check(root, "train_pbr", show_progress=False).ok
+    # A shards.json that cannot be read: one error in the check; --format wds says what to do.
+    good = (wds / "shards.json").read_bytes()
+    (wds / "shards.json").write_text("{")
+    assert len(run_check(root, "train_pbr", show_progress=False).errors) == 1
+    with pytest.raises(SogtError, match=r"shards\.json.*; remove it \(shards are copies of the folders"):
+        run_targets(root, "train_pbr", fmt="wds", show_progress=False)
+    (wds / "shards.json").write_bytes(good)
     # Another split beside it: its check leaves train_pbr's shards alone, and its shards are refused.
     shutil.copytree(root / "train_pbr" / "000001", root / "test" / "000005")
     assert run_check(root, "test", show_progress=False).shards == 0
@@ -328,7 +338,9 @@ def test_targets_that_change_remove_their_shards_and_a_resume_writes_them_again(
     depth = root / "train_pbr" / "000001" / "depth" / "000000.png"
     depth.unlink()
     os.mkfifo(depth)
-    report = run_targets(root, "train_pbr", dtype="float16", fmt="wds", resume=True, show_progress=False)
+    # (shards in another layout than theirs: all written again)
+    report = run_targets(root, "train_pbr", layout="sopose", fmt="wds", resume=True, show_progress=False)
+    assert report.images == 0 and report.shards_removed == 1 and report.shards_written == 1
     assert report.shard_errors == [f"the shard of scene 000001 was not written: {depth} is a FIFO, not a depth image"]
 
 
