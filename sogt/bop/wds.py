@@ -103,6 +103,15 @@ def write_shards_info(wds: Path, split: str, layout: str) -> None:
     records.SHARDS_INFO.write(wds / paths.SHARDS_INFO, {"split": split, "layout": layout})
 
 
+def write_shards_index(wds: Path, scenes: list) -> int:
+    """key_to_shard.json for those of `scenes` (SceneReaders) whose shard is in `wds`;
+    returns how many those are."""
+    kept = {s.scene_id: s for s in scenes if (wds / paths.shard_name(s.scene_id)).is_file()}
+    write_key_to_shard(wds / paths.KEY_TO_SHARD, sorted(kept),
+                       lambda scene: [paths.image_key(scene, i) for i in kept[scene].im_ids])
+    return len(kept)
+
+
 def write_key_to_shard(path: Path, scenes, keys_of) -> None:
     """key_to_shard.json: {KEY: shard index} for the scenes (keys_of(scene) lists a scene's
     keys), streamed so that a plan of millions of images needs no dict of them. The bytes are

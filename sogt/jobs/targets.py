@@ -24,7 +24,7 @@ from .. import locks, manifest
 from ..bop import paths, records
 from ..bop.scenewise import Frame, SceneReader, image_size, scene_dirs, mask_size, read_mask, split_dir
 from ..bop.targets_out import remove_targets, write_targets
-from ..bop.wds import shards_owner, write_key_to_shard, write_scene_shard, write_shards_info
+from ..bop.wds import shards_owner, write_scene_shard, write_shards_index, write_shards_info
 from ..catalog.objectset import available_obj_ids, load_models_dir, models_listing
 from ..errors import SogtError, check_at_least
 from ..fileio import ensure_writable_dir, remove_stale_temporaries
@@ -423,7 +423,7 @@ def _plan(dataset_dir: Path, split: str, cfg: TargetsSettings, workers: int, sho
     report.done = earlier_done - processed
     _check_masks(tasks, image_wh, workers, show_progress)
     wds = dataset_dir / paths.WDS_DIR
-    owner = _shards_of_split(wds, dataset_dir, split, list(scenes.values()), paths.has_shards(cfg.fmt))
+    owner = _shards_of_split(dataset_dir, split, list(scenes.values()), paths.has_shards(cfg.fmt))
     if paths.has_shards(cfg.fmt):
         _check_shard_sources(list(scenes.values()))
         ensure_writable_dir(wds)
@@ -432,9 +432,10 @@ def _plan(dataset_dir: Path, split: str, cfg: TargetsSettings, workers: int, sho
                        paths.has_shards(cfg.fmt), max_images)
 
 
-def _shards_of_split(wds: Path, dataset_dir: Path, split: str, scenes: list[SceneReader], writing: bool) -> bool:
+def _shards_of_split(dataset_dir: Path, split: str, scenes: list[SceneReader], writing: bool) -> bool:
     """Whether DATASET/wds/ holds (or, `writing`, is to hold) this split's shards; SogtError
     when `writing` and it holds another split's: one wds/ holds one split's shards."""
+    wds = dataset_dir / paths.WDS_DIR
     try:
         owner, _ = shards_owner(dataset_dir)
     except SogtError as exc:
@@ -501,7 +502,7 @@ def _run(plan: TargetsPlan, split: str, show_progress: bool, pool: EarlyPool) ->
             held.enter_context(locks.hold(plan.wds / paths.SHARDS_LOCK, f"another sogt run (pid {{pid}}) is writing "
                                           f"the shards in {plan.wds}; wait for it to end"))
             # Checked again now that no other run can change it.
-            if _shards_of_split(plan.wds, split_path.parent, split, list(plan.scenes.values()), plan.write_shards):
+            if _shards_of_split(split_path.parent, split, list(plan.scenes.values()), plan.write_shards):
                 report.shards_removed = _remove_stale_shards(plan)
         for scene in plan.scenes.values():
             for out_dir in paths.target_dirs(split_path, scene.scene_id, plan.layout):
@@ -556,15 +557,10 @@ def _remove_stale_shards(plan: TargetsPlan) -> int:
         if shard.is_file():
             shard.unlink()
             removed += 1
-    if removed:
-        kept = {s.scene_id: s for s in scenes if (plan.wds / paths.shard_name(s.scene_id)).is_file()}
-        if kept:
-            write_key_to_shard(plan.wds / paths.KEY_TO_SHARD, sorted(kept),
-                               lambda scene: [paths.image_key(scene, i) for i in kept[scene].im_ids])
-        else:
-            for name in (paths.KEY_TO_SHARD, paths.SHARDS_INFO):
-                with contextlib.suppress(FileNotFoundError):
-                    (plan.wds / name).unlink()
+    if removed and not write_shards_index(plan.wds, scenes):
+        for name in (paths.KEY_TO_SHARD, paths.SHARDS_INFO):
+            with contextlib.suppress(FileNotFoundError):
+                (plan.wds / name).unlink()
     return removed
 
 
@@ -590,9 +586,7 @@ def _write_shards(plan: TargetsPlan, split: str, show_progress: bool, pool: Earl
             bar.update(1)
     finally:
         bar.close()
-    kept = {s.scene_id: s for s in scenes if (wds / paths.shard_name(s.scene_id)).is_file()}
-    write_key_to_shard(wds / paths.KEY_TO_SHARD, sorted(kept),
-                       lambda scene: [paths.image_key(scene, i) for i in kept[scene].im_ids])
+    write_shards_index(wds, scenes)
 
 
 def _done(split_path, scene, im_id, layout, wanted, earlier: dict | None) -> bool:
