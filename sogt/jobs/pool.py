@@ -236,6 +236,9 @@ class EarlyPool:
         if self._executor is not None:
             if not self._mapped:  # the workers may wait for start()
                 _stop(self._executor)
+                # A payload start() queued for workers now gone would hold the exit for ever
+                # (the queue's feeder thread blocks on a pipe nobody reads).
+                self._handoff.cancel_join_thread()
             self._executor.shutdown(wait=True, cancel_futures=True)
             self._executor = None
 

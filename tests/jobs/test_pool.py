@@ -89,8 +89,17 @@ def test_an_early_pool_boots_before_its_work_and_gets_the_payload_once():
             list(pool.map(_early_task, ["not a number"]))
         with pytest.raises(RuntimeError, match="after a map that failed"):
             list(pool.map(_early_task, range(3)))
+    import subprocess
     import time
 
+    # An error after start() handed over a payload larger than a pipe holds: before, the exit
+    # waited for ever on the queue's feeder (`sogt targets --workers 2` on a bad split did).
+    script = ("import sys\nfrom sogt.jobs.pool import EarlyPool\nfrom test_pool import _early_boot, _early_init\n"
+              "if __name__ == '__main__':\n    with EarlyPool(2, _early_boot, ('booted',)) as pool:\n"
+              "        pool.start(_early_init, (list(range(2_000_000)),))\n        sys.exit(2)\n")
+    proc = subprocess.run([sys.executable, "-c", script], cwd=os.path.dirname(__file__), capture_output=True,
+                          text=True, timeout=120, env={**os.environ, "PYTHONPATH": os.path.dirname(__file__)})
+    assert proc.returncode == 2, proc.stderr[-2000:]
     start = time.perf_counter()
     with pytest.raises(ValueError):
         with EarlyPool(2, _early_boot, ("booted",)):
