@@ -162,11 +162,23 @@ def object_from_mesh(
     return object_from_arrays(arrays, obj_id, name, info, source, scale_hint, symmetries)
 
 
+def stored_vertices(vertices: np.ndarray) -> np.ndarray:
+    """(V, 3) float64 mm, the vertices rounded to float32 as a BOP PLY stores them; the same
+    array when they already are. A render's GT and `sogt targets` on its models/ then solve
+    the same triangles, to the bit."""
+    vertices = np.asarray(vertices, dtype=np.float64)
+    stored = vertices.astype(np.float32).astype(np.float64)
+    return vertices if np.array_equal(stored, vertices) else stored
+
+
 def object_from_arrays(arrays: dict, obj_id: int, name: str = "", info: dict | None = None, source: str = "",
                        scale_hint: bool = True, symmetries: bool = False) -> ObjectModel:
     """`object_from_mesh` of a mesh's arrays (`mesh_arrays`' keys): (V, 3) float64 vertices
     (mm), (F, 3) int64 faces, and where known colors, uv, texture, hull and bound."""
-    vertices, faces = arrays["vertices"], arrays["faces"]
+    vertices, faces = stored_vertices(arrays["vertices"]), arrays["faces"]
+    # A hull and bound found for the unrounded vertices are found again for these.
+    rounded = vertices is not arrays["vertices"]
+    hull, bound = (None, None) if rounded else (arrays.get("hull"), arrays.get("bound"))
     computed = info is None
     if computed:
         info = compute_models_info(vertices, faces if symmetries else None)
@@ -182,7 +194,7 @@ def object_from_arrays(arrays: dict, obj_id: int, name: str = "", info: dict | N
     return ObjectModel(
         obj_id=int(obj_id), name=name or f"obj_{obj_id:06d}", vertices=vertices, faces=faces,
         info=dict(info), vertex_colors=arrays.get("colors"), uv=arrays.get("uv"), texture=arrays.get("texture"),
-        source=source, _hull=arrays.get("hull"), _bound=arrays.get("bound"),
+        source=source, _hull=hull, _bound=bound,
     )
 
 

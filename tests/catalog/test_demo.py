@@ -14,7 +14,8 @@ def test_the_demo_set_is_its_table_in_bops_frame_and_units():
     for obj_id, name, rel, diameter, _ in DEMO_OBJECTS:
         obj = objset.objects[obj_id]
         assert obj.name == name and obj.source == f"pybullet_data/{rel}"
-        assert obj.diameter == pytest.approx(diameter, rel=1e-9)  # scaled to its table's diameter, mm
+        # Scaled to its table's diameter (mm), to the precision of the float32 vertices its PLY stores.
+        assert obj.diameter == pytest.approx(diameter, rel=1e-7)
         assert np.allclose(obj.box_min + obj.box_max, 0, atol=1e-6)  # BOP: the bbox centred on the origin
         assert obj.vertex_colors is not None or obj.texture is not None
     lm = PRESETS["lm"]

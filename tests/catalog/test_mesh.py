@@ -7,7 +7,7 @@ import trimesh
 
 from conftest import ape_object, scanned_ply
 from sogt.bop.writer import write_models
-from sogt.catalog.mesh import load_mesh, mesh_arrays, object_from_mesh
+from sogt.catalog.mesh import load_mesh, mesh_arrays, object_from_arrays, object_from_mesh, stored_vertices
 from sogt.catalog.models_info import bounding_vertices, hull_vertices
 from sogt.catalog.objectset import load_models_dir
 from sogt.errors import SogtError
@@ -54,7 +54,9 @@ def test_a_models_folder_read_again_comes_from_the_cache_alike(tmp_path, monkeyp
         assert np.array_equal(obj.hull_vertices, other.hull_vertices)
         assert np.array_equal(obj.bound_vertices, other.bound_vertices)
     scaled = load_models_dir(tmp_path / "models", scale=1.5)  # the cache holds unscaled arrays
-    assert np.array_equal(scaled[1].vertices, 1.5 * first[1].vertices)
+    # Scaled, then rounded to the float32 a PLY stores, as every model is.
+    assert np.array_equal(scaled[1].vertices, stored_vertices(1.5 * first[1].vertices))
+    assert not np.array_equal(scaled[1].vertices, 1.5 * first[1].vertices)
     monkeypatch.undo()
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
     sibling = tmp_path / "models" / "obj_000001.png"
@@ -140,3 +142,17 @@ def test_load_mesh_scales_and_refuses_what_is_not_a_mesh_file(tmp_path, monkeypa
     np.testing.assert_array_equal(arrays["hull"], hull_vertices(box.vertices))
     with pytest.raises(SogtError, match="mesh file not found"):
         mesh_arrays(tmp_path / "none.ply")
+
+
+def test_a_model_holds_the_float32_vertices_its_ply_stores_and_the_hull_of_those(tmp_path, real_objects):
+    obj = real_objects[1]
+    write_models(tmp_path / "models", {1: obj})
+    stored = load_models_dir(tmp_path / "models")[1]
+    assert np.array_equal(obj.vertices, stored.vertices) and obj.vertices.dtype == np.float64
+    assert stored_vertices(obj.vertices) is obj.vertices  # already float32 values: kept as they are
+    tilted = obj.vertices * (1 + 1e-9)
+    arrays = {"vertices": tilted, "faces": obj.faces, "hull": hull_vertices(tilted)}
+    model = object_from_arrays(arrays, 1, info=obj.info)
+    assert np.array_equal(model.vertices, tilted.astype(np.float32).astype(np.float64))
+    # The hull handed in was of the unrounded vertices: it is found again for the rounded ones.
+    assert np.array_equal(model.hull_vertices, hull_vertices(model.vertices))

@@ -195,7 +195,10 @@ def _members_but_rgb(shard: Path) -> dict:
 # the floor (pybullet's contact) left its visible mask in one of the 4 images (docs/format.md).
 # And from 283b40c40b6e3e0b (e74bacc and before): the cameras look at the drawn target nearest
 # the targets' mean, as BlenderProc's compute_poi (recipe cameras.poi = "mean" gives the old bytes).
-GT_DIGEST = "a9c7f9ba0c0c88c52c9f0eaa02fe5d4b5a38440158ae960db55a1ebfc274d2c4"
+# And from a9c7f9ba0c0c88c5 (89eca53 and before): a model's vertices are those its PLY stores
+# (float32), so the render solves the triangles `sogt targets` solves (P0 moved by up to 1.3e-4
+# mm); the physics sees the rounded meshes too, so every drop lands a little elsewhere.
+GT_DIGEST = "054d31db839703b7f57a7e1443f0ec70ad16d1b980e73fda9bdbd6ce248942bc"
 
 
 def gt_digest(root: Path) -> str:
@@ -220,6 +223,28 @@ def test_the_gt_bytes_are_those_sogt_has_always_made(base):
     if platform.machine() not in ("x86_64", "AMD64"):
         pytest.skip("the digest was taken on x86")
     assert gt_digest(base) == GT_DIGEST
+
+
+def test_sogt_targets_on_a_render_writes_the_render_s_targets_to_the_byte(base, tmp_path):
+    """The render's GT and `sogt targets` (from the render's models/ PLYs, scene_gt.json and
+    masks) are one computation: every target file comes out the same bytes."""
+    import shutil
+
+    from sogt.bop import paths
+    from sogt.jobs.targets import run_targets
+
+    copy = tmp_path / "copy"
+    shutil.copytree(base, copy)
+    rendered = {k: v for k, v in digest(copy).items() if k.startswith("train_pbr/") and "/rgb/" not in k}
+    targets = [k for k in rendered if f"/{paths.TARGETS_DIR}/" in k or k.endswith(".pkl")]
+    assert len(targets) > 10
+    for name in targets:
+        (copy / name).unlink()
+    report = run_targets(copy, "train_pbr", layout="both", show_progress=False)
+    assert report.instances > 5 and report.errors == []
+    again = digest(copy)
+    assert [k for k in targets if again.get(k) != rendered[k]] == []
+    assert {k: again[k] for k in rendered} == rendered
 
 
 def test_webdataset_shards_read_back(base):
