@@ -122,6 +122,7 @@ def main():
     ap.add_argument("--batch", type=int, help="default: the preset's")
     ap.add_argument("--lr", type=float, help="default: the preset's for this many steps")
     ap.add_argument("--augment", type=float, help="strength 0..1; default: the preset's for this many steps")
+    ap.add_argument("--augment-ramp", type=int, default=0, help="steps over which the augmentation rises from 0 (0: none)")
     ap.add_argument("--eval-every", type=int, default=2000, help="steps between points of the learning curve")
     ap.add_argument("--spp", type=int, default=1)
     ap.add_argument("--workers", type=int, default=2)
@@ -145,8 +146,9 @@ def main():
         run = args.run or tmp / "run"
         cfg = TrainConfig(data=str(data), out=str(run), scenes=train_scenes, preset="cpu-mini", batch=args.batch,
                           lr=args.lr, steps=args.steps, workers=1, augment=args.augment,
-                          checkpoint_every=args.eval_every)
-        print(f"cpu-mini: batch {cfg.batch}, lr {cfg.lr:g}, augmentation strength {cfg.augment:g}, {cfg.steps} steps")
+                          augment_ramp=args.augment_ramp, checkpoint_every=args.eval_every)
+        ramp = f", rising over {cfg.augment_ramp} steps" if cfg.augment_ramp else ""
+        print(f"cpu-mini: batch {cfg.batch}, lr {cfg.lr:g}, augmentation strength {cfg.augment:g}{ramp}, {cfg.steps} steps")
         start = time.perf_counter()
         # a kept run stopped part-way goes on from its checkpoint (exactly, as sogt train --resume)
         curve = CurvePoint(run, data, train_scenes[:1], test_scenes)

@@ -283,6 +283,9 @@ def _jitter_default() -> str:
               f"--resume follows the new --lr and --steps from the step reached [default: {_per_preset('lr')}].")
 @click.option("--augment", type=float, default=None, help="Augmentation strength from 0 (none) to 1 (GDR-Net's DZI jitter, "
               f"backgrounds, colour, inversion, dropout) [default: {_per_preset('augment_full_at')}].")
+@click.option("--augment-ramp", type=int, default=0, show_default=True, metavar="STEPS",
+              help="Raise the augmentation strength from 0 to --augment's over the first STEPS steps, epoch by "
+              "epoch (DZI's jitter stays at its own); 0: full strength from the first step.")
 @click.option("--jitter", type=float, default=None, help="Strength of DZI's box jitter alone, from 0 (centred crops) to 1 "
               f"(GDR-Net's 25% shift and scale) [default: {_jitter_default()}].")
 @click.option("--loss-mask", type=click.Choice(LOSS_MASKS), default=DEFAULT_LOSS_MASK, show_default=True,
@@ -305,9 +308,8 @@ def _jitter_default() -> str:
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its last checkpoint. Ctrl-C or SIGTERM "
               "stops a run at the end of its step, with a checkpoint there. A run whose loss "
               "runs away (its 100-step median 3x its lowest) stops, and keeps a checkpoint from before.")
-def train(data, out, objects, split, scenes, val_scenes, layout, preset, batch, lr, augment, jitter, loss_mask, steps, workers, seed,
-          no_q, no_cl,
-          backbone_weights, clip_grad, checkpoint_every, device, amp, resume):
+def train(data, out, objects, split, scenes, val_scenes, layout, preset, batch, lr, augment, augment_ramp, jitter, loss_mask,
+          steps, workers, seed, no_q, no_cl, backbone_weights, clip_grad, checkpoint_every, device, amp, resume):
     """Train SO-Pose on sogt renders or BOP data with sogt targets (DDP under torchrun)."""
     from .bop.scenewise import existing_dataset
 
@@ -317,7 +319,8 @@ def train(data, out, objects, split, scenes, val_scenes, layout, preset, batch, 
 
     cfg = TrainConfig(data=data, out=out, objects=_ids(objects), split=split, scenes=_scene_ids(scenes),
                       val_scenes=_scene_ids(val_scenes, "--val-scenes"), layout=layout, preset=preset, batch=batch,
-                      lr=lr, augment=augment, jitter=jitter, loss_mask=loss_mask, steps=steps, workers=workers, seed=seed,
+                      lr=lr, augment=augment, augment_ramp=augment_ramp, jitter=jitter, loss_mask=loss_mask, steps=steps,
+                      workers=workers, seed=seed,
                       use_q=not no_q, use_cl=not no_cl, backbone_weights=backbone_weights, clip_grad=clip_grad,
                       checkpoint_every=checkpoint_every, device=device, amp=amp)
     held_out = None

@@ -64,6 +64,13 @@ def augment_strength(preset: str, steps: int) -> float:
     return 1.0 if full_at <= 0 else min(1.0, steps / full_at)
 
 
+def ramped_strength(strength: float, ramp: int, step: int) -> float:
+    """The augmentation strength of an epoch that starts at `step`, under `--augment-ramp
+    ramp`: rising linearly from 0 at step 0 to `strength` at step `ramp` (0: `strength`
+    from the first step)."""
+    return float(strength) if ramp <= 0 else float(strength) * min(1.0, step / ramp)
+
+
 def jitter_strength(preset: str, steps: int) -> float:
     """The default strength (0..1) of DZI's jitter of a run of `steps` steps."""
     return max(augment_strength(preset, steps), TRAIN_DEFAULTS[preset].jitter_floor)

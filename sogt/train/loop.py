@@ -35,7 +35,7 @@ from .model import PRESETS, NetConfig, SOPoseNet
 from .objective import LossWeights, crop_coords, total_loss
 from .ranger import ranger
 from .defaults import (DEFAULT_EROSION, DEFAULT_LOSS_MASK, DEFAULT_MASK_LOSS, EROSIONS, LOSS_MASKS, MASK_LOSSES,
-                       TRAIN_DEFAULTS, augment_strength, jitter_strength)
+                       TRAIN_DEFAULTS, augment_strength, jitter_strength, ramped_strength)
 from .sample import SampleConfig
 from .stop import LoaderWorkers, stop_requests
 
@@ -89,6 +89,9 @@ class TrainConfig:
     net: dict = field(default_factory=dict)
     erosion: str = DEFAULT_EROSION  # how the loss mask loses its silhouette (EROSIONS)
     mask_loss: str = DEFAULT_MASK_LOSS  # the visible-mask term (MASK_LOSSES)
+    # Steps over which the augmentation's strength rises from 0 to `augment`, set at the start
+    # of each epoch (ramped_strength); DZI's jitter is not ramped. 0: full strength from step 0.
+    augment_ramp: int = 0
 
     def __post_init__(self):
         defaults = TRAIN_DEFAULTS.get(self.preset)
@@ -111,7 +114,8 @@ class TrainConfig:
             if strength is not None and not 0.0 <= strength <= 1.0:
                 raise SogtError(f"{name} must be a strength from 0 to 1, not {strength}")
         check_at_least(batch=(self.batch, 1), steps=(self.steps, 1), workers=(self.workers, 0),
-                       checkpoint_every=(self.checkpoint_every, 1), seed=(self.seed, 0))
+                       checkpoint_every=(self.checkpoint_every, 1), seed=(self.seed, 0),
+                       augment_ramp=(self.augment_ramp, 0))
         if not (math.isfinite(self.lr) and self.lr > 0):
             raise SogtError(f"--lr must be a positive number, not {self.lr}")
         if not (math.isfinite(self.clip_grad) and self.clip_grad >= 0):
@@ -454,7 +458,7 @@ def _train(cfg: TrainConfig, resume: bool, show_progress: bool, log_every: int, 
     amp = device.type == "cuda" if cfg.amp is None else cfg.amp
     scaler = torch.amp.GradScaler(device.type, enabled=amp)
 
-    step, epoch, start_in_epoch, shuffled = 0, 0, 0, None
+    step, epoch, start_in_epoch, shuffled, epoch_start = 0, 0, 0, None, 0
     if state is not None:
         if state["config"].get("preset") != cfg.preset or state["config"].get("use_q") != cfg.use_q:
             raise SogtError(f"{ckpt_path} was trained with another preset or --no-q; use a new --out")
@@ -468,6 +472,8 @@ def _train(cfg: TrainConfig, resume: bool, show_progress: bool, log_every: int, 
             raise SogtError(f"{ckpt_path} does not fit this run (other objects or settings?): "
                             f"{str(exc).splitlines()[0][:160]}") from None
         step, epoch, start_in_epoch = state["step"], state["epoch"], state["in_epoch"]
+        # Absent before 2026-12-24, in runs without a ramp, where it decides nothing.
+        epoch_start = int(state.get("epoch_start", step))
         # Rank 0's buffer (the one saved; checkpoints before 2026-12-16 lack it); the other
         # ranks start theirs afresh at the same position.
         shuffled = state.get("shuffle") if rank == 0 else None
@@ -497,7 +503,7 @@ def _train(cfg: TrainConfig, resume: bool, show_progress: bool, log_every: int, 
         save_checkpoint(ckpt_path, model=net.state_dict(), optimizer=opt.state_dict(),
                         scheduler=sched.state_dict(), scaler=scaler.state_dict(), shuffle=buffer.state(),
                         guard=guard.state(), seconds=seconds_before + time.perf_counter() - t0,
-                        step=step, epoch=epoch, in_epoch=consumed[0],
+                        step=step, epoch=epoch, in_epoch=consumed[0], epoch_start=epoch_start,
                         config=asdict(cfg), net_config=asdict(net.cfg), obj_ids=table.obj_ids,
                         best=best)
 
@@ -506,6 +512,9 @@ def _train(cfg: TrainConfig, resume: bool, show_progress: bool, log_every: int, 
     workers = LoaderWorkers()
     try:
         while step < cfg.steps and stopped is None:
+            if start_in_epoch == 0:
+                epoch_start = step
+            dataset.cfg = replace(sample_cfg, augment=ramped_strength(cfg.augment, cfg.augment_ramp, epoch_start))
             dataset.set_epoch(epoch)
             consumed = [start_in_epoch]
             if isinstance(dataset, SceneDataset):
@@ -621,6 +630,7 @@ class CheckpointHead(OpenRecord):
     config: dict[str, Any]
     net_config: NetConfig
     obj_ids: Annotated[list[Id], msgspec.Meta(min_length=1)]
+    epoch_start: Count | None = None  # the step at which the epoch began (absent before 2026-12-24)
 
 
 CHECKPOINT_HEAD = Schema("checkpoint", CheckpointHead)

@@ -8,7 +8,8 @@ import pytest
 
 from conftest import ROOT
 from sogt.train.defaults import (DEFAULT_EROSION, DEFAULT_LOSS_MASK, DEFAULT_MASK_LOSS, EROSIONS, LOSS_MASKS,
-                                 MASK_LOSSES, TRAIN_DEFAULTS, PresetDefaults, augment_strength, jitter_strength)
+                                 MASK_LOSSES, TRAIN_DEFAULTS, PresetDefaults, augment_strength, jitter_strength,
+                                 ramped_strength)
 
 
 @pytest.mark.parametrize("steps", [0, 1, 1500, 20000, 39999, 40000, 40001, 10**6])
@@ -77,3 +78,8 @@ def test_the_jitter_floor_covers_sogt_evals_box_noise():
 
     floor = TRAIN_DEFAULTS["cpu-mini"].jitter_floor
     assert floor * DZI_SHIFT_RATIO >= BOX_NOISE - 1e-12 and floor * DZI_SCALE_RATIO >= BOX_NOISE - 1e-12
+
+
+def test_the_ramp_rises_linearly_to_the_strength_and_stays_there():
+    assert [ramped_strength(0.8, 1000, s) for s in (0, 250, 500, 1000, 5000)] == [0.0, 0.2, 0.4, 0.8, 0.8]
+    assert ramped_strength(0.8, 0, 0) == ramped_strength(0.8, 0, 7) == 0.8  # no ramp: full from the first step

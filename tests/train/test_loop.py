@@ -90,6 +90,52 @@ def test_a_killed_run_resumes_to_the_same_weights(rendered, tmp_path, monkeypatc
     assert all(torch.equal(straight[k], resumed[k]) for k in straight)
 
 
+def test_the_augmentation_ramp_sets_each_epoch_s_strength_and_a_resume_keeps_it(rendered, tmp_path, monkeypatch):
+    """--augment-ramp: each epoch samples at the strength of the step it began at; a run killed
+    mid-epoch and resumed draws the same samples and ends with the same weights."""
+    from sogt.train import loop
+    from sogt.train.dataset import SceneDataset
+    from sogt.train.defaults import ramped_strength
+
+    seen = []
+    set_epoch = SceneDataset.set_epoch
+    monkeypatch.setattr(SceneDataset, "set_epoch", lambda self, e: seen.append((e, self.cfg.augment)) or set_epoch(self, e))
+
+    def run(out, kill_at=None):
+        seen.clear()
+        cfg = TrainConfig(data=str(rendered), out=str(out), scenes=[0], steps=12,
+                          **{**MINI, "batch": 2, "checkpoint_every": 4, "augment": 0.9, "augment_ramp": 8})
+        if kill_at is None:
+            train(cfg, show_progress=False, log_every=1)
+        else:
+            save = loop.save_checkpoint
+
+            def save_then_die(path, **state):
+                save(path, **state)
+                if state["step"] == kill_at:
+                    raise KeyboardInterrupt
+
+            monkeypatch.setattr(loop, "save_checkpoint", save_then_die)
+            with pytest.raises(KeyboardInterrupt):
+                train(cfg, show_progress=False, log_every=1)
+            monkeypatch.setattr(loop, "save_checkpoint", save)
+            train(cfg, resume=True, show_progress=False, log_every=1)
+        with open(out / "log.csv") as f:
+            epochs = [int(row["epoch"]) for row in csv.DictReader(f)]
+        return torch.load(out / "last.pt", weights_only=True)["model"], list(seen), epochs
+
+    straight, strengths, epochs = run(tmp_path / "straight")
+    starts = {e: epochs.index(e) for e in sorted(set(epochs))}  # the step each epoch began at (log_every 1)
+    assert len(starts) >= 3, "too few epochs to show a ramp"
+    assert strengths == [(e, ramped_strength(0.9, 8, s)) for e, s in starts.items()]
+    assert strengths[0] == (0, 0.0) and strengths[-1][1] == 0.9
+    kill_at = next(s for s in (8, 4) if s not in starts.values())  # a checkpoint inside an epoch
+    resumed, again, _ = run(tmp_path / "resumed", kill_at=kill_at)
+    begun = sum(s < kill_at for s in starts.values())
+    assert again == strengths[:begun] + strengths[begun - 1:]  # the resumed epoch at its own strength again
+    assert all(torch.equal(straight[k], resumed[k]) for k in straight)
+
+
 def test_a_run_stopped_between_checkpoints_logs_each_step_once(rendered, tmp_path, monkeypatch):
     """Stopped at step 6 before its checkpoint, with last.pt from step 3: the resumed run logs
     steps 4 to 6 again, and log.csv keeps one row per step. Its seconds go on from the
