@@ -6,14 +6,14 @@ distractors), the last `--test-scenes` scene folders held out. `sogt train --pre
 with augmentation on the others; every held-out instance with visib_fract >= 0.1 is
 predicted in its exact visible box (sogt.testing.gt_box_pose_errors) and scored: ADD 0.1d
 and 0.05d, median rotation and translation errors, against the chance level (a random
-rotation: 132.3 deg median). Training runs at the preset's defaults unless --lr, --batch or
---augment is given. Every --eval-every steps the held-out scenes and the first training scene
+rotation: 132.3 deg median). Training runs at the preset's defaults unless --lr, --batch,
+--augment or --augment-ramp is given. Every --eval-every steps the held-out scenes and the first training scene
 are scored the same way; the run folder keeps those rows as curve.csv and draws them as
 curve.png (the learning curve).
 
 Run: python3 benchmarks/gate_generalise.py [--images 600] [--images-per-scene 100] [--steps 2000]
      [--data DIR (reuse a render of this script)] [--run DIR (keep the run; a stopped one resumes)]
-     [--eval-every 2000] [--threads 2]
+     [--augment S] [--augment-ramp STEPS] [--eval-every 2000] [--threads 2]
 """
 
 from __future__ import annotations
@@ -36,6 +36,7 @@ import torch  # noqa: E402
 from sogt.bop.scenewise import list_scene_dirs, split_dir  # noqa: E402
 from sogt.jobs.render import run_render  # noqa: E402
 from sogt.testing import gt_box_pose_errors, pose_figures, pose_summary  # noqa: E402
+from sogt.train.events import NOT_SCALARS, OPTIM_SCALARS  # noqa: E402
 from sogt.train.loop import TrainConfig, train  # noqa: E402
 
 OBJECT = 1  # the duck: asymmetric
@@ -164,7 +165,7 @@ def main():
         seen = curve.errors.get("seen") or gt_box_pose_errors(run / "last.pt", data, "train_pbr", train_scenes[:1])
         draw_curve(read_curve(run), run / "curve.png")
         log = list(csv.DictReader(open(run / "log.csv")))
-    for term in [k for k in log[0] if k not in ("step", "epoch", "lr", "seconds")]:
+    for term in [k for k in log[0] if k not in (*NOT_SCALARS, *OPTIM_SCALARS)]:
         values = np.array([float(r[term] or "nan") for r in log])  # a row every 10 steps; L_cl starts late
         curve = "  ".join(f"{np.nanmean(part):.3f}" if np.isfinite(part).any() else "-"
                           for part in np.array_split(values, 5))

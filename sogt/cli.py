@@ -284,8 +284,9 @@ def _jitter_default() -> str:
 @click.option("--augment", type=float, default=None, help="Augmentation strength from 0 (none) to 1 (GDR-Net's DZI jitter, "
               f"backgrounds, colour, inversion, dropout) [default: {_per_preset('augment_full_at')}].")
 @click.option("--augment-ramp", type=int, default=0, show_default=True, metavar="STEPS",
-              help="Raise the augmentation strength from 0 to --augment's over the first STEPS steps, epoch by "
-              "epoch (DZI's jitter stays at its own); 0: full strength from the first step.")
+              help="Raise the augmentation strength from 0 to the run's (--augment or the preset's) over the "
+              "first STEPS steps, epoch by epoch; DZI's jitter keeps its own. 0: the run's strength from the first "
+              "step. A resumed run keeps its own ramp.")
 @click.option("--jitter", type=float, default=None, help="Strength of DZI's box jitter alone, from 0 (centred crops) to 1 "
               f"(GDR-Net's 25% shift and scale) [default: {_jitter_default()}].")
 @click.option("--loss-mask", type=click.Choice(LOSS_MASKS), default=DEFAULT_LOSS_MASK, show_default=True,

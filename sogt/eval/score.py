@@ -157,7 +157,7 @@ def snapped_model(obj, K, R, t, bits: int = SUBPIXEL_BITS):
     grid = float(2 ** bits)
     uv1 = np.c_[np.round(uv * grid) / grid, np.ones(len(uv))]
     cam[ahead] = matvec(np.linalg.inv(K), uv1) * cam[ahead, 2:3]
-    return replace(obj, vertices=matvec(R.T, cam - t), _hull=None)
+    return replace(obj, vertices=matvec(R.T, cam - t), _hull=None, _bound=None)  # both of the moved vertices
 
 
 def add_s(err: dict, symmetric: bool) -> np.ndarray:

@@ -13,6 +13,7 @@ from ..errors import SogtWarning
 EVENTS_PREFIX = "events.out.tfevents."  # TensorBoard's file names
 # log.csv columns that are not scalars over the steps.
 NOT_SCALARS = ("step", "epoch", "seconds")
+OPTIM_SCALARS = ("lr", "grad_norm", "augment")  # log.csv columns that are not loss terms
 
 
 class EventLog:
@@ -32,11 +33,11 @@ class EventLog:
 
     @staticmethod
     def tag(name: str) -> str:
-        """loss/TERM for the loss and its terms, optim/lr and optim/grad_norm, val/KEY for the
-        held-out scores (row keys val_KEY)."""
+        """loss/TERM for the loss and its terms, optim/lr, optim/grad_norm and optim/augment
+        (the epoch's augmentation strength), val/KEY for the held-out scores (row keys val_KEY)."""
         if name.startswith("val_"):
             return f"val/{name[4:]}"
-        return f"optim/{name}" if name in ("lr", "grad_norm") else f"loss/{name}"
+        return f"optim/{name}" if name in OPTIM_SCALARS else f"loss/{name}"
 
     def add(self, row: dict) -> None:
         """One log.csv row: every number in it but NOT_SCALARS, at row["step"]."""

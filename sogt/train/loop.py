@@ -44,9 +44,10 @@ CLIP_GRAD = 10.0  # SO-Pose's global gradient-norm clip (its float32 path)
 WARMUP, WARMUP_FACTOR = 1000, 0.001  # GDR-Net's linear warm-up: 1,000 iterations from 0.1% of the lr
 CHECKPOINT, PREVIOUS = "last.pt", "previous.pt"  # PREVIOUS: the checkpoint CHECKPOINT replaced
 CONFIG, LOG = "config.json", "log.csv"
-# The choices `sogt train` has no option for: a resumed run keeps its own, and a run from
+# The choices a resumed run keeps from its checkpoint, whatever the call says (`sogt train`
+# has no option for the first two; the ramp is a schedule of the whole run), and a run from
 # before one existed goes on with what it trained with then (the value here).
-RUN_CHOICES = {"erosion": "output", "mask_loss": "bce"}
+RUN_CHOICES = {"erosion": "output", "mask_loss": "bce", "augment_ramp": 0}
 BEST = "best.pt"  # with --val-scenes: the checkpoint of the best held-out score so far
 RUN_FILES = (CHECKPOINT, PREVIOUS, BEST, CONFIG, LOG)  # all a run folder holds
 BEST_KEY = "ADD(-S)_0.1d"  # what --val-scenes ranks checkpoints by; ties: the lower median rotation error
@@ -473,7 +474,7 @@ def _train(cfg: TrainConfig, resume: bool, show_progress: bool, log_every: int, 
                             f"{str(exc).splitlines()[0][:160]}") from None
         step, epoch, start_in_epoch = state["step"], state["epoch"], state["in_epoch"]
         # Absent before 2026-12-24, in runs without a ramp, where it decides nothing.
-        epoch_start = int(state.get("epoch_start", step))
+        epoch_start = step if state.get("epoch_start") is None else int(state["epoch_start"])
         # Rank 0's buffer (the one saved; checkpoints before 2026-12-16 lack it); the other
         # ranks start theirs afresh at the same position.
         shuffled = state.get("shuffle") if rank == 0 else None
@@ -517,6 +518,7 @@ def _train(cfg: TrainConfig, resume: bool, show_progress: bool, log_every: int, 
             dataset.cfg = replace(sample_cfg, augment=ramped_strength(cfg.augment, cfg.augment_ramp, epoch_start))
             dataset.set_epoch(epoch)
             consumed = [start_in_epoch]
+            # A loader is made anew each epoch, so its workers get this epoch's dataset.cfg.
             if isinstance(dataset, SceneDataset):
                 sampler = EpochSampler(len(dataset), cfg.seed, rank, world)
                 sampler.set(epoch, start_in_epoch)
@@ -563,7 +565,7 @@ def _train(cfg: TrainConfig, resume: bool, show_progress: bool, log_every: int, 
                                     f"steps is {guard.median():.3g}, {ratio:.1f}x its lowest ({guard.lowest:.3g}); "
                                     f"{kept}; lower --lr and --resume")
                 if log_file is not None and (step % log_every == 0 or step == cfg.steps):
-                    row = {"step": step, "epoch": epoch, "lr": sched.get_last_lr()[0],
+                    row = {"step": step, "epoch": epoch, "lr": sched.get_last_lr()[0], "augment": dataset.cfg.augment,
                            "seconds": round(seconds_before + time.perf_counter() - t0, 2), **last,
                            "grad_norm": float(grad_norm)}
                     if writer is None:

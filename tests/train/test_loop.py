@@ -13,6 +13,7 @@ torch = pytest.importorskip("torch")
 from conftest import ROOT  # noqa: E402
 from sogt.errors import SogtError  # noqa: E402
 from sogt.testing import gt_box_pose_errors  # noqa: E402
+from sogt.train.events import NOT_SCALARS, OPTIM_SCALARS  # noqa: E402
 from sogt.train.loop import TrainConfig, train  # noqa: E402
 
 # cpu-mini at 64x64 input: the overfit below takes about 70 s on 2 cores.
@@ -91,8 +92,11 @@ def test_a_killed_run_resumes_to_the_same_weights(rendered, tmp_path, monkeypatc
 
 
 def test_the_augmentation_ramp_sets_each_epoch_s_strength_and_a_resume_keeps_it(rendered, tmp_path, monkeypatch):
-    """--augment-ramp: each epoch samples at the strength of the step it began at; a run killed
-    mid-epoch and resumed draws the same samples and ends with the same weights."""
+    """--augment-ramp: each epoch samples at the strength of the step it began at, which log.csv
+    shows; a run killed mid-epoch and resumed (by a call without the ramp: the run keeps its
+    own) draws the same samples and ends with the same weights."""
+    from dataclasses import replace
+
     from sogt.train import loop
     from sogt.train.dataset import SceneDataset
     from sogt.train.defaults import ramped_strength
@@ -119,9 +123,11 @@ def test_the_augmentation_ramp_sets_each_epoch_s_strength_and_a_resume_keeps_it(
             with pytest.raises(KeyboardInterrupt):
                 train(cfg, show_progress=False, log_every=1)
             monkeypatch.setattr(loop, "save_checkpoint", save)
-            train(cfg, resume=True, show_progress=False, log_every=1)
+            train(replace(cfg, augment_ramp=0), resume=True, show_progress=False, log_every=1)
         with open(out / "log.csv") as f:
-            epochs = [int(row["epoch"]) for row in csv.DictReader(f)]
+            rows = list(csv.DictReader(f))
+        epochs = [int(row["epoch"]) for row in rows]
+        assert [float(row["augment"]) for row in rows] == [dict(seen)[e] for e in epochs]
         return torch.load(out / "last.pt", weights_only=True)["model"], list(seen), epochs
 
     straight, strengths, epochs = run(tmp_path / "straight")
@@ -467,7 +473,7 @@ def test_tensorboard_reads_the_runs_events(rendered, tmp_path):
     events.Reload()
     tags = events.Tags()["scalars"]
     assert {"loss/loss", "optim/lr", "optim/grad_norm"} <= set(tags)
-    assert {f"loss/{k}" for k in rows[0] if k not in ("step", "epoch", "seconds", "lr", "grad_norm") and rows[0][k]} <= set(tags)
+    assert {f"loss/{k}" for k in rows[0] if k not in (*NOT_SCALARS, *OPTIM_SCALARS) and rows[0][k]} <= set(tags)
     loss = events.Scalars("loss/loss")
     assert [e.step for e in loss] == [int(r["step"]) for r in rows] == [1, 2, 3, 4]
     assert [e.value for e in loss] == pytest.approx([float(r["loss"]) for r in rows], rel=1e-6)
