@@ -199,9 +199,10 @@ def object_from_arrays(arrays: dict, obj_id: int, name: str = "", info: dict | N
 
 
 # A mesh file read once is kept, as arrays, under the digest of its bytes and of the files
-# beside it that share its name (a BOP model's texture): later runs need neither trimesh
-# (half a second to import) nor the parse. Bump when what is stored changes.
-MESH_CACHE_VERSION = 1
+# beside it that share its name (a BOP model's texture), and of the scale: later runs need
+# neither trimesh (half a second to import) nor the parse, nor the hull. Bump when what is
+# stored changes (2: the vertices scaled and rounded as `stored_vertices`, with their hull).
+MESH_CACHE_VERSION = 2
 _MESH_ARRAYS = ("vertices", "faces", "colors", "uv", "texture", "hull", "bound")
 
 
@@ -213,16 +214,17 @@ def mesh_files_digest(path: Path) -> str:
     return sha.hexdigest()
 
 
-def mesh_arrays(path: str | Path) -> dict:
-    """The arrays of a mesh file as `load_mesh` reads it (unscaled): vertices, faces, and
-    where it has them colors, uv, texture, with its hull and bound; from the on-disk cache
-    when this file (and its texture) was read before."""
+def mesh_arrays(path: str | Path, scale: float = 1.0) -> dict:
+    """The arrays of a mesh file as `load_mesh` reads it, times `scale`: vertices (rounded as
+    `stored_vertices`), faces, and where it has them colors, uv, texture, with the hull and
+    bound of those vertices; from the on-disk cache when this file (and its texture) was read
+    before at this scale."""
     from ..cache import cache_dir
 
     path = Path(path)
     if not path.is_file():
         raise SogtError(f"mesh file not found: {path}")
-    digest = mesh_files_digest(path)
+    digest = hashlib.sha256(f"{mesh_files_digest(path)};scale={float(scale)!r}".encode()).hexdigest()
     cached = cache_dir() / "meshes" / f"{digest[:40]}.npz"
     try:
         with np.load(cached, allow_pickle=False) as stored:
@@ -230,9 +232,9 @@ def mesh_arrays(path: str | Path) -> dict:
                 return {k: stored[k] for k in _MESH_ARRAYS if k in stored.files}
     except (OSError, ValueError, KeyError, EOFError):
         pass
-    mesh = load_mesh(path)
+    mesh = load_mesh(path, scale)
     colors, uv, texture = _colors_and_texture(mesh)
-    vertices = np.asarray(mesh.vertices, dtype=np.float64)
+    vertices = stored_vertices(mesh.vertices)
     hull = hull_vertices(vertices)
     arrays = {"vertices": vertices, "faces": np.asarray(mesh.faces, dtype=np.int64), "colors": colors, "uv": uv,
               "texture": texture, "hull": hull, "bound": bounding_vertices(hull)}

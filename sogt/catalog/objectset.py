@@ -124,14 +124,11 @@ def load_models_dir(
         path = _find_mesh(models_dir, obj_id)
         if path is None:
             raise SogtError(f"no mesh obj_{obj_id:06d}.ply or .obj in {models_dir}")
-        arrays = mesh_arrays(path)
-        scaled = {k: arrays[k] * float(scale) if scale != 1.0 else arrays[k]
-                  for k in ("vertices", "hull", "bound") if k in arrays}
+        arrays = mesh_arrays(path, scale)
         info = None if infos is None else infos[obj_id]
         if info is not None:
-            _check_units_against_info(scaled["vertices"], info, path, scale)
-        objects[obj_id] = object_from_arrays({**arrays, **scaled}, obj_id, info=info, source=str(path),
-                                             symmetries=info is None)
+            _check_units_against_info(arrays["vertices"], info, path, scale)
+        objects[obj_id] = object_from_arrays(arrays, obj_id, info=info, source=str(path), symmetries=info is None)
     return ObjectSet(
         name=name or models_dir.name, objects=objects, models_dir=models_dir,
         info_computed=infos is None,

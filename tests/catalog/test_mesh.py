@@ -53,10 +53,17 @@ def test_a_models_folder_read_again_comes_from_the_cache_alike(tmp_path, monkeyp
         assert obj.digest() == other.digest()
         assert np.array_equal(obj.hull_vertices, other.hull_vertices)
         assert np.array_equal(obj.bound_vertices, other.bound_vertices)
-    scaled = load_models_dir(tmp_path / "models", scale=1.5)  # the cache holds unscaled arrays
-    # Scaled, then rounded to the float32 a PLY stores, as every model is.
+    monkeypatch.undo()
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    # Another scale is parsed once, scaled, rounded to the float32 a PLY stores (as every
+    # model is) and cached with the hull of those vertices.
+    scaled = load_models_dir(tmp_path / "models", [1], scale=1.5)
     assert np.array_equal(scaled[1].vertices, stored_vertices(1.5 * first[1].vertices))
     assert not np.array_equal(scaled[1].vertices, 1.5 * first[1].vertices)
+    monkeypatch.setattr(mesh, "load_mesh", lambda *a, **k: pytest.fail("parsed again"))
+    again = load_models_dir(tmp_path / "models", [1], scale=1.5)
+    assert again[1].digest() == scaled[1].digest() and again[1]._hull is not None
+    assert np.array_equal(again[1].hull_vertices, hull_vertices(scaled[1].vertices))
     monkeypatch.undo()
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
     sibling = tmp_path / "models" / "obj_000001.png"
@@ -137,9 +144,12 @@ def test_load_mesh_scales_and_refuses_what_is_not_a_mesh_file(tmp_path, monkeypa
         load_mesh(tmp_path / "none.ply")
     with pytest.raises(SogtError, match="is a folder, not a mesh"):
         load_mesh(tmp_path)
-    arrays = mesh_arrays(path)  # the same arrays, unscaled, with hull and bound
+    arrays = mesh_arrays(path)  # the same arrays, with hull and bound
     np.testing.assert_array_equal(arrays["vertices"], box.vertices)
     np.testing.assert_array_equal(arrays["hull"], hull_vertices(box.vertices))
+    tenfold = mesh_arrays(path, scale=10.3)  # the stored (float32) vertices, and their hull
+    np.testing.assert_array_equal(tenfold["vertices"], stored_vertices(10.3 * box.vertices))
+    np.testing.assert_array_equal(tenfold["hull"], hull_vertices(tenfold["vertices"]))
     with pytest.raises(SogtError, match="mesh file not found"):
         mesh_arrays(tmp_path / "none.ply")
 
