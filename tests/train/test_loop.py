@@ -57,27 +57,33 @@ def pose_errors(run, data, tmp_path) -> tuple[float, float]:
     return float(np.median(errors["t_mm"])), float(np.median(errors["rot_deg"]))
 
 
+def train_killed_at(cfg: TrainConfig, kill_at: int, monkeypatch, **kw) -> None:
+    """Train cfg until it dies (KeyboardInterrupt) right after its checkpoint of step kill_at."""
+    from sogt.train import loop
+
+    save = loop.save_checkpoint
+
+    def save_then_die(path, **state):
+        save(path, **state)
+        if state["step"] == kill_at:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(loop, "save_checkpoint", save_then_die)
+    with pytest.raises(KeyboardInterrupt):
+        train(cfg, show_progress=False, **kw)
+    monkeypatch.setattr(loop, "save_checkpoint", save)
+
+
 def test_a_killed_run_resumes_to_the_same_weights(rendered, tmp_path, monkeypatch):
     """Killed right after its checkpoint at step 3 of 7 and resumed, a run ends with the same
     weights as one never stopped: the checkpoint keeps the shuffle buffer's samples and rng."""
-    from sogt.train import loop
 
     def run(out, kill_at=None):
         cfg = TrainConfig(data=str(rendered), out=str(out), steps=7, **{**MINI, "batch": 2, "checkpoint_every": 3})
         if kill_at is not None:
-            save = loop.save_checkpoint
-
-            def save_then_die(path, **state):
-                save(path, **state)
-                if state["step"] == kill_at:
-                    raise KeyboardInterrupt
-
-            monkeypatch.setattr(loop, "save_checkpoint", save_then_die)
-            with pytest.raises(KeyboardInterrupt):
-                train(cfg, show_progress=False)
+            train_killed_at(cfg, kill_at, monkeypatch)
             state = torch.load(out / "last.pt", weights_only=True)
             assert state["step"] == kill_at and len(state["shuffle"]["pool"]) > 0
-            monkeypatch.setattr(loop, "save_checkpoint", save)
             train(cfg, resume=True, show_progress=False)
         else:
             train(cfg, show_progress=False)
@@ -97,7 +103,6 @@ def test_the_augmentation_ramp_sets_each_epoch_s_strength_and_a_resume_keeps_it(
     own) draws the same samples and ends with the same weights."""
     from dataclasses import replace
 
-    from sogt.train import loop
     from sogt.train.dataset import SceneDataset
     from sogt.train.defaults import ramped_strength
 
@@ -112,17 +117,7 @@ def test_the_augmentation_ramp_sets_each_epoch_s_strength_and_a_resume_keeps_it(
         if kill_at is None:
             train(cfg, show_progress=False, log_every=1)
         else:
-            save = loop.save_checkpoint
-
-            def save_then_die(path, **state):
-                save(path, **state)
-                if state["step"] == kill_at:
-                    raise KeyboardInterrupt
-
-            monkeypatch.setattr(loop, "save_checkpoint", save_then_die)
-            with pytest.raises(KeyboardInterrupt):
-                train(cfg, show_progress=False, log_every=1)
-            monkeypatch.setattr(loop, "save_checkpoint", save)
+            train_killed_at(cfg, kill_at, monkeypatch, log_every=1)
             train(replace(cfg, augment_ramp=0), resume=True, show_progress=False, log_every=1)
         with open(out / "log.csv") as f:
             rows = list(csv.DictReader(f))
