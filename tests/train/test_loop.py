@@ -467,7 +467,7 @@ def test_tensorboard_reads_the_runs_events(rendered, tmp_path):
     events = EventAccumulator(str(run))
     events.Reload()
     tags = events.Tags()["scalars"]
-    assert {"loss/loss", "optim/lr", "optim/grad_norm"} <= set(tags)
+    assert {"loss/loss", "optim/lr", "optim/grad_norm", "optim/augment"} <= set(tags)
     assert {f"loss/{k}" for k in rows[0] if k not in (*NOT_SCALARS, *OPTIM_SCALARS) and rows[0][k]} <= set(tags)
     loss = events.Scalars("loss/loss")
     assert [e.step for e in loss] == [int(r["step"]) for r in rows] == [1, 2, 3, 4]
