@@ -2,7 +2,8 @@
 
 1. Seconds per 640x480 image at the recipe's default sampling and at plain spp 64, split into
    physics, RGB, GT and writing (quality per second: benchmarks/quality.py).
-2. The llvm variant against scalar (RGB at 8 spp on one view, the GT pass on one frame).
+2. The llvm variant against scalar on the GT pass of one frame (RGB at 8 spp on llvm alone:
+   the RGB pass refuses scalar).
 3. Milliseconds per frame of the GT pass with 20 objects.
 4. Resident and peak RSS after 50 and after --long images (flat memory over long runs).
 
@@ -81,9 +82,11 @@ recipe = load_recipe("bop", {{"objects.targets": [10, 10], "objects.distractors"
 rng = np.random.default_rng([3, 0])
 layout = compose_scene(recipe, objset, rng)
 cams = sample_cameras(layout, objset, recipe, (350.0, 1500.0), objset.camera, 2, rng)
-scene = build_scene(layout, objset, cams, objset.camera, recipe, {variant!r})
-render_view(scene, 0, Sampling(8), 0)  # compile
-t = time.perf_counter(); render_view(scene, 1, Sampling(8), 0); rgb = time.perf_counter() - t
+rgb = float("nan")
+if not {variant!r}.startswith("scalar"):  # the RGB pass refuses scalar (render.variant.require_path_tracer)
+    scene = build_scene(layout, objset, cams, objset.camera, recipe, {variant!r})
+    render_view(scene, 0, Sampling(8), 0)  # compile
+    t = time.perf_counter(); render_view(scene, 1, Sampling(8), 0); rgb = time.perf_counter() - t
 caster = RayCaster(objset.objects, {variant!r})
 frame_gt(caster, layout, *cams[0], objset.K, 640, 480)  # compile
 t = time.perf_counter(); frame_gt(caster, layout, *cams[1], objset.K, 640, 480); gt = time.perf_counter() - t
@@ -143,7 +146,7 @@ def main():
         if not args.skip_scalar:
             llvm = variant_times("llvm_ad_rgb")
             scalar = variant_times("scalar_rgb")
-            print(f"[variant] RGB 8 spp: llvm {llvm[0]:.2f} s, scalar {scalar[0]:.2f} s -> llvm {scalar[0] / llvm[0]:.1f}x faster")
+            print(f"[variant] RGB 8 spp: llvm {llvm[0]:.2f} s (scalar cannot run the wave-based RGB pass)")
             print(f"[variant] GT pass, 10 objects: llvm {llvm[1] * 1e3:.0f} ms, scalar {scalar[1] * 1e3:.0f} ms "
                   f"-> llvm {scalar[1] / llvm[1]:.0f}x faster")
         resident, peak, parent = long_run_rss(args.long, tmp / "long")

@@ -154,7 +154,7 @@ def check(dataset_dir, split, models_dir, scale, max_images, iou_min, variant):
 @click.option("--bop-root", default=None, help="Folder of BOP datasets for the presets (default: $SOGT_BOP_ROOT).")
 @click.option("--obj-ids", default=None, help="Comma-separated obj_ids of the set to use (default: all).")
 @click.option("--scale", type=float, default=1.0, show_default=True, help="Mesh scale (1000 for metres).")
-@click.option("--variant", default=None, help="Force a Mitsuba variant (llvm_ad_rgb, cuda_ad_rgb, scalar_rgb).")
+@click.option("--variant", default=None, help="Force a Mitsuba variant (llvm_ad_rgb, cuda_ad_rgb; the path tracer refuses scalar_rgb).")
 @click.option("--image-format", type=click.Choice(paths.RGB_FORMATS), default="jpg", show_default=True,
               help="Format of the colour images.")
 @click.option("--images-per-scene", type=int, default=1000, show_default=True,

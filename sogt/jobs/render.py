@@ -115,7 +115,7 @@ class RenderSettings:
 def prepare_render(out: str | Path, settings: RenderSettings = RenderSettings()) -> RenderJob:
     """Check every setting and input of a render and resolve it into a RenderJob; writes
     nothing."""
-    from ..render.variant import choose_variant
+    from ..render.variant import choose_variant, require_path_tracer
     from ..scene.distractors import distractor_pool
     from ..scene.layout import distractors_have_gt, run_distractors
     from ..scene.recipe import load_recipe, recipe_path
@@ -132,6 +132,7 @@ def prepare_render(out: str | Path, settings: RenderSettings = RenderSettings())
     if not paths.is_split_name(cfg.split):
         raise SogtError(f"--split '{cfg.split}' must be a plain folder name (train_pbr, test, ...), not a path")
     variant_name = choose_variant(cfg.variant)
+    require_path_tracer(variant_name)
     overrides = dict(cfg.recipe_overrides or {})
     if cfg.spp is not None:
         overrides["render.spp"] = int(cfg.spp)

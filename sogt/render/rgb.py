@@ -20,7 +20,7 @@ from ..catalog.mesh import ObjectModel
 from ..scene.material import RoomMaterial
 from .variant import device_array
 from .variant import mesh_buffer as _buffer
-from .variant import set_variant
+from .variant import require_path_tracer, set_variant
 
 M = 1e-3  # mm -> m
 
@@ -217,10 +217,9 @@ def object_meshes(layout, objset, atlas: TextureAtlas | None = None) -> dict:
                        for v, (obj, p) in zip(vertices, parts)]
             attributes["vertex_color"] = np.concatenate(colours)
             base = {"type": "mesh_attribute", "name": "vertex_color"}
-        scalar = mi.variant().startswith("scalar")
         for key, values in attributes.items():
             flat = np.ascontiguousarray(values, np.float32).ravel()
-            mesh.add_attribute(key, 1 if values.ndim == 1 else values.shape[1], flat.tolist() if scalar else device_array(mi.Float, flat))
+            mesh.add_attribute(key, 1 if values.ndim == 1 else values.shape[1], device_array(mi.Float, flat))
         mesh.set_bsdf(mi.load_dict(_object_bsdf(base)))
         meshes[name] = mesh
     return meshes
@@ -302,7 +301,7 @@ def build_scene(layout, objset, cameras, camera: Camera, recipe: dict, variant: 
     """The Mitsuba scene of a composed layout, with one sensor per camera (R_w2c, t_w2c) of
     `camera`'s intrinsics and image size.
     atlas: `texture_atlas` of the whole object set (built here from the set when None)."""
-    set_variant(variant)
+    require_path_tracer(set_variant(variant))  # a worker whose llvm backend failed falls back to scalar
     import mitsuba as mi
 
     if atlas is None:

@@ -74,6 +74,14 @@ def choose_variant(prefer: str | None = None) -> str:
     return "scalar_rgb"
 
 
+def require_path_tracer(variant: str) -> None:
+    """Raise SogtError unless `variant` can run the RGB pass: it path traces a whole view as
+    one wave of lanes (render/sampling.py), which the scalar variant, one ray per call, cannot."""
+    if variant.startswith("scalar"):
+        raise SogtError(f"sogt render path traces with the llvm or cuda variant, not '{variant}': install "
+                        f"libLLVM >= {MIN_LLVM} (apt-get install libllvm19) or run where a GPU is")
+
+
 _active: str | None = None
 
 

@@ -290,6 +290,18 @@ def test_lmo_preset_renders_from_a_bop_models_folder(tmp_path, monkeypatch, real
     assert run_check(tmp_path / "out", "train_pbr", show_progress=False).ok
 
 
+def test_the_scalar_variant_is_refused_before_a_byte_is_written(tmp_path, capsys):
+    """The RGB pass traces a view as one wave of lanes, which scalar_rgb cannot: the render
+    stops with one line naming the fix, and nothing is made."""
+    from sogt.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["render", "--n", "1", "--variant", "scalar_rgb", "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert exc.value.code == 2 and len(err) == 1 and "libllvm19" in err[0], err
+    assert not (tmp_path / "o").exists()
+
+
 def test_lmo_without_models_fails_with_download_hint(tmp_path, monkeypatch, capsys):
     from sogt.cli import main
 
