@@ -35,23 +35,28 @@ def pool_context(preload: tuple = RENDER_PRELOAD):
 
 def _start_forkserver(ctx) -> None:
     """Start ctx's fork server, if it has one and it is not running, on this process's
-    sys.path. Python 3.11's server imports its preloads on its own default path, with the
-    working directory first (it runs `python -c`): the workers of a checkout's cli.py beside
-    an installed sogt ran the installed one, and a `sogt/` folder in the working directory
-    would have won over both."""
+    sys.path. The server imports its preloads on its own default path, with the working
+    directory first (it runs `python -c`): the workers of a checkout's cli.py beside an
+    installed sogt ran the installed one, and a `sogt/` folder in the working directory
+    would have won over both. So it starts in an empty folder, removed at once; each worker
+    goes back to the parent's working directory (multiprocessing's preparation data)."""
+    import tempfile
     from multiprocessing import forkserver
 
     if ctx.get_start_method() != "forkserver":
         return
-    wanted = {"PYTHONPATH": os.pathsep.join(os.path.abspath(p or os.curdir) for p in sys.path if isinstance(p, str)),
-              "PYTHONSAFEPATH": "1"}  # no working directory first (Python >= 3.11)
+    wanted = {"PYTHONPATH": os.pathsep.join(os.path.abspath(p or os.curdir) for p in sys.path if isinstance(p, str))}
     before = {k: os.environ.get(k) for k in wanted}
     # The server gives its environment back (`_restore_environment`) once its path is set.
     wanted[_RESTORE] = json.dumps(before)
     os.environ.update(wanted)
+    cwd, empty = os.getcwd(), tempfile.mkdtemp(prefix="sogt-forkserver-")
     try:
+        os.chdir(empty)
         forkserver.ensure_running()
     finally:
+        os.chdir(cwd)
+        os.rmdir(empty)
         _restore(before)
         os.environ.pop(_RESTORE, None)
 
@@ -69,7 +74,7 @@ def _restore(values: dict) -> None:
 
 def _restore_environment() -> None:
     """In the fork server, at the import of this module (the first of its preloads): the
-    parent's PYTHONPATH and PYTHONSAFEPATH again, so that the workers, and what they start,
+    parent's PYTHONPATH again, so that the workers, and what they start,
     run in the user's environment."""
     saved = os.environ.pop(_RESTORE, None)
     if saved is not None:
