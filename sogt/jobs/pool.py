@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import atexit
 import collections
 import itertools
 import json
 import multiprocessing as mp
 import os
 import sys
+import tempfile
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from typing import Callable, Iterable, Iterator
@@ -38,9 +40,8 @@ def _start_forkserver(ctx) -> None:
     sys.path. The server imports its preloads on its own default path, with the working
     directory first (it runs `python -c`): the workers of a checkout's cli.py beside an
     installed sogt ran the installed one, and a `sogt/` folder in the working directory
-    would have won over both. So it starts in an empty folder, removed at once; each worker
+    would have won over both. So it starts in an empty folder (`_empty_folder`); each worker
     goes back to the parent's working directory (multiprocessing's preparation data)."""
-    import tempfile
     from multiprocessing import forkserver
 
     if ctx.get_start_method() != "forkserver":
@@ -50,15 +51,35 @@ def _start_forkserver(ctx) -> None:
     # The server gives its environment back (`_restore_environment`) once its path is set.
     wanted[_RESTORE] = json.dumps(before)
     os.environ.update(wanted)
-    cwd, empty = os.getcwd(), tempfile.mkdtemp(prefix="sogt-forkserver-")
+    cwd = os.getcwd()
     try:
-        os.chdir(empty)
+        os.chdir(_empty_folder())
         forkserver.ensure_running()
     finally:
         os.chdir(cwd)
-        os.rmdir(empty)
         _restore(before)
         os.environ.pop(_RESTORE, None)
+
+
+_empty: str | None = None
+
+
+def _empty_folder() -> str:
+    """An empty folder, made once per process and removed when it exits: the fork server's
+    working directory for as long as it runs (Python 3.13's server fails to import `socket`
+    in a removed one)."""
+    global _empty
+    if _empty is None or not os.path.isdir(_empty):
+        _empty = tempfile.mkdtemp(prefix="sogt-forkserver-")
+        atexit.register(_remove_folder, _empty)
+    return _empty
+
+
+def _remove_folder(path: str) -> None:
+    try:
+        os.rmdir(path)
+    except OSError:
+        pass
 
 
 _RESTORE = "SOGT_FORKSERVER_ENVIRONMENT"
