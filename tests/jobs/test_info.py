@@ -25,7 +25,7 @@ def test_versions_variant_and_the_embedded_set(tmp_path):
     assert lines[0] == f"sogt {sogt.__version__}"
     assert lines[1] == (f"mitsuba {mitsuba.__version__}, drjit {drjit.__version__}, numpy {numpy.__version__}, "
                         f"trimesh {trimesh.__version__}")
-    variant = lines[2].removeprefix("variant: ")
+    variant = lines[2].removeprefix("variant: ").split(" (")[0]  # scalar adds what it cannot do
     assert variant in mitsuba.variants() and variant == mitsuba.variant()
     assert lines[4] in ("GPU: yes", "GPU: no")
     assert sets(lines)["demo"] == f"{len(DEMO_OBJECTS)} objects (embedded, from pybullet_data)"
