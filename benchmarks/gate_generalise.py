@@ -7,13 +7,13 @@ with augmentation on the others; every held-out instance with visib_fract >= 0.1
 predicted in its exact visible box (sogt.testing.gt_box_pose_errors) and scored: ADD 0.1d
 and 0.05d, median rotation and translation errors, against the chance level (a random
 rotation: 132.3 deg median). Training runs at the preset's defaults unless --lr, --batch,
---augment or --augment-ramp is given. Every --eval-every steps the held-out scenes and the first training scene
+--augment, --augment-ramp or --jitter is given. Every --eval-every steps the held-out scenes and the first training scene
 are scored the same way; the run folder keeps those rows as curve.csv and draws them as
 curve.png (the learning curve).
 
 Run: python3 benchmarks/gate_generalise.py [--images 600] [--images-per-scene 100] [--steps 2000]
      [--data DIR (reuse a render of this script)] [--run DIR (keep the run; a stopped one resumes)]
-     [--augment S] [--augment-ramp STEPS] [--eval-every 2000] [--threads 2]
+     [--augment S] [--augment-ramp STEPS] [--jitter S] [--eval-every 2000] [--threads 2]
 """
 
 from __future__ import annotations
@@ -124,6 +124,7 @@ def main():
     ap.add_argument("--lr", type=float, help="default: the preset's for this many steps")
     ap.add_argument("--augment", type=float, help="strength 0..1; default: the preset's for this many steps")
     ap.add_argument("--augment-ramp", type=int, default=0, help="steps over which the augmentation rises from 0 (0: none)")
+    ap.add_argument("--jitter", type=float, help="DZI's jitter strength 0..1; default: --augment's if given, else the preset's")
     ap.add_argument("--eval-every", type=int, default=2000, help="steps between points of the learning curve")
     ap.add_argument("--spp", type=int, default=1)
     ap.add_argument("--workers", type=int, default=2)
@@ -146,10 +147,11 @@ def main():
         print(f"data: {data}, scenes {train_scenes} to train, {test_scenes} held out ({time.perf_counter() - start:.0f} s)")
         run = args.run or tmp / "run"
         cfg = TrainConfig(data=str(data), out=str(run), scenes=train_scenes, preset="cpu-mini", batch=args.batch,
-                          lr=args.lr, steps=args.steps, workers=1, augment=args.augment,
+                          lr=args.lr, steps=args.steps, workers=1, augment=args.augment, jitter=args.jitter,
                           augment_ramp=args.augment_ramp, checkpoint_every=args.eval_every)
         ramp = f", rising over {cfg.augment_ramp} steps" if cfg.augment_ramp else ""
-        print(f"cpu-mini: batch {cfg.batch}, lr {cfg.lr:g}, augmentation strength {cfg.augment:g}{ramp}, {cfg.steps} steps")
+        print(f"cpu-mini: batch {cfg.batch}, lr {cfg.lr:g}, augmentation strength {cfg.augment:g}{ramp}, "
+              f"DZI jitter {cfg.jitter:g}, {cfg.steps} steps")
         start = time.perf_counter()
         # a kept run stopped part-way goes on from its checkpoint (exactly, as sogt train --resume)
         curve = CurvePoint(run, data, train_scenes[:1], test_scenes)
