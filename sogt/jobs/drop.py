@@ -131,8 +131,10 @@ def _render_drop(g: int) -> DropResult:
     from ..render.rgb import build_scene
     from ..render.sampling import Sampling, render_view
     from ..scene.cameras import sample_cameras
+    from ..render.variant import active_variant, require_path_tracer
     from ..scene.layout import compose_scene
 
+    require_path_tracer(active_variant())  # a worker whose llvm backend failed fell back: before any file
     cfg, objset = _worker.config, _worker.objset
     plan = cfg.plan
     scene_id, drop_in_scene = plan.scene_of(g)

@@ -36,7 +36,7 @@ def info_lines(bop_root: str | None = None) -> list[str]:
     lines = [
         f"sogt {__version__}",
         f"mitsuba {mitsuba.__version__}, drjit {drjit.__version__}, numpy {numpy.__version__}, trimesh {trimesh.__version__}",
-        f"variant: {variant}" + (" (sogt targets and check only: sogt render needs llvm or cuda)"
+        f"variant: {variant}" + (" (sogt render needs llvm or cuda)"
                                  if variant.startswith("scalar") else ""),
         f"libLLVM: {find_libllvm() or 'not found (apt-get install libllvm19)'}",
         f"GPU: {'yes' if gpu_present() else 'no'}",

@@ -2,14 +2,12 @@
 
 from __future__ import annotations
 
-import atexit
 import collections
 import itertools
 import json
 import multiprocessing as mp
 import os
 import sys
-import tempfile
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from typing import Callable, Iterable, Iterator
@@ -37,49 +35,25 @@ def pool_context(preload: tuple = RENDER_PRELOAD):
 
 def _start_forkserver(ctx) -> None:
     """Start ctx's fork server, if it has one and it is not running, on this process's
-    sys.path. The server imports its preloads on its own default path, with the working
-    directory first (it runs `python -c`): the workers of a checkout's cli.py beside an
-    installed sogt ran the installed one, and a `sogt/` folder in the working directory
-    would have won over both. So it starts in an empty folder (`_empty_folder`); each worker
-    goes back to the parent's working directory (multiprocessing's preparation data)."""
+    sys.path. Python 3.11's server imports its preloads on its own default path, with the
+    working directory first (it runs `python -c`): the workers of a checkout's cli.py beside
+    an installed sogt ran the installed one, and a `sogt/` folder in the working directory
+    would have won over both."""
     from multiprocessing import forkserver
 
     if ctx.get_start_method() != "forkserver":
         return
-    wanted = {"PYTHONPATH": os.pathsep.join(os.path.abspath(p or os.curdir) for p in sys.path if isinstance(p, str))}
+    wanted = {"PYTHONPATH": os.pathsep.join(os.path.abspath(p or os.curdir) for p in sys.path if isinstance(p, str)),
+              "PYTHONSAFEPATH": "1"}  # no working directory first (Python >= 3.11)
     before = {k: os.environ.get(k) for k in wanted}
     # The server gives its environment back (`_restore_environment`) once its path is set.
     wanted[_RESTORE] = json.dumps(before)
     os.environ.update(wanted)
-    cwd = os.getcwd()
     try:
-        os.chdir(_empty_folder())
         forkserver.ensure_running()
     finally:
-        os.chdir(cwd)
         _restore(before)
         os.environ.pop(_RESTORE, None)
-
-
-_empty: str | None = None
-
-
-def _empty_folder() -> str:
-    """An empty folder, made once per process and removed when it exits: the fork server's
-    working directory for as long as it runs (Python 3.13's server fails to import `socket`
-    in a removed one)."""
-    global _empty
-    if _empty is None or not os.path.isdir(_empty):
-        _empty = tempfile.mkdtemp(prefix="sogt-forkserver-")
-        atexit.register(_remove_folder, _empty)
-    return _empty
-
-
-def _remove_folder(path: str) -> None:
-    try:
-        os.rmdir(path)
-    except OSError:
-        pass
 
 
 _RESTORE = "SOGT_FORKSERVER_ENVIRONMENT"
@@ -95,7 +69,7 @@ def _restore(values: dict) -> None:
 
 def _restore_environment() -> None:
     """In the fork server, at the import of this module (the first of its preloads): the
-    parent's PYTHONPATH again, so that the workers, and what they start,
+    parent's PYTHONPATH and PYTHONSAFEPATH again, so that the workers, and what they start,
     run in the user's environment."""
     saved = os.environ.pop(_RESTORE, None)
     if saved is not None:

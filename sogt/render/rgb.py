@@ -170,7 +170,8 @@ def object_meshes(layout, objset, atlas: TextureAtlas | None = None) -> dict:
     vertex colours (a grey colour for models with neither colour nor texture, as
     BlenderProc's T-LESS and ITODD), the atlas of `texture_atlas(objset)`, and one per model
     whose texture does not fit an atlas. Few meshes and one BSDF per kind keep each drop's
-    path tracer small to trace and the same kernel for every drop."""
+    path tracer small to trace and the same kernel for every drop. JIT variants only
+    (`require_path_tracer`)."""
     import mitsuba as mi
     import trimesh
 

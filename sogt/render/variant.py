@@ -62,7 +62,9 @@ def gpu_present() -> bool:
 
 
 def choose_variant(prefer: str | None = None) -> str:
-    """The variant to use: `prefer` if given, else cuda, llvm, scalar in that order."""
+    """The variant to use: `prefer` if given, else $SOGT_VARIANT if set, else cuda, llvm,
+    scalar in that order."""
+    prefer = prefer or os.environ.get("SOGT_VARIANT") or None
     if prefer:
         if prefer not in VARIANTS:
             raise SogtError(f"unknown variant '{prefer}' (choose from {', '.join(VARIANTS)})")
@@ -78,8 +80,9 @@ def require_path_tracer(variant: str) -> None:
     """Raise SogtError unless `variant` can run the RGB pass: it path traces a whole view as
     one wave of lanes (render/sampling.py), which the scalar variant, one ray per call, cannot."""
     if variant.startswith("scalar"):
-        raise SogtError(f"sogt render path traces with the llvm or cuda variant, not '{variant}': install "
-                        f"libLLVM >= {MIN_LLVM} (apt-get install libllvm19) or run where a GPU is")
+        fix = ("choose --variant llvm_ad_rgb (or leave --variant and SOGT_VARIANT unset)" if find_libllvm() else
+               f"install libLLVM >= {MIN_LLVM} (apt-get install libllvm19) or run where a GPU is")
+        raise SogtError(f"the RGB pass path traces with the llvm or cuda variant, not '{variant}': {fix}")
 
 
 _active: str | None = None

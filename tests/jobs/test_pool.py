@@ -218,11 +218,11 @@ def test_the_workers_of_a_run_killed_outright_end_with_it(tmp_path):
                 os.kill(pid, signal.SIGKILL)
 
 
-def test_workers_import_the_parents_sogt_not_one_in_the_working_directory(tmp_path, python=None):
-    """The fork server starts on the parent's sys.path, in an empty folder: before, it imported
-    a `sogt/` folder of the working directory (or an installed sogt beside a checkout's cli.py)
-    for the workers. The workers still run in the parent's working directory. `python`: another
-    interpreter to run it with by hand (Python 3.10 has no PYTHONSAFEPATH)."""
+def test_workers_import_the_parents_sogt_not_one_in_the_working_directory(tmp_path):
+    """The fork server starts on the parent's sys.path: before, it imported a `sogt/` folder
+    of the working directory (or an installed sogt beside a checkout's cli.py) for the workers.
+    The workers, those that replace recycled ones too, run in the parent's environment and
+    working directory."""
     import subprocess
 
     from conftest import ROOT
@@ -231,10 +231,11 @@ def test_workers_import_the_parents_sogt_not_one_in_the_working_directory(tmp_pa
     decoy.mkdir(parents=True)
     (decoy / "__init__.py").write_text("# a decoy: no sogt.jobs\n")
     script = tmp_path / "run.py"
-    script.write_text(f"""import sys
+    script.write_text(f"""import os
+import sys
 sys.path.insert(0, {str(ROOT)!r})
 import sogt
-from sogt.jobs.pool import TARGETS_PRELOAD, EarlyPool
+from sogt.jobs.pool import TARGETS_PRELOAD, EarlyPool, ordered_map
 
 
 def noop(*args):
@@ -244,18 +245,18 @@ def noop(*args):
 def where(_):
     import os
     import sogt
-    return sogt.__file__, os.environ.get("PYTHONPATH"), os.getcwd()
+    return sogt.__file__, os.environ.get("PYTHONSAFEPATH"), os.environ.get("PYTHONPATH"), os.getcwd()
 
 
 if __name__ == "__main__":
     with EarlyPool(2, noop, (), TARGETS_PRELOAD) as pool:
         pool.start(noop, ())
-        # and the workers run in the parent's environment, not the one the server was started in
-        import os
-        print(sorted(set(pool.map(where, range(4)))) == [(sogt.__file__, None, os.getcwd())], sogt.__file__)
+        early = set(pool.map(where, range(4)))
+    recycled = set(ordered_map(where, range(4), 2, noop, (), tasks_per_process=1))
+    print(sorted(early | recycled) == [(sogt.__file__, None, None, os.getcwd())], sogt.__file__)
 """)
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONSAFEPATH")}
-    proc = subprocess.run([python or sys.executable, str(script)], cwd=tmp_path / "work", capture_output=True, text=True,
+    proc = subprocess.run([sys.executable, str(script)], cwd=tmp_path / "work", capture_output=True, text=True,
                           timeout=120, env=env)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert proc.stdout.split() == ["True", str(ROOT / "sogt" / "__init__.py")], proc.stdout

@@ -290,15 +290,25 @@ def test_lmo_preset_renders_from_a_bop_models_folder(tmp_path, monkeypatch, real
     assert run_check(tmp_path / "out", "train_pbr", show_progress=False).ok
 
 
-def test_the_scalar_variant_is_refused_before_a_byte_is_written(tmp_path, capsys):
+@pytest.mark.parametrize("libllvm", [True, False])
+@pytest.mark.parametrize("asked", ["--variant", "SOGT_VARIANT"])
+def test_the_scalar_variant_is_refused_before_a_byte_is_written(tmp_path, capsys, monkeypatch, libllvm, asked):
     """The RGB pass traces a view as one wave of lanes, which scalar_rgb cannot: the render
-    stops with one line naming the fix, and nothing is made."""
+    stops with one line naming the fix for this machine, and nothing is made."""
     from sogt.cli import main
+    from sogt.render import variant
 
+    monkeypatch.setattr(variant, "find_libllvm", lambda: "/usr/lib/libLLVM-19.so" if libllvm else None)
+    args = ["render", "--n", "1", "--out", str(tmp_path / "o")]
+    if asked == "SOGT_VARIANT":
+        monkeypatch.setenv("SOGT_VARIANT", "scalar_rgb")
+    else:
+        args += ["--variant", "scalar_rgb"]
     with pytest.raises(SystemExit) as exc:
-        main(["render", "--n", "1", "--variant", "scalar_rgb", "--out", str(tmp_path / "o")])
+        main(args)
     err = capsys.readouterr().err.strip().splitlines()
-    assert exc.value.code == 2 and len(err) == 1 and "libllvm19" in err[0], err
+    assert exc.value.code == 2 and len(err) == 1, err
+    assert ("--variant llvm_ad_rgb" if libllvm else "apt-get install libllvm19") in err[0], err
     assert not (tmp_path / "o").exists()
 
 
