@@ -97,11 +97,13 @@ import os, sys, time
 from sogt.locks import hold
 with hold(sys.argv[1]):
     child = os.fork()
+    # one write per line: print's text and newline can be two writes, which the two
+    # processes interleave ("forked12895")
     if child == 0:
-        print("forked", flush=True)  # after its fork hooks have run
+        os.write(1, b"forked\\n")  # after its fork hooks have run
         time.sleep(60)
         os._exit(0)
-    print(child, flush=True)
+    os.write(1, f"{child}\\n".encode())
     sys.stdin.read()
 """
 
