@@ -130,8 +130,8 @@ def _render_drop(g: int) -> DropResult:
     from ..render.raycast import RayCaster
     from ..render.rgb import build_scene
     from ..render.sampling import Sampling, render_view
-    from ..scene.cameras import sample_cameras
     from ..render.variant import active_variant, require_path_tracer
+    from ..scene.cameras import sample_cameras
     from ..scene.layout import compose_scene
 
     require_path_tracer(active_variant())  # a worker whose llvm backend failed fell back: before any file

@@ -61,10 +61,15 @@ def gpu_present() -> bool:
         return False
 
 
+def _asked(prefer: str | None) -> str | None:
+    """The variant the user asked for: `prefer`, else $SOGT_VARIANT, else None."""
+    return prefer or os.environ.get("SOGT_VARIANT") or None
+
+
 def choose_variant(prefer: str | None = None) -> str:
     """The variant to use: `prefer` if given, else $SOGT_VARIANT if set, else cuda, llvm,
     scalar in that order."""
-    prefer = prefer or os.environ.get("SOGT_VARIANT") or None
+    prefer = _asked(prefer)
     if prefer:
         if prefer not in VARIANTS:
             raise SogtError(f"unknown variant '{prefer}' (choose from {', '.join(VARIANTS)})")
@@ -90,7 +95,7 @@ _active: str | None = None
 
 def set_variant(prefer: str | None = None) -> str:
     """Select and activate a Mitsuba variant once per process; returns its name."""
-    explicit = prefer or os.environ.get("SOGT_VARIANT") or None
+    explicit = _asked(prefer)
     wanted = choose_variant(explicit)
     if _active == wanted:
         return _active
