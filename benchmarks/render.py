@@ -120,7 +120,7 @@ def first_drop_again(out: Path) -> tuple[float, float]:
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--views", type=int, default=5, help="images per timed drop")
-    ap.add_argument("--long", type=int, default=500, help="images of the memory run")
+    ap.add_argument("--long", type=int, default=500, help="images of the memory run (0: none)")
     ap.add_argument("--skip-scalar", action="store_true")
     ap.add_argument("--skip-images", action="store_true", help="skip the per-image timings")
     ap.add_argument("--only-memory", action="store_true", help="run the memory measurement alone")
@@ -149,6 +149,8 @@ def main():
             print(f"[variant] RGB 8 spp: llvm {llvm[0]:.2f} s (scalar cannot run the wave-based RGB pass)")
             print(f"[variant] GT pass, 10 objects: llvm {llvm[1] * 1e3:.0f} ms, scalar {scalar[1] * 1e3:.0f} ms "
                   f"-> llvm {scalar[1] / llvm[1]:.0f}x faster")
+        if args.long <= 0:  # --long 0: no memory run
+            return
         resident, peak, parent = long_run_rss(args.long, tmp / "long")
         print(f"[memory] resident RSS after each drop (MB): {[round(r) for _, r in resident]}")
         print(f"[memory] peak RSS of its process after each drop (MB): {[round(r) for _, r in peak]}")

@@ -6,6 +6,7 @@ import contextlib
 import errno
 import json
 import os
+import secrets
 import shutil
 import stat
 import tempfile
@@ -36,20 +37,23 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     path = Path(path)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        os.close(fd)
     except OSError as exc:
         raise _os_error(path, exc) from None
-    tmp = Path(tmp)
+    # A fresh name, not a file made in advance: on ext4 a writer that truncates an existing
+    # empty file is flushed to disk at close (auto_da_alloc), 0.4 ms for every target EXR.
+    tmp = path.with_name(f".{path.name}.{os.getpid()}-{secrets.token_hex(8)}.tmp")
+    replaced = False
     try:
         yield tmp
         os.chmod(tmp, 0o644)
         os.replace(tmp, path)
+        replaced = True
     except OSError as exc:
         raise _os_error(path, exc) from None
     finally:
-        with contextlib.suppress(FileNotFoundError):
-            tmp.unlink()
+        if not replaced:
+            with contextlib.suppress(FileNotFoundError):
+                tmp.unlink()
 
 
 def write_bytes(path: str | os.PathLike, data: bytes) -> None:
@@ -61,7 +65,6 @@ def write_bytes(path: str | os.PathLike, data: bytes) -> None:
 def keep_copy(src: str | os.PathLike, dst: str | os.PathLike) -> None:
     """Make `dst` a copy of `src`, atomically: a hard link where the filesystem has them."""
     with atomic_path(dst) as tmp:
-        tmp.unlink()
         try:
             os.link(src, tmp)
         except OSError:

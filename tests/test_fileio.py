@@ -31,6 +31,22 @@ def test_a_failing_writer_leaves_the_old_file_and_no_temporary(tmp_path):
     assert list(new.parent.iterdir()) == []
 
 
+def test_the_temporary_is_the_writer_s_to_create_and_a_killed_one_s_is_found(tmp_path):
+    # Not made in advance: a writer that truncates an existing file on ext4 is flushed at close.
+    path = tmp_path / "t.exr"
+    with atomic_path(path) as tmp:
+        assert not tmp.exists()
+        tmp.write_bytes(b"half")
+        assert remove_stale_temporaries(tmp_path, path.name) == 1  # what a kill here would leave
+        tmp.write_bytes(b"whole")
+    assert path.read_bytes() == b"whole"
+    with atomic_path(path) as first, atomic_path(path) as second:
+        assert first != second  # two writers of one file never share a temporary
+        first.write_bytes(b"1")
+        second.write_bytes(b"2")
+    assert path.read_bytes() == b"1" and sorted(p.name for p in tmp_path.iterdir()) == ["t.exr"]
+
+
 def test_write_json_refuses_nan_before_touching_the_file(tmp_path):
     path = tmp_path / "a.json"
     write_json(path, {"b": 1, "a": [1.5, None]})

@@ -31,15 +31,13 @@ def write_target_exr(path: str | Path, target: InstanceTargets, image_size: tupl
     image_size: (width, height) of the image the crop lies in."""
     ftype = FLOAT_TYPES[dtype]
     p0, q6, valid, mask_full, mask_visib = target.p0, target.q6, target.valid, target.mask_full, target.mask_visib
-    channels = {}
-    for c, name in enumerate(P_CHANNELS):
-        channels[name] = np.ascontiguousarray(p0[..., c], dtype=ftype)
-    for c, name in enumerate(Q_CHANNELS):
-        channels[name] = np.ascontiguousarray(q6[..., c], dtype=ftype)
-    for c, name in enumerate(VALID_CHANNELS):
-        channels[name] = np.ascontiguousarray(valid[..., c], dtype=np.float16)
-    channels["mask.full"] = np.ascontiguousarray(mask_full, dtype=np.float16)
-    channels["mask.visib"] = np.ascontiguousarray(mask_visib, dtype=np.float16)
+    # Two channel-first copies, whose planes are the channels (one copy per channel was 5% of
+    # `sogt targets`' time).
+    floats = np.moveaxis(np.concatenate([p0, q6], axis=-1), -1, 0).astype(ftype, order="C")
+    halves = np.moveaxis(np.concatenate([valid, mask_full[..., None], mask_visib[..., None]], axis=-1), -1, 0)
+    halves = halves.astype(np.float16, order="C")
+    channels = dict(zip(P_CHANNELS + Q_CHANNELS, floats))
+    channels.update(zip(VALID_CHANNELS + MASK_CHANNELS, halves))
     x1, y1, x2, y2 = (int(a) for a in target.xyxy)
     width, height = image_size
     header = {

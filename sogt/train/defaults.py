@@ -46,15 +46,17 @@ class PresetDefaults:
 
 # full: the reference's (ImageNet weights, batch 24, lr 1e-4, GDR-Net's augmentation).
 # cpu-mini trains from random weights on a CPU, where short runs are the rule: at 1,500 steps
-# on the duck set, full augmentation left a 76° median rotation error, none 14°; gate 3 held
-# lr 1e-2 for 6,000 steps but diverged at about 7,300, where 3e-3 held (docs/training.md).
+# on the duck set, full augmentation left a 76° median rotation error, none 14°. Runs longer
+# than 1,500 steps take 2e-3: at 5,000 steps on two duck renders it gave 55.3% and 55.1%
+# ADD(-S) 0.1d, 3e-3 55.1% and 49.5%, 1e-2 48.0% and 39.5%; gate 3 diverged at 1e-2 past
+# about 7,300 steps, where 3e-3 held (docs/training.md).
 # Its DZI jitter covers at least `sogt eval`'s box noise (BOX_NOISE 0.1 of DZI's 0.25) at any
 # length: a network that never saw an off-centre box misreads a detector's (docs/training.md).
 # Its δz at SO-Pose's out_res (24) scales the z target by 64 / 24: at 5,000 steps on the duck set
 # that gave 51.5% ADD(-S) 0.1d against 43.4% at 64, while at 1,500 steps it cost 6° of rotation
 # and CI's 300-step overfit learnt no rotation with it (docs/training.md).
 TRAIN_DEFAULTS = {"full": PresetDefaults(lr=1e-4, batch=24),
-                  "cpu-mini": PresetDefaults(lr=1e-2, batch=16, augment_full_at=40000, lr_long=3e-3, long_run=6000,
+                  "cpu-mini": PresetDefaults(lr=1e-2, batch=16, augment_full_at=40000, lr_long=2e-3, long_run=1500,
                                              jitter_floor=0.4, site_out_res_from=5000)}
 
 

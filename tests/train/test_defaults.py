@@ -18,9 +18,9 @@ def test_cpu_mini_augmentation_grows_with_the_run_up_to_full(steps):
     assert augment_strength("full", steps) == 1.0  # the reference's at any length
 
 
-def test_cpu_mini_lr_drops_beyond_6000_steps():
+def test_cpu_mini_lr_drops_beyond_1500_steps():
     mini = TRAIN_DEFAULTS["cpu-mini"]
-    assert [mini.lr_for(s) for s in (1, 1500, 6000, 6001, 80000)] == [1e-2, 1e-2, 1e-2, 3e-3, 3e-3]
+    assert [mini.lr_for(s) for s in (1, 1500, 1501, 5000, 80000)] == [1e-2, 1e-2, 2e-3, 2e-3, 2e-3]
     assert mini.batch == 16
     full = TRAIN_DEFAULTS["full"]
     assert {full.lr_for(s) for s in (1, 6001, 10**6)} == {1e-4} and full.batch == 24

@@ -539,8 +539,8 @@ def test_each_preset_fills_in_its_own_defaults():
     assert (mini.lr, mini.batch) == (TRAIN_DEFAULTS["cpu-mini"].lr, TRAIN_DEFAULTS["cpu-mini"].batch) == (1e-2, 16)
     assert mini.augment == 1500 / 40000
     long = TrainConfig(data="d", out="o", preset="cpu-mini", steps=80000)
-    assert (long.augment, long.lr) == (1.0, 3e-3)  # gate 3 diverged at 1e-2 past ~7,300 steps
-    assert TrainConfig(data="d", out="o", preset="cpu-mini", steps=6000).lr == 1e-2
+    assert (long.augment, long.lr) == (1.0, 2e-3)  # gate 3 diverged at 1e-2 past ~7,300 steps
+    assert TrainConfig(data="d", out="o", preset="cpu-mini", steps=5000).lr == 2e-3
     full = TrainConfig(data="d", out="o", steps=1500)
     assert (full.lr, full.batch, full.augment) == (1e-4, 24, 1.0)
     given = TrainConfig(data="d", out="o", preset="cpu-mini", lr=3e-3, batch=4, augment=False)
