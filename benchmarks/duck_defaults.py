@@ -5,7 +5,7 @@ other option, on 25 `sogt render` images of the duck, scored on those images as 
 The aims: a median rotation error below 30° at N = 1,500, and ADD(-S) 0.1d >= 50% at some
 N <= 5,000. CI checks a small version (tests/train/test_loop.py::test_overfit_two_images, at
 cpu-mini's defaults with augmentation and jitter off). About 20 minutes per 5,000 steps alone on
-the 2-core AVX-512 EPYC (2026-12-24): 12.9° at 1,500 steps, 55.1% at 5,000 (docs/training.md).
+the 2-core AVX-512 EPYC (2026-12-24): 12.9° at 1,500 steps, 55.3% at 5,000 (docs/training.md).
 
 Run: python3 benchmarks/duck_defaults.py [--steps 1500 5000] [--data DIR (reuse a render)]
      [--set FIELD=JSON (an A/B arm: one TrainConfig field changed)]

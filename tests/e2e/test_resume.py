@@ -14,6 +14,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
@@ -88,7 +89,9 @@ def test_a_kill_before_any_change_of_the_merges_then_resume_gives_the_same_bytes
     assert digest(probe) == whole
     merge_points = [k for k, (name, path) in enumerate(changes, 1)
                     if "scene_" in path or "shard-" in path or ".parts" in path]
-    assert len(merge_points) >= 10, changes
+    finished = {Path(changes[k - 1][1]).name for k in merge_points}
+    assert {"scene_gt.json", "scene_camera.json", "scene_gt_info.json", "scene_gt_coco.json", "shard-000000.tar",
+            ".parts.merged"} <= finished, changes
     for k in range(merge_points[0], len(changes) + 1):
         trial = tmp_path / f"k{k}"
         _copy(root / "unmerged", trial)
